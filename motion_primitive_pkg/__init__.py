@@ -1,0 +1,1 @@
+"""motion_primitive_pkg."""

@@ -1,0 +1,1 @@
+"""primitive_wbc."""

@@ -1,0 +1,64 @@
+#!/usr/bin/env bash
+# Set up primitive_wbc from nothing: a venv in the checkout with every dependency pinned,
+# the interface package built and installed into it, the project installed editable.
+# Idempotent: each step is skipped when its inputs have not changed.
+set -euo pipefail
+cd "$(dirname "$0")/.."
+ROOT=$(pwd)
+VENV=${VENV:-$ROOT/.venv}
+PY=${PYTHON:-python3.11}
+command -v "$PY" >/dev/null || PY=python3
+STAMP=$VENV/.primitive_wbc
+
+if [ ! -x "$VENV/bin/python" ]; then
+  echo "[setup] creating $VENV"
+  "$PY" -m venv "$VENV"
+fi
+mkdir -p "$STAMP"
+hash_of() { cat "$@" | sha256sum | cut -d' ' -f1; }
+
+req_hash=$(hash_of requirements.txt constraints.txt)
+if [ "$(cat "$STAMP/requirements" 2>/dev/null)" != "$req_hash" ]; then
+  echo "[setup] installing pinned dependencies"
+  "$VENV/bin/python" -m pip install -q --disable-pip-version-check -r requirements.txt -c constraints.txt
+  echo "$req_hash" > "$STAMP/requirements"
+fi
+
+ifc_hash=$(hash_of primitive_wbc_interfaces/CMakeLists.txt primitive_wbc_interfaces/package.xml \
+  primitive_wbc_interfaces/msg/*.msg primitive_wbc_interfaces/srv/*.srv)
+if [ "$(cat "$STAMP/interfaces" 2>/dev/null)" != "$ifc_hash" ]; then
+  echo "[setup] building primitive_wbc_interfaces"
+  BUILD=$ROOT/build/primitive_wbc_interfaces
+  rm -rf "$BUILD"
+  mkdir -p "$BUILD"
+  (
+    export VIRTUAL_ENV=$VENV PATH=$VENV/bin:$PATH AMENT_PREFIX_PATH=$VENV
+    cmake -S primitive_wbc_interfaces -B "$BUILD" -DCMAKE_BUILD_TYPE=Release \
+      -DCMAKE_PREFIX_PATH="$VENV" -DCMAKE_INSTALL_PREFIX="$VENV" \
+      -DPython3_EXECUTABLE="$VENV/bin/python" -DBUILD_TESTING=OFF >"$BUILD/configure.log" 2>&1 \
+      || { cat "$BUILD/configure.log"; exit 1; }
+    cmake --build "$BUILD" -j2 >"$BUILD/build.log" 2>&1 || { tail -50 "$BUILD/build.log"; exit 1; }
+    cmake --install "$BUILD" >"$BUILD/install.log" 2>&1 || { tail -50 "$BUILD/install.log"; exit 1; }
+  )
+  # rosidl installs the Python package under lib/python3.11/site-packages of the prefix,
+  # which is the venv's own site-packages.
+  "$VENV/bin/python" -c "import primitive_wbc_interfaces.srv" \
+    || { echo "[setup] primitive_wbc_interfaces does not import"; exit 1; }
+  echo "$ifc_hash" > "$STAMP/interfaces"
+fi
+
+pkg_hash=$(hash_of setup.py setup.cfg package.xml)
+if [ "$(cat "$STAMP/package" 2>/dev/null)" != "$pkg_hash" ]; then
+  echo "[setup] installing primitive_wbc (editable)"
+  "$VENV/bin/python" -m pip install -q --disable-pip-version-check --no-deps --no-build-isolation -e .
+  # Make the venv an ament prefix for this package too: ros2 run looks in lib/<pkg>/.
+  mkdir -p "$VENV/share/ament_index/resource_index/packages" "$VENV/share/primitive_wbc" \
+    "$VENV/lib/primitive_wbc"
+  touch "$VENV/share/ament_index/resource_index/packages/primitive_wbc"
+  cp package.xml "$VENV/share/primitive_wbc/package.xml"
+  for exe in sim_bridge torque_controller primitive_server; do
+    ln -sf "$VENV/bin/$exe" "$VENV/lib/primitive_wbc/$exe"
+  done
+  echo "$pkg_hash" > "$STAMP/package"
+fi
+echo "[setup] ready: $VENV"
