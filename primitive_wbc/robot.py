@@ -95,7 +95,9 @@ def g1_files() -> RobotFiles:
     share = example_robot_data_share()
     original = share / _G1_RELATIVE
     if not original.is_file():
-        raise FileNotFoundError(f"G1 URDF not found at {original}: is example-robot-data installed?")
+        raise FileNotFoundError(
+            f"G1 URDF not found at {original}: is example-robot-data installed?"
+        )
     text = original.read_text()
     text = text.replace("package://", str(share) + "/")
     if HAND_CONTACT_LINK not in text:

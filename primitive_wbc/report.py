@@ -1,0 +1,217 @@
+"""Analysis of recorded runs: the paper's Table 1 and Fig. 6 from a bag.
+
+A bag is read with the ``mcap`` package's reader and its ROS 2 decoder (independent of
+the writer). The hand wrench is published in the hand contact frame; it is rotated to
+the wall's frame with the hand orientation from forward kinematics of the recorded
+joint and base states.
+
+The wall's frame: normal ``n`` out of the wall towards the robot (-x of the world),
+then ``t1 = -y`` and ``t2 = z`` of the world (right-handed). A hand pressing on the wall
+feels a positive normal force. The paper prints world-x components (its F̄x = -10.7 for
+a desired 10 is the same push with the opposite sign).
+
+Pure Python: no rclpy import.
+"""
+
+from __future__ import annotations
+
+import logging
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from primitive_wbc import robot, topics
+
+log = logging.getLogger(__name__)
+
+#: Rows: the wall's axes (n, t1, t2) in world coordinates.
+R_WALL_WORLD = np.array([[-1.0, 0.0, 0.0], [0.0, -1.0, 0.0], [0.0, 0.0, 1.0]])
+
+
+@dataclass(frozen=True)
+class ContactWindow:
+    """How contact statistics are taken from a force trace.
+
+    Contact starts when the normal force first exceeds ``threshold_n``. The first
+    ``settle_s`` after that is the transition (its maximum is the first-contact peak);
+    mean and standard deviation are taken over the rest of the run (the hold).
+    """
+
+    threshold_n: float = 1.0  # N
+    settle_s: float = 0.5  # s
+
+
+@dataclass(frozen=True)
+class RunTrace:
+    """Time series of one run, sim time."""
+
+    t: np.ndarray  # (K,) s
+    force_wall: np.ndarray  # (K, 3) N, hand force in the wall's frame (normal first)
+    joint_names: list[str]
+    joint_t: np.ndarray  # (J,) s
+    joint_q: np.ndarray  # (J, 29) rad
+
+
+def contact_statistics(
+    t: np.ndarray,
+    force_wall: np.ndarray,
+    desired_normal_n: float,
+    window: ContactWindow = ContactWindow(),
+) -> dict:
+    """Table 1's statistics of a hand force trace, plus our error measures.
+
+    Parameters
+    ----------
+    t : (K,) s
+    force_wall : (K, 3) N, in the wall's frame, normal first.
+    desired_normal_n : N, the desired normal force.
+
+    Returns
+    -------
+    dict with ``mean`` and ``std`` (3 components, N, over the hold), ``force_mean_error_pct``
+    and ``force_std_pct`` (of the normal component, % of the desired force),
+    ``first_contact_peak_ratio`` (peak normal force in the transition over the desired),
+    ``contact_time_s`` (onset) and ``hold_samples``. ``contact`` is False and the figures NaN
+    when the hand never touched.
+    """
+    t = np.asarray(t, dtype=float)
+    f = np.asarray(force_wall, dtype=float)
+    if t.ndim != 1 or f.shape != (t.size, 3):
+        raise ValueError(f"expected t (K,) and force (K, 3), got {t.shape} and {f.shape}")
+    if desired_normal_n <= 0:
+        raise ValueError(f"desired normal force must be > 0 N, got {desired_normal_n}")
+    touching = np.flatnonzero(f[:, 0] > window.threshold_n)
+    nan3 = [float("nan")] * 3
+    if touching.size == 0:
+        return {
+            "contact": False,
+            "mean": nan3,
+            "std": nan3,
+            "force_mean_error_pct": float("nan"),
+            "force_std_pct": float("nan"),
+            "first_contact_peak_ratio": float("nan"),
+            "contact_time_s": float("nan"),
+            "hold_samples": 0,
+        }
+    t_c = t[touching[0]]
+    transition = (t >= t_c) & (t < t_c + window.settle_s)
+    hold = t >= t_c + window.settle_s
+    if not hold.any():
+        hold = t >= t_c
+    mean = f[hold].mean(axis=0)
+    std = f[hold].std(axis=0)
+    return {
+        "contact": True,
+        "mean": mean.tolist(),
+        "std": std.tolist(),
+        "force_mean_error_pct": float(100.0 * abs(mean[0] - desired_normal_n) / desired_normal_n),
+        "force_std_pct": float(100.0 * std[0] / desired_normal_n),
+        "first_contact_peak_ratio": float(f[transition, 0].max() / desired_normal_n),
+        "contact_time_s": float(t_c),
+        "hold_samples": int(hold.sum()),
+    }
+
+
+def _stamp_s(header) -> float:
+    return header.stamp.sec + 1e-9 * header.stamp.nanosec
+
+
+def read_run(bag_dir: Path | str, hand_link: str = robot.HAND_CONTACT_LINK) -> RunTrace:
+    """Read a recorded run: the hand force in the wall's frame and the joint trajectory.
+
+    Raises
+    ------
+    FileNotFoundError
+        When ``bag_dir`` holds no ``.mcap`` file.
+    ValueError
+        When the bag lacks the hand wrench, joint state or base state topics.
+    """
+    import pinocchio as pin
+    from mcap_ros2.reader import read_ros2_messages
+
+    bag_dir = Path(bag_dir)
+    files = sorted(bag_dir.glob("*.mcap")) if bag_dir.is_dir() else [bag_dir]
+    if not files or not files[0].is_file():
+        raise FileNotFoundError(f"no .mcap file in {bag_dir}")
+    wrench_topic = topics.contact_wrench_topic(hand_link)
+    wanted = [wrench_topic, topics.JOINT_STATES, topics.BASE_STATE]
+    wrenches: list[tuple[float, np.ndarray]] = []
+    joints: dict[float, np.ndarray] = {}
+    bases: dict[float, np.ndarray] = {}
+    names: list[str] | None = None
+    for m in read_ros2_messages(str(files[0]), topics=wanted):
+        msg = m.ros_msg
+        topic = m.channel.topic
+        if topic == wrench_topic:
+            w = msg.wrench
+            wrenches.append((_stamp_s(msg.header), np.array([w.force.x, w.force.y, w.force.z])))
+        elif topic == topics.JOINT_STATES:
+            names = list(msg.name) if names is None else names
+            joints[_stamp_s(msg.header)] = np.asarray(msg.position, dtype=float)
+        else:
+            p, o = msg.pose.pose.position, msg.pose.pose.orientation
+            bases[_stamp_s(msg.header)] = np.array([p.x, p.y, p.z, o.x, o.y, o.z, o.w])
+    if not wrenches or not joints or not bases or names is None:
+        raise ValueError(
+            f"{files[0]}: needs {wanted}; found {len(wrenches)} wrenches, "
+            f"{len(joints)} joint states, {len(bases)} base states"
+        )
+    model = robot.load_pinocchio_model()
+    data = model.createData()
+    order = [names.index(n) for n in robot.joint_names(model)]
+    fid = model.getFrameId(hand_link)
+    t_out, f_out = [], []
+    for stamp, f_local in wrenches:
+        if stamp not in joints or stamp not in bases:
+            continue
+        q = np.concatenate([bases[stamp], joints[stamp][order]])
+        pin.framesForwardKinematics(model, data, q)
+        f_world = data.oMf[fid].rotation @ f_local
+        t_out.append(stamp)
+        f_out.append(R_WALL_WORLD @ f_world)
+    jt = np.array(sorted(joints))
+    jq = np.array([joints[s][order] for s in jt])
+    return RunTrace(
+        t=np.array(t_out),
+        force_wall=np.array(f_out).reshape(-1, 3),
+        joint_names=robot.joint_names(model),
+        joint_t=jt,
+        joint_q=jq,
+    )
+
+
+def plot_hand_force(traces: dict[str, RunTrace], desired_normal_n: float, path: Path) -> Path:
+    """Fig. 6 on our runs: hand force components (wall frame) over time, one panel a run."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    n = len(traces)
+    fig, axes = plt.subplots(n, 1, figsize=(8, 2.2 * n), sharex=True, squeeze=False)
+    for ax, (label, tr) in zip(axes[:, 0], traces.items(), strict=True):
+        ax.plot(tr.t, tr.force_wall[:, 0], "r", lw=1, label="normal $F_n$")
+        ax.plot(tr.t, tr.force_wall[:, 1], "g", lw=1, label="tangential $F_{t1}$")
+        ax.plot(tr.t, tr.force_wall[:, 2], "b", lw=1, label="tangential $F_{t2}$")
+        ax.axhline(desired_normal_n, color="k", ls="--", lw=0.8, label="desired")
+        ax.set_ylabel("N")
+        ax.set_title(label, fontsize=9)
+        top = max(3.0 * desired_normal_n, float(np.nanmax(tr.force_wall[:, 0], initial=0)) * 1.1)
+        ax.set_ylim(-0.5 * desired_normal_n, top)
+    axes[0, 0].legend(fontsize=7, ncol=4, loc="upper left")
+    axes[-1, 0].set_xlabel("sim time (s)")
+    fig.tight_layout()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
+#: Table 1 of the paper (its units printed as kN; world-x components, so F̄x < 0 is a push).
+PAPER_TABLE_1 = {
+    ("low", "PD position"): ([-29.9, 3.27, 0.39], [107.5, 20.4, 20.0]),
+    ("low", "force (QP)"): ([-10.7, -1.12, 0.02], [14.1, 2.34, 1.62]),
+    ("high", "PD position"): ([-32.2, 3.50, 0.44], [119.1, 20.8, 20.1]),
+    ("high", "force (QP)"): ([-11.2, -1.15, 0.07], [14.1, 2.32, 1.69]),
+}
