@@ -17,10 +17,11 @@ fi
 mkdir -p "$STAMP"
 hash_of() { cat "$@" | sha256sum | cut -d' ' -f1; }
 
-req_hash=$(hash_of requirements.txt constraints.txt)
+req_hash=$(hash_of requirements.txt constraints.txt requirements-nodeps.txt)
 if [ "$(cat "$STAMP/requirements" 2>/dev/null)" != "$req_hash" ]; then
   echo "[setup] installing pinned dependencies"
   "$VENV/bin/python" -m pip install -q --disable-pip-version-check -r requirements.txt -c constraints.txt
+  "$VENV/bin/python" -m pip install -q --disable-pip-version-check --no-deps -r requirements-nodeps.txt
   echo "$req_hash" > "$STAMP/requirements"
 fi
 
