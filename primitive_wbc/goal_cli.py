@@ -83,6 +83,120 @@ def _parser() -> argparse.ArgumentParser:
     return p
 
 
+def call_service(node, srv_type, name: str, request, timeout: float):
+    """Call a service from ``node`` and return its response.
+
+    Raises
+    ------
+    TimeoutError
+        When the service does not appear, or does not answer, within ``timeout`` s.
+    """
+    import rclpy
+
+    client = node.create_client(srv_type, name)
+    try:
+        if not client.wait_for_service(timeout_sec=timeout):
+            raise TimeoutError(f"no service {name} after {timeout} s")
+        future = client.call_async(request)
+        rclpy.spin_until_future_complete(node, future, timeout_sec=timeout)
+        if not future.done():
+            raise TimeoutError(f"{name}: no answer after {timeout} s")
+        return future.result()
+    finally:
+        node.destroy_client(client)
+
+
+def trajectory_duration_s(trajectory) -> float:
+    """Duration of a JointTrajectory, s (time_from_start of its last point)."""
+    if not trajectory.points:
+        return 0.0
+    d = trajectory.points[-1].time_from_start
+    return d.sec + 1e-9 * d.nanosec
+
+
+def follow_execution(
+    node,
+    until_s: float,
+    timeout: float,
+    progress=print,
+    hand_link: str = "right_hand_contact",
+) -> bool:
+    """Follow the controller's diagnostics until its trajectory time reaches ``until_s``.
+
+    Reports progress (every 0.25 s of trajectory time) through ``progress``. Returns False
+    when no diagnostics arrive for ``timeout`` s of wall time.
+    """
+    import rclpy
+
+    from primitive_wbc_interfaces.msg import ControllerDiagnostics
+
+    last: dict = {}
+
+    def diagnostics_callback(msg) -> None:
+        last["msg"] = msg
+        last["wall"] = time.monotonic()
+
+    sub = node.create_subscription(
+        ControllerDiagnostics, topics.CONTROLLER_DIAGNOSTICS, diagnostics_callback, 10
+    )
+    try:
+        last["wall"] = time.monotonic()
+        shown = -1.0
+        started = False
+        while rclpy.ok():
+            rclpy.spin_once(node, timeout_sec=0.1)
+            if time.monotonic() - last["wall"] > timeout:
+                progress(f"no controller diagnostics for {timeout} s")
+                return False
+            msg = last.get("msg")
+            if msg is None:
+                continue
+            t = msg.trajectory_time_s
+            started = started or 0.0 <= t < until_s
+            if t - shown >= 0.25 or (started and t >= until_s):
+                shown = t
+                hand = next((c for c in msg.contacts if c.name == hand_link), None)
+                force = ""
+                if hand is not None:
+                    force = f", hand |F| {_norm(hand.measured.force):6.2f} N"
+                pct = 100.0 * max(0.0, min(t, until_s)) / until_s if until_s > 0 else 100.0
+                progress(
+                    f"  executing: {pct:5.1f} % (t = {t:5.2f} / {until_s:.2f} s{force}, "
+                    f"QP fallbacks {msg.fallbacks})"
+                )
+            if started and t >= until_s:
+                return True
+        return False
+    finally:
+        node.destroy_subscription(sub)
+
+
+def wait_for_sim_time(node, t_s: float, timeout: float) -> bool:
+    """Spin ``node`` until ``/clock`` reaches ``t_s`` (s); False after ``timeout`` s (wall)."""
+    import rclpy
+    from rosgraph_msgs.msg import Clock
+
+    now = {"t": -1.0}
+
+    def clock_callback(msg) -> None:
+        now["t"] = msg.clock.sec + 1e-9 * msg.clock.nanosec
+
+    sub = node.create_subscription(Clock, topics.CLOCK, clock_callback, 10)
+    try:
+        deadline = time.monotonic() + timeout
+        while rclpy.ok() and now["t"] < t_s:
+            if time.monotonic() > deadline:
+                return False
+            rclpy.spin_once(node, timeout_sec=0.05)
+        return now["t"] >= t_s
+    finally:
+        node.destroy_subscription(sub)
+
+
+def _norm(v) -> float:
+    return (v.x * v.x + v.y * v.y + v.z * v.z) ** 0.5
+
+
 def main(args=None) -> int:
     ns = _parser().parse_args(args)
     try:
@@ -93,100 +207,53 @@ def main(args=None) -> int:
 
     import rclpy
     from rclpy.executors import ExternalShutdownException
-    from rclpy.qos import DurabilityPolicy, QoSProfile
 
-    from primitive_wbc_interfaces.msg import ControllerDiagnostics
     from primitive_wbc_interfaces.srv import ListPrimitives, Synthesize
+
+    try:
+        if ns.command == "list":
+            srv_type, name, request = (
+                ListPrimitives,
+                topics.LIST_PRIMITIVES,
+                ListPrimitives.Request(),
+            )
+        else:
+            srv_type, name = Synthesize, topics.SYNTHESIZE
+            request = set_message_fields(Synthesize.Request(), request_dict)
+    except ValueError as exc:
+        print(f"primitive_wbc_goal: bad request: {exc}", file=sys.stderr)
+        return 2
 
     rclpy.init()
     node = rclpy.create_node("primitive_wbc_goal")
     try:
-        if ns.command == "list":
-            client = node.create_client(ListPrimitives, topics.LIST_PRIMITIVES)
-            request = ListPrimitives.Request()
-        else:
-            client = node.create_client(Synthesize, topics.SYNTHESIZE)
-            try:
-                request = set_message_fields(Synthesize.Request(), request_dict)
-            except ValueError as exc:
-                print(f"primitive_wbc_goal: bad request: {exc}", file=sys.stderr)
-                return 2
-        if not client.wait_for_service(timeout_sec=ns.timeout):
-            print(
-                f"primitive_wbc_goal: no service {client.srv_name} after {ns.timeout} s",
-                file=sys.stderr,
-            )
-            return 1
-        future = client.call_async(request)
-        rclpy.spin_until_future_complete(node, future, timeout_sec=ns.timeout)
-        if not future.done():
-            print("primitive_wbc_goal: no answer", file=sys.stderr)
-            return 1
-        response = future.result()
+        response = call_service(node, srv_type, name, request, ns.timeout)
         answer = message_to_dict(response)
         if ns.command != "list":
             trajectory = answer.pop("trajectory")
             answer["trajectory"] = {
                 "joint_names": len(trajectory["joint_names"]),
                 "points": len(trajectory["points"]),
+                "duration_s": trajectory_duration_s(response.trajectory),
             }
-        print(yaml.safe_dump(answer, sort_keys=False), end="")
+        print(yaml.safe_dump(answer, sort_keys=False), end="", flush=True)
         if ns.command == "list":
             return 0
         if not response.success:
             return 1
         if not request.execute or not response.trajectory.points:
             return 0
-        duration = response.trajectory.points[-1].time_from_start
-        duration_s = duration.sec + 1e-9 * duration.nanosec
-        return _follow_execution(
-            node, duration_s, ns.timeout, ControllerDiagnostics, QoSProfile, DurabilityPolicy
-        )
+        duration_s = trajectory_duration_s(response.trajectory)
+        done = follow_execution(node, duration_s, ns.timeout, lambda s: print(s, flush=True))
+        return 0 if done else 1
+    except TimeoutError as exc:
+        print(f"primitive_wbc_goal: {exc}", file=sys.stderr)
+        return 1
     except (KeyboardInterrupt, ExternalShutdownException):
         return 130
     finally:
         node.destroy_node()
         rclpy.try_shutdown()
-
-
-def _follow_execution(node, duration_s, timeout, diag_type, qos_type, durability) -> int:
-    """Print the controller's progress along the trajectory until it has been executed."""
-    import rclpy
-
-    last: dict = {}
-
-    def diagnostics_callback(msg) -> None:
-        last["msg"] = msg
-
-    node.create_subscription(
-        diag_type, topics.CONTROLLER_DIAGNOSTICS, diagnostics_callback, qos_type(depth=10)
-    )
-    wall_start = time.monotonic()
-    shown = -1.0
-    started = False
-    while rclpy.ok():
-        rclpy.spin_once(node, timeout_sec=0.1)
-        msg = last.get("msg")
-        if msg is None:
-            if time.monotonic() - wall_start > timeout:
-                print("primitive_wbc_goal: no controller diagnostics", file=sys.stderr)
-                return 1
-            continue
-        t = msg.trajectory_time_s
-        started = started or 0.0 <= t < duration_s
-        if t - shown >= 0.25 or t >= duration_s:
-            shown = t
-            hand = next((c for c in msg.contacts if c.name == "right_hand_contact"), None)
-            force = f", hand force {hand.measured.force.x:+.2f} N" if hand is not None else ""
-            pct = 100.0 * max(0.0, min(t, duration_s)) / duration_s if duration_s else 100.0
-            print(
-                f"  executing: {pct:5.1f} % (t = {t:5.2f} / {duration_s:.2f} s{force}, "
-                f"fallbacks {msg.fallbacks})",
-                flush=True,
-            )
-        if started and t >= duration_s:
-            return 0
-    return 1
 
 
 if __name__ == "__main__":

@@ -1,0 +1,269 @@
+"""``primitive_wbc_demo`` (``make demo``): the paper's experiment on the whole graph.
+
+1. The embedded default primitive library (built from the bundled real mocap on first use).
+2. Fig. 4 on our data: the right-hand touch primitive with no goal, a low and a high touch
+   target; leave-one-out recognition over the library's demonstrations.
+3. For each target (low, high) and controller (``paper``, ``consistent``, ``pd``): bring up
+   sim_bridge, torque_controller, primitive_server and the recorder as separate processes
+   (lock-step at 1 kHz in sim time), ask the server for the touch ("touch the wall here"),
+   let the controller execute it and hold the contact, stop the graph (the bag is closed),
+   and read the bag back with the independent mcap reader.
+4. The report: ``results/paper_experiment.json``, ``results/paper_experiment.md`` with the
+   paper's Table 1 beside ours, Fig. 4 and Fig. 6 (hand force over time) as PNGs.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import math
+import os
+import sys
+import time
+from dataclasses import dataclass, replace
+from pathlib import Path
+
+from primitive_wbc import report, topics
+from primitive_wbc.bringup import Graph, default_specs
+from primitive_wbc.params import load_params
+
+log = logging.getLogger("primitive_wbc.demo")
+
+MODES = ("paper", "consistent", "pd")
+MODE_LABELS = {"paper": "force (QP, paper)", "consistent": "force (QP, consistent)", "pd": "PD"}
+
+
+@dataclass(frozen=True)
+class Target:
+    """A touch target on the wall: the point the hand's contact sphere centre is sent to."""
+
+    name: str
+    point: tuple[float, float, float]  # m, world
+
+
+def wall_targets(press_depth: float = 0.01) -> list[Target]:
+    """The low and high touch targets on the wall of ``config/sim_bridge.yaml``.
+
+    The sphere centre is sent ``press_depth`` m behind the surface (radius minus the depth
+    in front of the wall plane), so the position controller presses as the paper's does.
+    """
+    from primitive_wbc.robot import HAND_CONTACT_RADIUS
+
+    wall = load_params("sim_bridge")["scene"]["wall"]
+    x = float(wall["x"]) - HAND_CONTACT_RADIUS + press_depth
+    return [Target("low", (x, -0.20, 0.58)), Target("high", (x, -0.20, 0.78))]
+
+
+def _specs(bag_dir: Path, bag_name: str, mode: str, extra_mass: float):
+    contact_links = load_params("sim_bridge")["scene"]["contact_links"]
+    specs = default_specs(bag_dir, bag_name, contact_links=contact_links)
+    out = []
+    for s in specs:
+        if s.name == "torque_controller":
+            s = replace(s, command=(*s.command, "-p", f"mode:={mode}"))
+        if s.name == "sim_bridge" and extra_mass:
+            s = replace(s, command=(*s.command, "-p", f"scene.extra_mass.torso_link:={extra_mass}"))
+        out.append(s)
+    return out
+
+
+def run_touch(
+    target: Target,
+    mode: str,
+    bag_dir: Path,
+    log_dir: Path,
+    settle_s: float = 0.5,
+    hold_s: float = 3.0,
+    duration_s: float = 3.0,
+    extra_mass: float = 0.0,
+    timeout: float = 120.0,
+) -> dict:
+    """One run of the experiment on the whole graph; returns what the server answered and
+    the bag's path."""
+    import rclpy
+
+    from primitive_wbc.goal_cli import (
+        call_service,
+        follow_execution,
+        trajectory_duration_s,
+        wait_for_sim_time,
+    )
+    from primitive_wbc.msg_yaml import set_message_fields
+    from primitive_wbc_interfaces.srv import Synthesize
+
+    bag_name = f"{target.name}_{mode}_{time.strftime('%Y%m%d_%H%M%S', time.gmtime())}"
+    specs = _specs(bag_dir, bag_name, mode, extra_mass)
+    graph = Graph(specs=specs, bag_dir=bag_dir, bag_name=bag_name, log_dir=log_dir / bag_name)
+    wall0 = time.monotonic()
+    with graph:
+        os.environ["ROS_DOMAIN_ID"] = str(graph.domain_id)
+        os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
+        rclpy.init()
+        node = rclpy.create_node("primitive_wbc_demo")
+        try:
+            # let the seated robot settle under the controller before the goal
+            if not wait_for_sim_time(node, settle_s, timeout):
+                raise RuntimeError(f"no /clock reaching {settle_s} s within {timeout} s")
+            x, y, z = target.point
+            request = set_message_fields(
+                Synthesize.Request(),
+                {
+                    "primitive": "touch_right_hand",
+                    "duration": duration_s,
+                    "goals": [{"link": "right_hand_contact", "point": {"x": x, "y": y, "z": z}}],
+                    "execute": True,
+                },
+            )
+            response = call_service(node, Synthesize, topics.SYNTHESIZE, request, timeout)
+            if not response.success:
+                raise RuntimeError(f"synthesis failed: {response.message}")
+            until = trajectory_duration_s(response.trajectory) + hold_s
+            log.info(
+                "%s / %s: synthesized %d frames, ln P/frame %.2f, goal error %.4f rad",
+                target.name,
+                mode,
+                len(response.trajectory.points),
+                response.log_likelihood_per_frame,
+                response.goal_error_rad,
+            )
+            if not follow_execution(node, until, timeout, progress=log.info):
+                raise RuntimeError(f"{target.name}/{mode}: the controller did not execute")
+        finally:
+            node.destroy_node()
+            rclpy.try_shutdown()
+    return {
+        "bag": str(graph.bag_path),
+        "wall_time_s": time.monotonic() - wall0,
+        "synthesis": {
+            "iterations": int(response.iterations),
+            "psi": float(response.psi),
+            "log_likelihood_per_frame": float(response.log_likelihood_per_frame),
+            "goal_error_rad": float(response.goal_error_rad),
+        },
+    }
+
+
+def _fmt(v: float, digits: int = 2) -> str:
+    return "—" if v is None or (isinstance(v, float) and math.isnan(v)) else f"{v:.{digits}f}"
+
+
+def write_markdown(results: dict, path: Path) -> Path:
+    """The report: Table 1 of the paper beside ours, and the figures."""
+    lines = [
+        "# The paper's experiment on primitive_wbc",
+        "",
+        "Takano & Nakamura 2017, section 4: the seated G1 touches a wall with its right hand,",
+        "desired normal force 10 N, feet and hips carrying a quarter of the weight each.",
+        "Motions are synthesized by primitive_server from the embedded default library",
+        "(real human reach demonstrations retargeted to G1), executed by torque_controller",
+        "in lock-step with sim_bridge (PyBullet, 1 kHz), and recorded to MCAP.",
+        "",
+        "## Table 1",
+        "",
+        "Hand reaction force during contact. Ours: N, in the wall's frame (normal out of the",
+        "wall first, so pressing is positive), over the hold (from "
+        f"{results['window']['settle_s']} s after first contact to the end). The paper: as",
+        "printed (kN; world-x components, so its pushes are negative).",
+        "",
+        "| target | controller | F̄n | F̄t1 | F̄t2 | σn | σt1 | σt2 | err % | σ % | peak |",
+        "|---|---|---|---|---|---|---|---|---|---|---|",
+    ]
+    for target in ("low", "high"):
+        for label in ("PD position", "force (QP)"):
+            mean, std = report.PAPER_TABLE_1[(target, label)]
+            lines.append(
+                f"| {target} | paper: {label} | "
+                + " | ".join(_fmt(v) for v in mean + std)
+                + " | | | |"
+            )
+        for mode in MODES:
+            r = results["runs"][target][mode]
+            lines.append(
+                f"| {target} | ours: {MODE_LABELS[mode]} | "
+                + " | ".join(_fmt(v) for v in r["mean"] + r["std"])
+                + f" | {_fmt(r['force_mean_error_pct'])} | {_fmt(r['force_std_pct'])}"
+                + f" | {_fmt(r['first_contact_peak_ratio'])} |"
+            )
+    lines += [
+        "",
+        "Goals (consistent controller): mean normal-force error < 1 %, standard deviation",
+        "< 5 % of the desired force, first-contact peak < 2x. The paper: error 7 %,",
+        "standard deviation 141 %, an uncontrolled spike at first contact.",
+        "",
+        "## Fig. 4: shoulder angles of the synthesized touches",
+        "",
+        f"![Fig. 4]({Path(results['figures']['fig4']).name})"
+        if results["figures"].get("fig4")
+        else "(not produced)",
+        "",
+        "## Fig. 6: hand force over time",
+        "",
+        f"![Fig. 6]({Path(results['figures']['fig6']).name})",
+        "",
+        "## Bags",
+        "",
+    ]
+    for target in ("low", "high"):
+        for mode in MODES:
+            lines.append(f"- {target} / {mode}: `{results['runs'][target][mode]['bag']}`")
+    path.write_text("\n".join(lines) + "\n")
+    return path
+
+
+def main(args=None) -> int:
+    p = argparse.ArgumentParser(prog="primitive_wbc_demo", description=__doc__.split("\n")[0])
+    p.add_argument("--results", type=Path, default=Path("results"))
+    p.add_argument("--bags", type=Path, default=Path("bags"))
+    p.add_argument("--modes", nargs="+", default=list(MODES), choices=MODES)
+    p.add_argument("--targets", nargs="+", default=["low", "high"], choices=["low", "high"])
+    p.add_argument("--hold", type=float, default=3.0, help="s of contact after the motion")
+    p.add_argument("--skip-fig4", action="store_true")
+    ns = p.parse_args(args)
+    logging.basicConfig(level=logging.INFO, format="[demo] %(message)s", stream=sys.stdout)
+    ns.results.mkdir(parents=True, exist_ok=True)
+    window = report.ContactWindow()
+    results: dict = {
+        "window": {"threshold_n": window.threshold_n, "settle_s": window.settle_s},
+        "runs": {},
+        "figures": {},
+    }
+
+    if not ns.skip_fig4:
+        from motion_primitive_pkg import figures
+
+        log.info("Fig. 4 and recognition on the default library ...")
+        results["primitives"] = figures.main(["--out", str(ns.results)])
+        results["figures"]["fig4"] = str(ns.results / "fig4_shoulders.png")
+
+    desired = 10.0
+    traces = {}
+    targets = {t.name: t for t in wall_targets()}
+    for name in ns.targets:
+        results["runs"][name] = {}
+        for mode in ns.modes:
+            log.info("run %s target %s with the %s controller", name, targets[name].point, mode)
+            run = run_touch(targets[name], mode, ns.bags, ns.results / "logs", hold_s=ns.hold)
+            trace = report.read_run(run["bag"])
+            stats = report.contact_statistics(trace.t, trace.force_wall, desired, window)
+            results["runs"][name][mode] = stats | run
+            traces[f"{name} target, {MODE_LABELS[mode]}"] = trace
+            log.info(
+                "  normal force %.2f ± %.2f N (error %.2f %%, σ %.2f %%, peak %.2fx), bag %s",
+                stats["mean"][0],
+                stats["std"][0],
+                stats["force_mean_error_pct"],
+                stats["force_std_pct"],
+                stats["first_contact_peak_ratio"],
+                run["bag"],
+            )
+    fig6 = report.plot_hand_force(traces, desired, ns.results / "fig6_hand_force.png")
+    results["figures"]["fig6"] = str(fig6)
+    (ns.results / "paper_experiment.json").write_text(json.dumps(results, indent=2))
+    md = write_markdown(results, ns.results / "paper_experiment.md")
+    log.info("report: %s, %s", md, ns.results / "paper_experiment.json")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
