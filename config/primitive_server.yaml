@@ -1,0 +1,18 @@
+# primitive_server: motion primitives (left-to-right HMMs), recognition and goal-conditioned
+# synthesis (Takano & Nakamura 2017, Eq. 27). ROS 2 parameter file; nested keys are dotted
+# parameter names (synthesis.w_g). Angles rad, lengths m, times s.
+primitive_server:
+  ros__parameters:
+    library: ""                # primitive library file; "" = the embedded default library
+    synthesis:
+      w_g: 1.0e+7              # rad^-2, goal weight (>> node precisions <= 1/min_covar = 1e3)
+      w_d: 1.0e+6              # rad^-2, jerk weight (third differences per frame)
+      max_iterations: 50       # EM iterations at most
+      rtol: 1.0e-3             # stop when Psi gains less than rtol * |Psi| in an iteration
+      max_duration: 30.0       # s, longest motion a request may ask for
+      random_seed: 0           # seed of init "random"
+    ik:
+      tolerance: 0.02          # m, largest residual of a task-space ("touch here") goal
+      base_position: [0.0, 0.0, 0.4708]   # pelvis in the world (seated scene), m
+      base_quaternion: [0.0, 0.0, 0.0, 1.0]  # x, y, z, w
+    introspection: true        # service events (CONTENTS) for the recorder

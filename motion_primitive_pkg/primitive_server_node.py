@@ -1,0 +1,383 @@
+"""primitive_server: the motion primitive library behind three services (thin ROS node).
+
+Services (names and types from ``primitive_wbc.topics`` and ``primitive_wbc_interfaces``):
+
+- ``/primitive_server/synthesize`` (Synthesize): goal-conditioned synthesis (Eq. 27 of
+  Takano & Nakamura 2017, :mod:`motion_primitive_pkg.synthesis`); goals are joint postures
+  or task-space points ("touch here", :mod:`motion_primitive_pkg.goals`). With
+  ``execute`` the trajectory is also published on ``/reference_trajectory``
+  (trajectory_msgs/JointTrajectory, transient local, ``header.stamp`` zero = "start on
+  reception"; positions rad, velocities rad/s, accelerations rad/s^2).
+- ``/primitive_server/recognize`` (Recognize): primitives ranked by log-likelihood per
+  frame (:mod:`motion_primitive_pkg.recognition`).
+- ``/primitive_server/list_primitives`` (ListPrimitives).
+
+Every bad request gets ``success = false`` and a message; the node keeps serving. Service
+introspection (CONTENTS) publishes requests and answers on ``<service>/_service_event``
+for the recorder. Parameters: ``config/primitive_server.yaml``.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+import rclpy
+from builtin_interfaces.msg import Duration
+from rcl_interfaces.msg import ParameterDescriptor
+from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+from rclpy.node import Node
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+from rclpy.service_introspection import ServiceIntrospectionState
+from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
+
+from motion_primitive_pkg import recognition, synthesis
+from motion_primitive_pkg.goals import GoalResolver, GoalSpec, ReachIK
+from motion_primitive_pkg.hmm import LeftToRightHMM
+from primitive_wbc import params as wbc_params
+from primitive_wbc import topics
+from primitive_wbc.robot import joint_limits, joint_names, load_pinocchio_model
+from primitive_wbc_interfaces.srv import ListPrimitives, Recognize, Synthesize
+
+NODE_NAME = "primitive_server"
+
+_DESCRIPTIONS = {
+    "library": "primitive library file; empty = the embedded default library",
+    "synthesis.w_g": "default goal weight of Psi, rad^-2",
+    "synthesis.w_d": "default jerk weight of Psi, rad^-2",
+    "synthesis.max_iterations": "default maximum of EM iterations",
+    "synthesis.rtol": "stop when Psi gains less than rtol * |Psi|",
+    "synthesis.max_duration": "longest motion a request may ask for, s",
+    "synthesis.random_seed": "seed of the random initial guess",
+    "ik.tolerance": "largest residual of a task-space goal, m",
+    "ik.base_position": "pelvis position in the world for task-space goals, m",
+    "ik.base_quaternion": "pelvis orientation (x, y, z, w) for task-space goals",
+    "introspection": "publish service events (CONTENTS) for the recorder",
+}
+
+#: Most EM iterations a request may ask for.
+MAX_ITERATIONS_LIMIT = 10000
+
+
+@dataclass(frozen=True)
+class Primitive:
+    """One primitive of the library as the server uses it."""
+
+    name: str
+    hmm: LeftToRightHMM
+    joint_names: tuple[str, ...]
+    frame_rate: float  # frames/s
+    description: str = ""
+
+    @property
+    def mean_duration(self) -> float:
+        """Expected duration of the motion, s."""
+        return (self.hmm.expected_duration_frames() - 1.0) / self.frame_rate
+
+
+def _field(obj: Any, name: str, default: Any = None) -> Any:
+    if isinstance(obj, dict):
+        return obj.get(name, default)
+    return getattr(obj, name, default)
+
+
+def primitives_from_library(library: Any) -> dict[str, Primitive]:
+    """Adapt a library (``motion_primitive_pkg.library``) to ``{name: Primitive}``.
+
+    Accepts a mapping name -> primitive, or an object with a ``primitives`` mapping or list;
+    each primitive exposes ``hmm``, ``joint_names``, ``frame_rate`` and optionally ``name``
+    and ``description``.
+    """
+    items = _field(library, "primitives", library)
+    if isinstance(items, dict):
+        pairs = list(items.items())
+    else:
+        pairs = [(_field(p, "name"), p) for p in items]
+    out = {}
+    for name, p in pairs:
+        out[str(name)] = Primitive(
+            name=str(name),
+            hmm=_field(p, "hmm"),
+            joint_names=tuple(_field(p, "joint_names")),
+            frame_rate=float(_field(p, "frame_rate")),
+            description=str(_field(p, "description", "") or ""),
+        )
+    return out
+
+
+def load_primitives(path: str) -> dict[str, Primitive]:
+    """The library at ``path`` ("" = the embedded default library)."""
+    from motion_primitive_pkg import library
+
+    lib = library.load_library(path) if path else library.default_library()
+    return primitives_from_library(lib)
+
+
+def _duration_msg(seconds: float) -> Duration:
+    ns = int(round(seconds * 1e9))
+    return Duration(sec=ns // 1_000_000_000, nanosec=ns % 1_000_000_000)
+
+
+def trajectory_message(names: tuple[str, ...], z: np.ndarray, frame_rate: float) -> JointTrajectory:
+    """A JointTrajectory (stamp zero) of the synthesized ``z`` (l, d) at ``frame_rate``."""
+    v, a = synthesis.trajectory_derivatives(z, frame_rate)
+    msg = JointTrajectory()
+    msg.joint_names = list(names)
+    for t in range(len(z)):
+        msg.points.append(
+            JointTrajectoryPoint(
+                positions=z[t].tolist(),
+                velocities=v[t].tolist(),
+                accelerations=a[t].tolist(),
+                time_from_start=_duration_msg(t / frame_rate),
+            )
+        )
+    return msg
+
+
+class PrimitiveServer(Node):
+    """The primitive server node (see module docstring)."""
+
+    def __init__(self, primitives: dict[str, Primitive] | None = None, **kwargs) -> None:
+        super().__init__(NODE_NAME, automatically_declare_parameters_from_overrides=True, **kwargs)
+        defaults = wbc_params.flatten(wbc_params.load_params(NODE_NAME))
+        for name, value in defaults.items():
+            if not self.has_parameter(name):
+                desc = ParameterDescriptor(description=_DESCRIPTIONS.get(name, ""))
+                self.declare_parameter(name, value, desc)
+        flat = {
+            n: self.get_parameter(n).value
+            for n in self.list_parameters([], 0).names
+            if n != "use_sim_time"
+        }
+        p = wbc_params.unflatten(flat)
+        s = p["synthesis"]
+        self.w_g = float(s["w_g"])
+        self.w_d = float(s["w_d"])
+        self.max_iterations = int(s["max_iterations"])
+        self.rtol = float(s["rtol"])
+        self.max_duration = float(s["max_duration"])
+        self.rng = np.random.default_rng(int(s["random_seed"]))
+        self.ik_tolerance = float(p["ik"]["tolerance"])
+
+        t0 = time.monotonic()
+        self.primitives = primitives if primitives is not None else load_primitives(p["library"])
+        model = load_pinocchio_model()
+        self.ik = ReachIK(p["ik"]["base_position"], p["ik"]["base_quaternion"], model=model)
+        lower, upper, _ = joint_limits(model)
+        robot_names = joint_names(model)
+        self.resolvers = {}
+        for prim in self.primitives.values():
+            idx = [robot_names.index(n) for n in prim.joint_names]
+            self.resolvers[prim.name] = GoalResolver(
+                list(prim.joint_names), lower[idx], upper[idx], self.ik, self.ik_tolerance
+            )
+        self.get_logger().info(
+            f"{len(self.primitives)} primitives ({', '.join(self.primitives)}) "
+            f"loaded in {time.monotonic() - t0:.2f} s"
+        )
+
+        latched = QoSProfile(
+            depth=1,
+            history=HistoryPolicy.KEEP_LAST,
+            reliability=ReliabilityPolicy.RELIABLE,
+            durability=DurabilityPolicy.TRANSIENT_LOCAL,
+        )
+        self.trajectory_pub = self.create_publisher(
+            JointTrajectory, topics.REFERENCE_TRAJECTORY, latched
+        )
+        self._primitive_services = [
+            self.create_service(Synthesize, topics.SYNTHESIZE, self.synthesize_callback),
+            self.create_service(Recognize, topics.RECOGNIZE, self.recognize_callback),
+            self.create_service(
+                ListPrimitives, topics.LIST_PRIMITIVES, self.list_primitives_callback
+            ),
+        ]
+        if bool(p.get("introspection", True)):
+            for srv in self._primitive_services:
+                srv.configure_introspection(
+                    self.get_clock(), QoSProfile(depth=100), ServiceIntrospectionState.CONTENTS
+                )
+
+    # ------------------------------------------------------------------ synthesize
+    def _synthesize(self, request: Synthesize.Request, response: Synthesize.Response) -> None:
+        prim = self.primitives.get(request.primitive)
+        if prim is None:
+            raise ValueError(
+                f"unknown primitive {request.primitive!r} (known: {', '.join(self.primitives)})"
+            )
+        duration = float(request.duration)
+        if not math.isfinite(duration) or duration < 0.0:
+            raise ValueError(f"duration must be >= 0 s (0 = the primitive's), got {duration}")
+        if duration == 0.0:
+            duration = prim.mean_duration
+        if duration > self.max_duration:
+            raise ValueError(f"duration {duration:.3g} s exceeds the limit {self.max_duration} s")
+        n_frames = int(round(duration * prim.frame_rate)) + 1
+        if n_frames < prim.hmm.n_states:
+            raise ValueError(
+                f"duration {duration:.3g} s is too short for {prim.name!r}: it needs at least "
+                f"{(prim.hmm.n_states - 1) / prim.frame_rate:.3g} s "
+                f"({prim.hmm.n_states} frames at {prim.frame_rate:g} frames/s)"
+            )
+        w_g, w_d = float(request.w_g), float(request.w_d)
+        if not (math.isfinite(w_g) and math.isfinite(w_d)):
+            raise ValueError(f"weights must be finite, got w_g={w_g}, w_d={w_d}")
+        w_g = w_g if w_g > 0.0 else self.w_g
+        w_d = w_d if w_d > 0.0 else self.w_d
+        init = request.init or "mean"
+        if init not in ("mean", "random"):
+            raise ValueError(f"init must be 'mean' or 'random', got {init!r}")
+        max_it = int(request.max_iterations) or self.max_iterations
+        if max_it > MAX_ITERATIONS_LIMIT:
+            raise ValueError(f"max_iterations {max_it} exceeds {MAX_ITERATIONS_LIMIT}")
+        layout = synthesis.mean_layout(prim.hmm, n_frames)
+        specs = [
+            GoalSpec(
+                frame=g.frame,
+                joint_names=tuple(g.joint_names),
+                positions=tuple(g.positions),
+                link=g.link,
+                point=(g.point.x, g.point.y, g.point.z) if g.link else None,
+            )
+            for g in request.goals
+        ]
+        goals = self.resolvers[prim.name].resolve(specs, n_frames, layout)
+        res = synthesis.synthesize(
+            prim.hmm,
+            n_frames,
+            goals,
+            w_g=w_g,
+            w_d=w_d,
+            init=init,
+            max_iterations=max_it,
+            rtol=self.rtol,
+            random_state=self.rng,
+        )
+        if not np.all(np.isfinite(res.z)):
+            raise ValueError("synthesis diverged (non-finite trajectory)")
+        response.trajectory = trajectory_message(prim.joint_names, res.z, prim.frame_rate)
+        response.log_likelihood = float(res.log_likelihood)
+        response.log_likelihood_per_frame = float(res.log_likelihood / n_frames)
+        response.psi = float(res.psi[-1])
+        response.iterations = int(res.iterations)
+        response.goal_error_rad = float(res.goal_error_max)
+        response.success = True
+        response.message = (
+            f"{prim.name}: {n_frames} frames ({duration:.3g} s), {len(goals)} goals, "
+            f"{res.iterations} iterations, max goal error {res.goal_error_max:.2e} rad"
+        )
+
+    def synthesize_callback(self, request, response):
+        """Synthesize service: never raises; bad requests get success = false."""
+        t0 = time.perf_counter()
+        try:
+            self._synthesize(request, response)
+        except ValueError as exc:
+            response.success = False
+            response.message = str(exc)
+            response.trajectory = JointTrajectory()
+            self.get_logger().warning(f"synthesize: {exc}")
+            return response
+        except Exception as exc:  # noqa: BLE001 (the node must keep serving)
+            response.success = False
+            response.message = f"internal error: {type(exc).__name__}: {exc}"
+            response.trajectory = JointTrajectory()
+            self.get_logger().error(f"synthesize: {response.message}")
+            return response
+        if request.execute:
+            self.trajectory_pub.publish(response.trajectory)
+        self.get_logger().info(
+            f"synthesize: {response.message} in {1e3 * (time.perf_counter() - t0):.1f} ms"
+            + (", published" if request.execute else "")
+        )
+        return response
+
+    # ------------------------------------------------------------------ recognize
+    def _recognize(self, request: Recognize.Request, response: Recognize.Response) -> None:
+        traj = request.trajectory
+        if len(traj.points) < 2:
+            raise ValueError("the trajectory needs at least 2 points")
+        names = list(traj.joint_names)
+        if len(set(names)) != len(names):
+            raise ValueError("a joint is named twice in the trajectory")
+        t = np.array(
+            [p.time_from_start.sec + 1e-9 * p.time_from_start.nanosec for p in traj.points]
+        )
+        if np.any(np.diff(t) <= 0.0):
+            raise ValueError("time_from_start must increase strictly")
+        X = np.array([list(p.positions) for p in traj.points], dtype=float)
+        if X.ndim != 2 or X.shape[1] != len(names):
+            raise ValueError("every point needs one position per joint name")
+        if not np.all(np.isfinite(X)):
+            raise ValueError("positions must be finite")
+        scores = []
+        skipped = []
+        for prim in self.primitives.values():
+            missing = [n for n in prim.joint_names if n not in names]
+            if missing:
+                skipped.append(prim.name)
+                continue
+            cols = [names.index(n) for n in prim.joint_names]
+            Xp = recognition.resample_times(t, X[:, cols], prim.frame_rate)
+            scores += recognition.rank_primitives(Xp, prim.frame_rate, {prim.name: prim})
+        if not scores:
+            raise ValueError("the trajectory lacks joints of every primitive")
+        scores.sort(
+            key=lambda s: -s.log_likelihood_per_frame if s.log_likelihood > -np.inf else np.inf
+        )
+        response.primitives = [s.name for s in scores]
+        response.log_likelihood_per_frame = [float(s.log_likelihood_per_frame) for s in scores]
+        response.success = True
+        response.message = f"best: {scores[0].name}" + (
+            f" (skipped, joints missing: {', '.join(skipped)})" if skipped else ""
+        )
+
+    def recognize_callback(self, request, response):
+        """Recognize service: never raises; bad requests get success = false."""
+        try:
+            self._recognize(request, response)
+        except Exception as exc:  # noqa: BLE001 (the node must keep serving)
+            response.success = False
+            response.message = str(exc) if isinstance(exc, ValueError) else f"internal error: {exc}"
+            response.primitives = []
+            response.log_likelihood_per_frame = []
+            self.get_logger().warning(f"recognize: {response.message}")
+        return response
+
+    # ------------------------------------------------------------------ list
+    def list_primitives_callback(self, request, response):
+        """ListPrimitives service."""
+        prims = list(self.primitives.values())
+        response.names = [p.name for p in prims]
+        response.descriptions = [p.description for p in prims]
+        response.num_states = [int(p.hmm.n_states) for p in prims]
+        response.frame_rate = [float(p.frame_rate) for p in prims]
+        response.mean_duration = [float(p.mean_duration) for p in prims]
+        response.joint_names = list(prims[0].joint_names) if prims else []
+        return response
+
+
+def main(args=None) -> None:
+    """Console script ``primitive_server``."""
+    rclpy.init(args=args)
+    node = None
+    try:
+        node = PrimitiveServer()
+        executor = SingleThreadedExecutor()
+        executor.add_node(node)
+        while rclpy.ok():
+            executor.spin_once(timeout_sec=0.1)
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    finally:
+        if node is not None:
+            node.destroy_node()
+        rclpy.try_shutdown()
+
+
+if __name__ == "__main__":
+    main()

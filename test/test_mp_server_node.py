@@ -1,0 +1,208 @@
+"""primitive_server in its own process, driven through its services by a real rclpy graph."""
+
+import math
+import os
+import subprocess
+import sys
+import time
+
+import pytest
+
+from primitive_wbc import topics
+from primitive_wbc.ros_env import isolated_ros_env
+
+rclpy = pytest.importorskip("rclpy")
+
+from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy  # noqa: E402
+from trajectory_msgs.msg import JointTrajectory  # noqa: E402
+
+from primitive_wbc_interfaces.msg import Goal  # noqa: E402
+from primitive_wbc_interfaces.srv import ListPrimitives, Recognize, Synthesize  # noqa: E402
+
+TIMEOUT = 60.0
+
+
+@pytest.fixture(scope="module")
+def server(tmp_path_factory):
+    from motion_primitive_pkg.library import default_library
+
+    default_library()  # build the cached default library here (no timeout) if needed
+    env = isolated_ros_env(int(os.environ["ROS_DOMAIN_ID"]))
+    log_path = tmp_path_factory.mktemp("server") / "primitive_server.log"
+    with open(log_path, "w") as log:
+        proc = subprocess.Popen(
+            [sys.executable, "-m", "motion_primitive_pkg.primitive_server_node"],
+            env=env,
+            stdout=log,
+            stderr=subprocess.STDOUT,
+            text=True,
+        )
+    proc.log_path = log_path
+    yield proc
+    proc.terminate()
+    try:
+        proc.wait(timeout=10)
+    except subprocess.TimeoutExpired:
+        proc.kill()
+        proc.wait()
+
+
+@pytest.fixture(scope="module")
+def graph(server):
+    rclpy.init()
+    node = rclpy.create_node("test_primitive_server_client")
+    clients = {
+        "synthesize": node.create_client(Synthesize, topics.SYNTHESIZE),
+        "recognize": node.create_client(Recognize, topics.RECOGNIZE),
+        "list": node.create_client(ListPrimitives, topics.LIST_PRIMITIVES),
+    }
+    received: list[JointTrajectory] = []
+    qos = QoSProfile(
+        depth=1,
+        durability=DurabilityPolicy.TRANSIENT_LOCAL,
+        reliability=ReliabilityPolicy.RELIABLE,
+    )
+    node.create_subscription(JointTrajectory, topics.REFERENCE_TRAJECTORY, received.append, qos)
+    deadline = time.monotonic() + TIMEOUT
+    for c in clients.values():
+        while not c.wait_for_service(timeout_sec=0.5):
+            if server.poll() is not None:
+                pytest.fail(f"primitive_server exited:\n{server.log_path.read_text()}")
+            if time.monotonic() > deadline:
+                pytest.fail("primitive_server did not come up")
+    yield node, clients, received
+    node.destroy_node()
+    rclpy.try_shutdown()
+
+
+def call(node, client, request, timeout=30.0):
+    future = client.call_async(request)
+    rclpy.spin_until_future_complete(node, future, timeout_sec=timeout)
+    assert future.done(), "no answer"
+    return future.result()
+
+
+def spin_for(node, seconds):
+    end = time.monotonic() + seconds
+    while time.monotonic() < end:
+        rclpy.spin_once(node, timeout_sec=0.02)
+
+
+def test_list_primitives_and_introspection(graph):
+    node, clients, _ = graph
+    res = call(node, clients["list"], ListPrimitives.Request())
+    assert "touch_right_hand" in res.names
+    k = list(res.names).index("touch_right_hand")
+    assert res.num_states[k] == 30
+    assert res.frame_rate[k] == 100.0
+    assert 0.3 < res.mean_duration[k] < 3.0
+    assert "right_shoulder_pitch_joint" in res.joint_names
+    for srv in (topics.SYNTHESIZE, topics.RECOGNIZE, topics.LIST_PRIMITIVES):
+        assert node.count_publishers(srv + "/_service_event") >= 1
+
+
+def test_synthesize_joint_goal_and_publish(graph):
+    node, clients, received = graph
+    req = Synthesize.Request(primitive="touch_right_hand", duration=1.0)
+    req.goals = [Goal(frame=-1, joint_names=["right_shoulder_pitch_joint"], positions=[-1.7])]
+    res = call(node, clients["synthesize"], req)
+    assert res.success, res.message
+    traj = res.trajectory
+    assert len(traj.points) == 101  # 1 s at 100 frames/s, both ends
+    names = list(traj.joint_names)
+    assert len(names) == 29
+    last = traj.points[-1]
+    assert last.positions[names.index("right_shoulder_pitch_joint")] == pytest.approx(
+        -1.7, abs=1e-3
+    )
+    assert res.goal_error_rad < 1e-3
+    assert len(last.velocities) == 29 and len(last.accelerations) == 29
+    t = [p.time_from_start.sec + 1e-9 * p.time_from_start.nanosec for p in traj.points]
+    assert t[0] == 0.0 and t[-1] == pytest.approx(1.0)
+    assert math.isfinite(res.psi) and res.iterations >= 1
+    assert res.log_likelihood_per_frame == pytest.approx(res.log_likelihood / 101)
+    # Published for the controller (transient local), stamp zero = start on reception.
+    end = time.monotonic() + 10
+    while not received and time.monotonic() < end:
+        rclpy.spin_once(node, timeout_sec=0.05)
+    assert received, "no trajectory on /reference_trajectory"
+    pub = received[-1]
+    assert pub.header.stamp.sec == 0 and pub.header.stamp.nanosec == 0
+    assert list(pub.points[-1].positions) == list(last.positions)
+    # execute = false: answered, not published.
+    n = len(received)
+    req.execute = False
+    assert call(node, clients["synthesize"], req).success
+    spin_for(node, 0.5)
+    assert len(received) == n
+
+
+def test_synthesize_touch_here(graph):
+    node, clients, _ = graph
+    goal = Goal(frame=-1, link="right_hand_contact")
+    goal.point.x, goal.point.y, goal.point.z = 0.61, -0.16, 0.80
+    req = Synthesize.Request(primitive="touch_right_hand", goals=[goal], execute=False)
+    res = call(node, clients["synthesize"], req)
+    assert res.success, res.message
+    assert res.goal_error_rad < 1e-3
+
+
+@pytest.mark.parametrize(
+    "fields, words",
+    [
+        ({"primitive": "fly"}, "unknown primitive"),
+        ({"duration": -1.0}, "duration"),
+        ({"duration": 1e6}, "exceeds"),
+        ({"duration": 0.05}, "too short"),
+        ({"w_g": float("nan")}, "finite"),
+        ({"init": "sideways"}, "init"),
+        (
+            {"goals": [Goal(frame=500, joint_names=["right_elbow_joint"], positions=[1.0])]},
+            "out of range",
+        ),
+        ({"goals": [Goal(joint_names=["tail_joint"], positions=[0.0])]}, "unknown joints"),
+        ({"goals": [Goal(joint_names=["right_elbow_joint"], positions=[float("nan")])]}, "finite"),
+        ({"goals": [Goal(joint_names=["right_elbow_joint"], positions=[4.0])]}, "limits"),
+        ({"goals": [Goal(joint_names=["right_elbow_joint"], positions=[])]}, "positions"),
+        ({"goals": [Goal(link="right_hand_contact")]}, "cannot reach"),
+        ({"goals": [Goal(link="nose")]}, "link"),
+        ({"goals": [Goal()]}, "empty"),
+    ],
+)
+def test_bad_requests_fail_cleanly(graph, fields, words):
+    node, clients, _ = graph
+    req = Synthesize.Request(primitive="touch_right_hand", execute=False)
+    for k, v in fields.items():
+        setattr(req, k, v)
+    res = call(node, clients["synthesize"], req)
+    assert not res.success
+    assert words in res.message, res.message
+    assert len(res.trajectory.points) == 0
+    # ... and the node keeps serving.
+    assert call(node, clients["list"], ListPrimitives.Request()).names
+
+
+def test_recognize_real_demonstrations(graph):
+    from motion_primitive_pkg.demonstrations import demonstrations, joint_names
+    from motion_primitive_pkg.primitive_server_node import trajectory_message
+
+    node, clients, _ = graph
+    names = tuple(joint_names())
+    for primitive in ("touch_right_hand", "walk"):
+        demo = demonstrations(primitive)[0]
+        # Observed at 50 frames/s: the server resamples to the primitive's 100 frames/s.
+        req = Recognize.Request(trajectory=trajectory_message(names, demo[::2], 50.0))
+        res = call(node, clients["recognize"], req)
+        assert res.success, res.message
+        assert res.primitives[0] == primitive
+        assert list(res.log_likelihood_per_frame) == sorted(
+            res.log_likelihood_per_frame, reverse=True
+        )
+    bad = call(node, clients["recognize"], Recognize.Request())
+    assert not bad.success and "2 points" in bad.message
+
+
+def test_server_still_alive_and_logged(server):
+    assert server.poll() is None
+    log = server.log_path.read_text()
+    assert "primitives" in log and "synthesize:" in log
