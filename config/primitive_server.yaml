@@ -15,4 +15,5 @@ primitive_server:
       tolerance: 0.02          # m, largest residual of a task-space ("touch here") goal
       base_position: [0.0, 0.0, 0.4708]   # pelvis in the world (seated scene), m
       base_quaternion: [0.0, 0.0, 0.0, 1.0]  # x, y, z, w
+    start_from_current: true   # motions start at rest at the current posture (/joint_states)
     introspection: true        # service events (CONTENTS) for the recorder

@@ -32,6 +32,7 @@ from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rclpy.service_introspection import ServiceIntrospectionState
+from sensor_msgs.msg import JointState
 from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
 
 from motion_primitive_pkg import recognition, synthesis
@@ -56,7 +57,13 @@ _DESCRIPTIONS = {
     "ik.base_position": "pelvis position in the world for task-space goals, m",
     "ik.base_quaternion": "pelvis orientation (x, y, z, w) for task-space goals",
     "introspection": "publish service events (CONTENTS) for the recorder",
+    "start_from_current": "start every synthesized motion at rest at the robot's current "
+    "posture (from /joint_states): goals at frames 0-2, unless the request sets frame 0",
 }
+
+#: Frames pinned to the current posture when a motion starts from it (zero velocity and
+#: acceleration at the start under the third-difference jerk term).
+START_FRAMES = (0, 1, 2)
 
 #: Most EM iterations a request may ask for.
 MAX_ITERATIONS_LIMIT = 10000
@@ -162,6 +169,8 @@ class PrimitiveServer(Node):
         self.max_duration = float(s["max_duration"])
         self.rng = np.random.default_rng(int(s["random_seed"]))
         self.ik_tolerance = float(p["ik"]["tolerance"])
+        self.start_from_current = bool(p.get("start_from_current", True))
+        self._current: dict[str, float] = {}
 
         t0 = time.monotonic()
         self.primitives = primitives if primitives is not None else load_primitives(p["library"])
@@ -189,6 +198,10 @@ class PrimitiveServer(Node):
         self.trajectory_pub = self.create_publisher(
             JointTrajectory, topics.REFERENCE_TRAJECTORY, latched
         )
+        if self.start_from_current:
+            self.joint_state_sub = self.create_subscription(
+                JointState, topics.JOINT_STATES, self.joint_state_callback, 1
+            )
         self._primitive_services = [
             self.create_service(Synthesize, topics.SYNTHESIZE, self.synthesize_callback),
             self.create_service(Recognize, topics.RECOGNIZE, self.recognize_callback),
@@ -246,6 +259,7 @@ class PrimitiveServer(Node):
             for g in request.goals
         ]
         goals = self.resolvers[prim.name].resolve(specs, n_frames, layout)
+        goals += self._start_goals(prim, goals)
         res = synthesis.synthesize(
             prim.hmm,
             n_frames,
@@ -270,6 +284,28 @@ class PrimitiveServer(Node):
             f"{prim.name}: {n_frames} frames ({duration:.3g} s), {len(goals)} goals, "
             f"{res.iterations} iterations, max goal error {res.goal_error_max:.2e} rad"
         )
+
+    def joint_state_callback(self, msg: JointState) -> None:
+        """Keep the robot's latest joint angles (rad) for motions that start from them."""
+        if len(msg.name) == len(msg.position):
+            self._current = dict(zip(msg.name, msg.position, strict=True))
+
+    def _start_goals(self, prim: Primitive, goals: list) -> list:
+        """Goals pinning the first frames to the current posture (see ``start_from_current``).
+
+        The demonstrations begin wherever the human's arm was; a motion the robot executes
+        must begin where the robot is, at rest. Nothing is added when the request already
+        sets frame 0, or before the first joint state arrives.
+        """
+        if not self.start_from_current or any(g.frame == 0 for g in goals):
+            return []
+        if not all(n in self._current for n in prim.joint_names):
+            if self._current:
+                self.get_logger().warning("joint states lack some joints: motion not anchored")
+            return []
+        idx = tuple(range(len(prim.joint_names)))
+        q0 = tuple(float(self._current[n]) for n in prim.joint_names)
+        return [synthesis.PostureGoal(frame=f, joints=idx, positions=q0) for f in START_FRAMES]
 
     def synthesize_callback(self, request, response):
         """Synthesize service: never raises; bad requests get success = false."""

@@ -206,3 +206,36 @@ def test_server_still_alive_and_logged(server):
     assert server.poll() is None
     log = server.log_path.read_text()
     assert "primitives" in log and "synthesize:" in log
+
+
+def test_motion_starts_at_rest_at_the_current_posture(graph):
+    """With /joint_states, a motion begins where the robot is (frames 0-2 pinned)."""
+    from sensor_msgs.msg import JointState
+
+    from primitive_wbc.robot import SEATED_POSTURE, joint_names, load_pinocchio_model
+
+    node, clients, _ = graph
+    names = joint_names(load_pinocchio_model())
+    current = {n: SEATED_POSTURE.get(n, 0.0) for n in names}
+    current["right_shoulder_pitch_joint"] = 0.2  # the demonstrations begin far from this
+    pub = node.create_publisher(JointState, topics.JOINT_STATES, 10)
+    try:
+        msg = JointState(name=names, position=[current[n] for n in names])
+        for _ in range(20):
+            pub.publish(msg)
+            spin_for(node, 0.05)
+        req = Synthesize.Request(primitive="touch_right_hand", duration=1.0, execute=False)
+        res = call(node, clients["synthesize"], req)
+        assert res.success, res.message
+        traj_names = list(res.trajectory.joint_names)
+        first = res.trajectory.points[0]
+        for n in traj_names:
+            assert first.positions[traj_names.index(n)] == pytest.approx(current[n], abs=1e-3), n
+        k = traj_names.index("right_shoulder_pitch_joint")
+        assert abs(res.trajectory.points[1].positions[k] - 0.2) < 5e-3  # soft goals (w_g)
+        # ...and still ends where the primitive goes (the arm raised, not left at 0.2)
+        assert res.trajectory.points[-1].positions[k] < -0.5
+    finally:
+        node.destroy_publisher(pub)
+        # later tests must not inherit the anchor: publish nothing more; the server keeps
+        # the last state, which is the seated posture these tests assume anyway
