@@ -45,14 +45,21 @@ class Target:
 def wall_targets(press_depth: float = 0.01) -> list[Target]:
     """The low and high touch targets on the wall of ``config/sim_bridge.yaml``.
 
-    The sphere centre is sent ``press_depth`` m behind the surface (radius minus the depth
-    in front of the wall plane), so the position controller presses as the paper's does.
+    Heights are those of our Fig. 4 (``motion_primitive_pkg.figures``), at the lateral
+    position where the touch primitive's demonstrations end. The sphere centre is sent
+    ``press_depth`` m into the wall, the same reference for every controller, so that the
+    position controller presses as the paper's does.
     """
+    from motion_primitive_pkg import figures
+    from motion_primitive_pkg.goals import ReachIK
+    from motion_primitive_pkg.library import default_library
     from primitive_wbc.robot import HAND_CONTACT_RADIUS
 
-    wall = load_params("sim_bridge")["scene"]["wall"]
-    x = float(wall["x"]) - HAND_CONTACT_RADIUS + press_depth
-    return [Target("low", (x, -0.20, 0.58)), Target("high", (x, -0.20, 0.78))]
+    wall_x = float(load_params("sim_bridge")["scene"]["wall"]["x"])
+    final_mean = default_library().primitives[figures.TOUCH].hmm.means_[-1]
+    y = float(ReachIK().frame_position(final_mean)[1])
+    x = wall_x - HAND_CONTACT_RADIUS + press_depth
+    return [Target("low", (x, y, figures.LOW_Z)), Target("high", (x, y, figures.HIGH_Z))]
 
 
 def _specs(bag_dir: Path, bag_name: str, mode: str, extra_mass: float):
@@ -234,7 +241,7 @@ def main(args=None) -> int:
 
         log.info("Fig. 4 and recognition on the default library ...")
         results["primitives"] = figures.main(["--out", str(ns.results)])
-        results["figures"]["fig4"] = str(ns.results / "fig4_shoulders.png")
+        results["figures"]["fig4"] = results["primitives"]["figure"]
 
     desired = 10.0
     traces = {}
