@@ -27,6 +27,11 @@ with ``pkg/Foo_Request`` and ``pkg/Foo_Response`` the two halves of ``Foo.srv`` 
 ``---`` line), each written as a dependency like a message (``MSG: pkg/Foo_Request``).
 ``pkg/srv/Foo_Request`` and ``pkg/srv/Foo_Response`` topics get the same halves.
 
+Readers built on rosidl_adapter's ``.msg`` parser (``mcap_ros2`` 0.6 included) refuse a type
+*named* ``Foo_Event`` (its name check strips ``_Request``/``_Response`` but not ``_Event``), so
+they cannot decode these channels, whatever the text; rclpy's deserializer (``Foo.Event``)
+and rosbag2 itself read them. Select topics when reading a bag with ``mcap_ros2``.
+
 Pure Python: no rclpy import.
 """
 
@@ -36,7 +41,7 @@ import json
 import os
 import re
 import sys
-from functools import lru_cache
+from functools import cache
 from pathlib import Path
 
 DELIMITER = "=" * 80 + "\n"
@@ -113,7 +118,7 @@ def _split_srv(text: str) -> tuple[str, str]:
     raise ValueError("a .srv file without a '---' line")
 
 
-@lru_cache(maxsize=None)
+@cache
 def own_definition(type_name: str) -> str:
     """The ``.msg`` text of one type (no dependencies).
 
@@ -177,7 +182,7 @@ def _lookup_name(dep: str, package: str) -> str:
     return f"{dep_pkg}/msg/{dep_name}"
 
 
-@lru_cache(maxsize=None)
+@cache
 def complete_definition(type_name: str) -> str:
     """The complete ``ros2msg`` definition of ``type_name`` (``pkg/msg/Type`` or ``pkg/srv/...``).
 
@@ -210,7 +215,7 @@ def complete_definition(type_name: str) -> str:
     return expand(own_definition(type_name), package, 0)
 
 
-@lru_cache(maxsize=None)
+@cache
 def type_hash(type_name: str) -> str:
     """The ``RIHS01_...`` type description hash rosidl installed for ``type_name``, or ``""``.
 

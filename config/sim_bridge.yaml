@@ -1,0 +1,111 @@
+# sim_bridge: the PyBullet world of the paper's scene (PAPER.md section 4): G1 seated in
+# front of a wall. ROS 2 parameter file; nested keys are dotted parameter names
+# (scene.wall.x). Lengths m, masses kg, angles rad, stiffness N/m, damping N s/m.
+sim_bridge:
+  ros__parameters:
+    step_mode: lockstep        # lockstep: one 1 ms step per /joint_commands; realtime: 1 kHz wall clock
+    command_timeout: 0.5       # s without a valid command -> damping torque (wall time)
+    damping_gain: 2.0          # N m s/rad, the safe torque is -damping_gain * joint rate
+    idle_publish_period: 0.1   # s (wall), lockstep: re-publish the state while waiting
+    publish_wrenches_every: 1  # publish the contact wrenches every n-th step
+    frame_id: world
+    scene:
+      dt: 0.001                # s, physics step (1 kHz)
+      gravity: -9.81           # m/s^2 along world z
+      solver_iterations: 50
+      clip_torque: true        # clip commands to the URDF effort limits
+      gui: false
+      ground:
+        friction: 1.0
+        restitution: 0.0
+        contact_stiffness: 0.0 # <= 0: PyBullet's rigid contact
+        contact_damping: 0.0
+      seat:
+        enabled: true
+        top: 0.3155            # m, seat surface height
+        x_min: -0.25           # m, back edge
+        x_max: 0.26            # m, front edge (the thighs rest on it: at most ~0.27)
+        width: 0.45
+        y: 0.0
+        gap: 0.0
+        friction: 1.0
+        restitution: 0.0
+        contact_stiffness: 0.0
+        contact_damping: 0.0
+      wall:
+        enabled: true
+        x: 0.63                # m, wall face (plane x = 0.63), in reach of the right hand
+        thickness: 0.1
+        width: 1.5
+        height: 1.5
+        y: 0.0
+        friction: 1.0
+        restitution: 0.0
+        contact_stiffness: 0.0
+        contact_damping: 0.0
+      robot:
+        base_position: [0.0, 0.0, 0.4708]   # pelvis link frame, 2 mm above the seat
+        base_rpy: [0.0, 0.0, 0.0]
+        posture:                            # rad, joints not named are 0
+          left_hip_pitch_joint: -1.53
+          right_hip_pitch_joint: -1.53
+          left_knee_joint: 1.20
+          right_knee_joint: 1.20
+          left_ankle_pitch_joint: 0.33
+          right_ankle_pitch_joint: 0.33
+          waist_pitch_joint: 0.25
+          left_shoulder_roll_joint: 0.1
+          right_shoulder_roll_joint: -0.1
+          left_elbow_joint: 0.3
+          right_elbow_joint: 0.3
+        surface:
+          friction: 1.0
+          restitution: 0.0
+          contact_stiffness: 0.0
+          contact_damping: 0.0
+        # Links that collide with the environment (["all"]: every link). G1's collision
+        # meshes are dense (up to 19 k triangles): with every link colliding a step costs
+        # ~1.8x as much (measured 630 vs 350 us on a loaded 2-core machine). In this scene
+        # only the legs, the pelvis and the right arm can reach the seat, the ground or the
+        # wall; the torso, head and left arm could only hit the ground after a fall.
+        # m: collide with reduced convex hulls, at most this much inside the meshes'
+        # hulls (a step costs ~0.55x; contacts and the seated state unchanged to 0.1 mm).
+        # 0: the original meshes.
+        hull_tolerance: 0.001
+        collision_links:
+          - pelvis_contour_link
+          - left_hip_pitch_link
+          - left_hip_roll_link
+          - left_hip_yaw_link
+          - left_knee_link
+          - left_ankle_pitch_link
+          - left_ankle_roll_link
+          - right_hip_pitch_link
+          - right_hip_roll_link
+          - right_hip_yaw_link
+          - right_knee_link
+          - right_ankle_pitch_link
+          - right_ankle_roll_link
+          - right_shoulder_yaw_link
+          - right_elbow_link
+          - right_wrist_roll_link
+          - right_wrist_pitch_link
+          - right_wrist_yaw_link
+          - right_hand_contact
+      # Links whose contact wrench is measured and published (/contact_wrench/<link>).
+      # The paper's contact set is "both feet and both hips". G1 sits on a flat seat on
+      # three links: the pelvis (pelvis_contour_link, ~half the weight) and both thighs
+      # (left/right_hip_yaw_link, on the seat's front edge). The seat contact ("hips") is
+      # therefore the group {pelvis_contour_link, left_hip_yaw_link, right_hip_yaw_link};
+      # all three are configured so that the configured contacts carry ALL the weight.
+      # (A seat of two pads with a gap under the pelvis was tried: the pelvis sinks into the
+      # gap, the hip pitch links land on the pads and the feet lift off the ground.)
+      contact_links:
+        - left_ankle_roll_link
+        - right_ankle_roll_link
+        - left_hip_yaw_link
+        - right_hip_yaw_link
+        - pelvis_contour_link
+        - right_hand_contact
+      extra_mass:               # kg added in the simulation only (model mismatch knob)
+        torso_link: 0.0

@@ -1,0 +1,118 @@
+# Whole-body torque controller (wbc_controller_pkg): one control step per 1 ms of sim time.
+# Units: SI (N, N m, rad, s). Wrenches are the ones the environment exerts on the robot, world
+# axes, about the contact point (the link origin plus `offset`, m, in the link frame).
+torque_controller:
+  ros__parameters:
+    # paper: Eqs. 29-44 exactly | consistent: + unilateral, friction, CoP, torque limits,
+    # contact-consistent accelerations, closed force loop | pd: the Eq. 45 baseline
+    mode: consistent
+    dt: 0.001  # control period, s
+    # Eq. 34 gains on the reference, acceleration level: Kp 1/s^2, Kd 1/s
+    gains:
+      joint_kp: 400.0
+      joint_kd: 40.0
+      base_kp: 100.0
+      base_kd: 20.0
+    # Eq. 45 baseline: torque-level gains Kp = m w^2, Kd = 2 zeta m w from the joint's
+    # effective inertia m = 1/(M^-1)_jj (smaller of the seated and reach postures), capped by
+    # Kp <= kp_cap * m / dt^2 and Kd <= kd_cap * m / dt (FACTS.md).
+    pd:
+      kp_max: 300.0  # N m/rad
+      kd_max: 10.0  # N m s/rad
+      kp_cap: 0.25
+      kd_cap: 0.5
+      gravity_compensation: false  # Eq. 45 has none
+    # Cost weights of Eq. 29 (w_F(d) = 10 is the paper's; w_F, w_tau were lost: ours)
+    weights:
+      desired_force: 10.0  # w_F(d), per N^2
+      other_force: 1.0  # w_F
+      torque: 0.001  # w_tau, per (N m)^2
+      hand_force: 1000.0  # consistent: weight of the (closed-loop) hand force target
+      inactive_force: 1.0e+6  # paper: pins a contact that is not touching to zero
+      # |F|^2 of a 6-D wrench mixes N and N m: its moment counts as (moment / length)^2, so
+      # a foot moment costs what the force that makes it at the sole's edge costs
+      moment_length: 0.05  # m
+      base_slack: 1.0e+9  # consistent: per (m/s^2)^2 of base acceleration the QP may give up
+    qp:
+      eps_abs: 1.0e-7  # N, N m: residual of the equalities (the EoM)
+      eps_primal_inf: 1.0e-8  # ProxSuite's 1e-4 default reports feasible QPs infeasible
+      max_iter: 100  # outer and inner iterations (a failing solve must stay cheap)
+    safe:
+      damping: 2.0  # N m s/rad, fallback torque = gravity compensation - damping * v
+    # Contacts: feet are 6-D wrenches with a centre-of-pressure rectangle (sole plane
+    # z = sole_z in the foot link); the others are 3-D point forces at `offset`.
+    contacts:
+      # The paper's "both feet and both hips": the seat is met by the pelvis and both thighs
+      # (config/sim_bridge.yaml); the thighs carry the hips' desired quarter-weights, the
+      # pelvis is in F-bar (no desired wrench, pulled towards zero by w_F).
+      names: [left_ankle_roll_link, right_ankle_roll_link, left_hip_yaw_link, right_hip_yaw_link,
+        pelvis_contour_link, right_hand_contact]
+      hand: right_hand_contact
+      mu: 0.7  # friction coefficient used by the QP (the sim has 1.0)
+      support_weight_share: 0.25  # desired vertical force of each support = share * m g
+      consistency_kv: 20.0  # 1/s, contact-point velocity damping in the consistent projection
+      project_supports: false  # consistent: project a_d onto the supports too (else the hand only)
+      left_ankle_roll_link:
+        kind: foot
+        offset: [0.0, 0.0, 0.0]
+        normal: [0.0, 0.0, 1.0]
+        desired: true
+        force: [0.0, 0.0, 0.0]  # z replaced by support_weight_share * m g
+        torque: [0.0, 0.0, 0.0]
+        sole_z: -0.035
+        sole_x: [-0.02, 0.09]  # the sole spans [-0.05, 0.12] x [-0.03, 0.03]: kept inside
+        sole_y: [-0.015, 0.015]
+      right_ankle_roll_link:
+        kind: foot
+        offset: [0.0, 0.0, 0.0]
+        normal: [0.0, 0.0, 1.0]
+        desired: true
+        force: [0.0, 0.0, 0.0]
+        torque: [0.0, 0.0, 0.0]
+        sole_z: -0.035
+        sole_x: [-0.02, 0.09]  # the sole spans [-0.05, 0.12] x [-0.03, 0.03]: kept inside
+        sole_y: [-0.015, 0.015]
+      # thigh on the seat's front edge: the contact point PyBullet reports, in the link frame
+      left_hip_yaw_link:
+        kind: point
+        offset: [-0.096, -0.0105, -0.096]
+        normal: [0.0, 0.0, 1.0]
+        desired: true
+        force: [0.0, 0.0, 0.0]
+        torque: [0.0, 0.0, 0.0]
+      right_hip_yaw_link:
+        kind: point
+        offset: [-0.096, 0.0105, -0.096]
+        normal: [0.0, 0.0, 1.0]
+        desired: true
+        force: [0.0, 0.0, 0.0]
+        torque: [0.0, 0.0, 0.0]
+      pelvis_contour_link:
+        kind: point
+        offset: [0.003, 0.0, -0.153]  # under the pelvis, on the seat
+        normal: [0.0, 0.0, 1.0]
+        desired: false
+        force: [0.0, 0.0, 0.0]
+        torque: [0.0, 0.0, 0.0]
+      # The hand: the wall pushes back along -x; the hand pushes the wall with 10 N along +x
+      # (the paper's (10, 0, 0), in N).
+      right_hand_contact:
+        kind: point
+        offset: [0.0, 0.0, 0.0]
+        normal: [-1.0, 0.0, 0.0]
+        desired: true
+        force: [-10.0, 0.0, 0.0]
+        torque: [0.0, 0.0, 0.0]
+    # Hand contact detection on the measured normal force, with hysteresis, and the blend
+    # that brings the contact into the QP without a torque jump.
+    hand:
+      on_threshold: 0.5  # N
+      off_threshold: 0.1  # N
+      off_ticks: 30  # ticks below off_threshold before the contact is dropped
+      ramp_time: 0.4  # s, desired force ramp (smoothstep) after contact
+      force_max: 40.0  # N, upper bound of the hand's normal force in the QP
+    # Closed force loop (consistent): integral of the measured hand force error, bounded.
+    force_loop:
+      enabled: true
+      ki: 30.0  # 1/s: F_cmd = F_d + xi, d xi/dt = ki (F_d - F_measured)
+      limit: 8.0  # N, |xi| per axis (anti-windup clamp)

@@ -1,0 +1,530 @@
+"""``primitive_wbc_bringup``: the whole graph as separate processes, up and down cleanly.
+
+Starts, in order, the recorder, ``sim_bridge``, ``primitive_server`` and ``torque_controller``
+(the console scripts of the venv), each with ``--ros-args --params-file config/<node>.yaml``
+(when the file exists) and ``-p use_sim_time:=true`` for the nodes that follow ``/clock``,
+all on one isolated DDS environment (:func:`primitive_wbc.ros_env.isolated_ros_env`: own
+domain, localhost discovery). After each start it waits until the node is ready — its topics
+have publishers, its services exist, and the recorder has recorded a message of each of its
+topics (so its subscriptions are matched) — so nothing a node publishes is missed by the
+recorder once the next node (ultimately the controller, which drives the lock-step world)
+starts. Only what sim_bridge publishes while idle before it is recorded (its re-publication
+of the initial state every ``idle_publish_period``) can be missing.
+
+Stopping (Ctrl-C / SIGTERM, or :meth:`Graph.stop`): SIGINT to every node but the recorder,
+wait, SIGTERM, wait, SIGKILL; then the same for the recorder, so it drains its queues and
+closes the bag (valid MCAP + ``metadata.yaml``) after every publisher is gone. Children run
+in their own session (a terminal Ctrl-C reaches only the bring-up, which orders the stop)
+and get SIGTERM if the bring-up dies (``PR_SET_PDEATHSIG``, through util-linux ``setpriv``
+when installed; note that it fires when the *thread* that started the graph ends).
+
+Python API (for the demo, tests and benchmarks)::
+
+    with Graph(bag_name="run1") as graph:      # start() + wait_ready()
+        ...                                     # graph.env / graph.domain_id for own nodes
+    # stopped; graph.bag_path is closed and valid
+
+Readiness is checked by a small rclpy probe process on the graph's environment
+(``python -m primitive_wbc.bringup --probe JSON``), so the caller's own rclpy context is
+never touched.
+"""
+
+from __future__ import annotations
+
+import argparse
+import ctypes
+import json
+import logging
+import shutil
+import signal
+import subprocess
+import sys
+import time
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import IO
+
+from primitive_wbc import topics
+from primitive_wbc.params import config_dir as default_config_dir
+from primitive_wbc.params import load_params
+from primitive_wbc.ros_env import isolated_ros_env
+
+_log = logging.getLogger(__name__)
+
+RECORDER = "recorder"
+
+#: Topics the recorder subscribes to before their publishers start (recorder ``preset``), so
+#: that the controller's first commands are recorded: DDS matches the recorder with the new
+#: publisher during the same discovery as sim_bridge's subscription.
+GRAPH_PRESET = ",".join(
+    [
+        f"{topics.JOINT_COMMAND}=sensor_msgs/msg/JointState",
+        f"{topics.REFERENCE_TRAJECTORY}=trajectory_msgs/msg/JointTrajectory@transient_local",
+        f"{topics.CONTROLLER_DIAGNOSTICS}=primitive_wbc_interfaces/msg/ControllerDiagnostics",
+    ]
+)
+
+
+@dataclass(frozen=True)
+class NodeSpec:
+    """One process of the graph and what "ready" means for it.
+
+    Attributes
+    ----------
+    name
+        Label of the process (and, for the recorder, its ROS node name).
+    command
+        argv of the process.
+    publishers
+        Topics that must have a publisher.
+    services
+        Services that must exist.
+    nodes
+        ROS node names that must exist (``/ns/name`` or ``name``).
+    recorded
+        Topics of which the recorder must have recorded a message before the next process
+        starts (asked through its ``/recorder/counts`` service).
+    stop_timeout
+        s to wait after SIGINT before SIGTERM (None: the graph's ``stop_timeout``; 3x that
+        for the recorder).
+    """
+
+    name: str
+    command: tuple[str, ...]
+    publishers: tuple[str, ...] = ()
+    services: tuple[str, ...] = ()
+    nodes: tuple[str, ...] = ()
+    recorded: tuple[str, ...] = ()
+    stop_timeout: float | None = None
+
+
+def executable(name: str) -> str:
+    """Path of a console script: the venv's ``bin/`` first, then ``PATH``."""
+    local = Path(sys.executable).parent / name
+    if local.is_file():
+        return str(local)
+    found = shutil.which(name)
+    if found is None:
+        raise FileNotFoundError(f"console script {name!r} not found (is the project installed?)")
+    return found
+
+
+def ros_args(node: str, config: Path | None, sim_time: bool, extra: Sequence[str] = ()) -> list:
+    """``--ros-args [--params-file config/<node>.yaml] [-p use_sim_time:=true] extra...``."""
+    out = ["--ros-args"]
+    if config is not None and (config / f"{node}.yaml").is_file():
+        out += ["--params-file", str(config / f"{node}.yaml")]
+    if sim_time:
+        out += ["-p", "use_sim_time:=true"]
+    return out + list(extra)
+
+
+def default_specs(
+    bag_dir: Path | str = "bags",
+    bag_name: str | None = None,
+    config: Path | None = None,
+    record: bool = True,
+    contact_links: Sequence[str] | None = None,
+) -> list[NodeSpec]:
+    """The graph of issue 5: recorder, sim_bridge, primitive_server, torque_controller.
+
+    Parameters
+    ----------
+    bag_dir, bag_name
+        Where the recorder writes (``bag_name`` None: ``run_<UTC date_time>``).
+    config
+        The ``config/`` directory (default :func:`primitive_wbc.params.config_dir`).
+    record
+        False leaves the recorder out.
+    contact_links
+        Links whose ``/contact_wrench/<link>`` topic must be up for sim_bridge to be ready
+        (default: ``scene.contact_links`` of ``config/sim_bridge.yaml``, if it lists them).
+    """
+    config = default_config_dir() if config is None else Path(config)
+    if contact_links is None:
+        contact_links = _config_contact_links(config)
+    sim_topics = (topics.CLOCK, topics.JOINT_STATES, topics.BASE_STATE) + tuple(
+        topics.contact_wrench_topic(link) for link in contact_links
+    )
+    specs = []
+    if record:
+        name = bag_name or time.strftime("run_%Y%m%d_%H%M%S", time.gmtime())
+        params = ["-p", f"bag_dir:={Path(bag_dir).resolve()}", "-p", f"bag_name:={name}"]
+        params += ["-p", f"preset:={GRAPH_PRESET}"]
+        specs.append(
+            NodeSpec(
+                RECORDER,
+                (executable("primitive_wbc_record"), *ros_args(RECORDER, config, False, params)),
+                nodes=(RECORDER,),
+            )
+        )
+    rec = record
+    specs += [
+        NodeSpec(
+            "sim_bridge",
+            (executable("sim_bridge"), *ros_args("sim_bridge", config, False)),
+            publishers=sim_topics,
+            services=(topics.SIM_RESET,),
+            recorded=sim_topics if rec else (),
+        ),
+        NodeSpec(
+            "primitive_server",
+            (executable("primitive_server"), *ros_args("primitive_server", config, True)),
+            services=(topics.SYNTHESIZE, topics.LIST_PRIMITIVES),
+        ),
+        NodeSpec(
+            "torque_controller",
+            (executable("torque_controller"), *ros_args("torque_controller", config, True)),
+            publishers=(topics.JOINT_COMMAND,),
+            recorded=(topics.JOINT_COMMAND,) if rec else (),
+        ),
+    ]
+    return specs
+
+
+def _config_contact_links(config: Path) -> tuple[str, ...]:
+    try:
+        scene = load_params("sim_bridge", config / "sim_bridge.yaml").get("scene", {})
+    except (FileNotFoundError, KeyError):
+        return ()
+    return tuple(str(link) for link in scene.get("contact_links", ()))
+
+
+def _set_pdeathsig() -> None:  # runs in the child between fork and exec
+    try:
+        ctypes.CDLL("libc.so.6", use_errno=True).prctl(1, signal.SIGTERM)  # PR_SET_PDEATHSIG
+    except OSError:
+        pass
+
+
+@dataclass
+class _Proc:
+    spec: NodeSpec
+    popen: subprocess.Popen
+    log: IO | None = None
+    log_path: Path | None = None
+
+
+@dataclass
+class Graph:
+    """The node processes of one run: :meth:`start`, :meth:`wait_ready`, :meth:`stop`.
+
+    Parameters
+    ----------
+    specs
+        The processes, in start order (default :func:`default_specs` with ``bag_dir`` /
+        ``bag_name``). The one named ``"recorder"`` is stopped last.
+    domain_id
+        DDS domain of the graph (default: from the environment, see ``isolated_ros_env``).
+    log_dir
+        If given, each process's stdout+stderr go to ``<log_dir>/<name>.log``; otherwise they
+        are inherited (printed to the console).
+    ready_timeout
+        s each process may take to become ready.
+    stop_timeout
+        s between SIGINT and SIGTERM for each node (3x for the recorder).
+
+    Attributes
+    ----------
+    env : dict
+        The graph's environment: give it to your own ROS subprocesses.
+    domain_id : int
+        For an rclpy context in the caller's process: ``rclpy.init(domain_id=graph.domain_id)``
+        with ``ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST`` in ``os.environ`` (as the graph's).
+    """
+
+    specs: list[NodeSpec] | None = None
+    bag_dir: Path | str = "bags"
+    bag_name: str | None = None
+    domain_id: int | None = None
+    log_dir: Path | str | None = None
+    ready_timeout: float = 60.0
+    stop_timeout: float = 10.0
+    env: dict = field(default_factory=dict, init=False)
+    procs: list[_Proc] = field(default_factory=list, init=False)
+
+    def __post_init__(self) -> None:
+        if self.bag_name is None:
+            self.bag_name = time.strftime("run_%Y%m%d_%H%M%S", time.gmtime())
+        if self.specs is None:
+            self.specs = default_specs(self.bag_dir, self.bag_name)
+        names = [s.name for s in self.specs]
+        if len(set(names)) != len(names):
+            raise ValueError(f"process names must be unique: {names}")
+        self.env = isolated_ros_env(self.domain_id)
+        self.domain_id = int(self.env["ROS_DOMAIN_ID"])
+
+    @property
+    def bag_path(self) -> Path:
+        """The recorder's bag directory (``<bag_dir>/<bag_name>``)."""
+        return Path(self.bag_dir).resolve() / str(self.bag_name)
+
+    def __enter__(self) -> Graph:
+        try:
+            self.start()
+        except BaseException:
+            self.stop()
+            raise
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.stop()
+
+    def start(self, wait: bool = True) -> Graph:
+        """Start every process in order; with ``wait``, each must be ready before the next."""
+        if self.procs:
+            raise RuntimeError("graph started already")
+        for spec in self.specs:
+            self._launch(spec)
+            if wait:
+                self._wait(self.procs[-1:], self.ready_timeout)
+        return self
+
+    def _launch(self, spec: NodeSpec) -> None:
+        log, log_path = None, None
+        if self.log_dir is not None:
+            log_path = Path(self.log_dir) / f"{spec.name}.log"
+            log_path.parent.mkdir(parents=True, exist_ok=True)
+            log = open(log_path, "w")  # noqa: SIM115 (closed in stop)
+        command, extra = list(spec.command), {}
+        setpriv = shutil.which("setpriv")
+        if setpriv is not None:  # exec-safe, unlike a preexec_fn in a threaded parent
+            command = [setpriv, "--pdeathsig", "TERM", "--", *command]
+        else:
+            extra["preexec_fn"] = _set_pdeathsig
+        popen = subprocess.Popen(
+            command,
+            env=self.env,
+            stdout=log,
+            stderr=subprocess.STDOUT if log else None,
+            start_new_session=True,
+            **extra,
+        )
+        _log.info("started %s (pid %d): %s", spec.name, popen.pid, " ".join(spec.command))
+        self.procs.append(_Proc(spec, popen, log, log_path))
+
+    def wait_ready(self, timeout: float | None = None) -> None:
+        """Wait until every started process is ready.
+
+        Raises
+        ------
+        RuntimeError
+            If a process exited, or is not ready within ``timeout`` s (what is missing is named).
+        """
+        self._wait(self.procs, self.ready_timeout if timeout is None else timeout)
+
+    def _wait(self, procs: list[_Proc], timeout: float) -> None:
+        want = {"publishers": [], "services": [], "nodes": [], "recorded": []}
+        for p in procs:
+            for key in want:
+                want[key] += list(getattr(p.spec, key))
+        if not any(want.values()):
+            self.check_alive()
+            return
+        probe = subprocess.Popen(
+            [sys.executable, "-m", "primitive_wbc.bringup", "--probe", json.dumps(want)]
+            + ["--timeout", str(timeout)],
+            env=self.env,
+            stdout=subprocess.PIPE,
+            stderr=subprocess.PIPE,
+            text=True,
+        )
+        try:
+            while probe.poll() is None:
+                try:
+                    self.check_alive()
+                except RuntimeError:
+                    probe.kill()
+                    raise
+                time.sleep(0.05)
+            out, err = probe.communicate()
+        finally:
+            if probe.poll() is None:
+                probe.kill()
+                probe.wait()
+        try:
+            result = json.loads(out.strip().splitlines()[-1])
+        except (ValueError, IndexError) as exc:
+            raise RuntimeError(f"readiness probe failed: {err[-2000:]}") from exc
+        if not result["ready"]:
+            names = ", ".join(p.spec.name for p in procs)
+            raise RuntimeError(
+                f"not ready within {timeout:.0f} s ({names}): missing {result['missing']}"
+            )
+
+    def check_alive(self) -> None:
+        """Raise ``RuntimeError`` (with the log's tail) if a process has exited."""
+        for p in self.procs:
+            code = p.popen.poll()
+            if code is not None:
+                tail = ""
+                if p.log_path is not None and p.log is not None:
+                    p.log.flush()
+                    tail = "\n" + p.log_path.read_text()[-3000:]
+                raise RuntimeError(f"{p.spec.name} exited with status {code}{tail}")
+
+    def stop(self) -> dict[str, int | None]:
+        """Stop the processes (SIGINT, SIGTERM, SIGKILL); return their exit statuses.
+
+        One at a time in reverse start order (the controller first: the lock-step world stops
+        with it, and sim_bridge is not killed in the middle of publishing a step), the
+        recorder last.
+        """
+        nodes = [p for p in self.procs if p.spec.name != RECORDER]
+        last = [p for p in self.procs if p.spec.name == RECORDER]
+        codes: dict[str, int | None] = {}
+        for group in [[p] for p in nodes[::-1]] + [last]:
+            for sig in (signal.SIGINT, signal.SIGTERM, None):
+                alive = [p for p in group if p.popen.poll() is None]
+                if not alive:
+                    break
+                t_sent = time.monotonic()
+                for p in alive:
+                    if sig is None:
+                        _log.warning("killing %s", p.spec.name)
+                        p.popen.kill()
+                    else:
+                        p.popen.send_signal(sig)
+                for p in alive:
+                    grace = (
+                        self.stop_timeout if p.spec.stop_timeout is None else p.spec.stop_timeout
+                    )
+                    if p.spec.name == RECORDER and p.spec.stop_timeout is None:
+                        grace *= 3  # it drains its queues and writes the summary
+                    wait_s = grace if sig == signal.SIGINT else 5.0
+                    try:
+                        p.popen.wait(max(0.0, t_sent + wait_s - time.monotonic()))
+                    except subprocess.TimeoutExpired:
+                        pass
+            for p in group:
+                codes[p.spec.name] = p.popen.poll()
+                if p.log is not None:
+                    p.log.close()
+        self.procs = []
+        return codes
+
+
+def load_specs(path: Path | str) -> list[NodeSpec]:
+    """Node specs from a JSON file: a list of objects with :class:`NodeSpec`'s fields."""
+    doc = json.loads(Path(path).read_text())
+    if not isinstance(doc, list):
+        raise ValueError(f"{path}: expected a JSON list of node specs")
+    scalar = ("name", "stop_timeout")
+    return [NodeSpec(**{k: v if k in scalar else tuple(v) for k, v in d.items()}) for d in doc]
+
+
+def probe(want: dict, timeout: float) -> dict:
+    """Wait (rclpy, this process) until the graph has what ``want`` lists; report what is missing.
+
+    ``want`` keys: ``publishers`` (topics), ``services``, ``nodes``, ``recorded`` (topics of
+    which the recorder has recorded at least one message).
+    """
+    import rclpy
+    from std_srvs.srv import Trigger
+
+    from primitive_wbc.recorder_node import COUNTS_SERVICE
+
+    rclpy.init()
+    node = rclpy.create_node("bringup_probe")
+    client = node.create_client(Trigger, COUNTS_SERVICE)
+    try:
+        deadline = time.monotonic() + timeout
+        while True:
+            rclpy.spin_once(node, timeout_sec=0.05)
+            missing = []
+            missing += [t for t in want.get("publishers", []) if not node.count_publishers(t)]
+            services = {name for name, _ in node.get_service_names_and_types()}
+            missing += [s for s in want.get("services", []) if s not in services]
+            names = {
+                f"{ns.rstrip('/')}/{n}" for n, ns in node.get_node_names_and_namespaces()
+            } | set(node.get_node_names())
+            missing += [n for n in want.get("nodes", []) if n not in names and "/" + n not in names]
+            if want.get("recorded"):
+                counts = _recorder_counts(node, client)
+                missing += [f"{t} (recorder)" for t in want["recorded"] if not counts.get(t)]
+            if not missing or time.monotonic() > deadline:
+                return {"ready": not missing, "missing": missing}
+    finally:
+        node.destroy_node()
+        rclpy.try_shutdown()
+
+
+def _recorder_counts(node, client) -> dict[str, int]:
+    """The recorder's counts per topic ({} if it does not answer within 1 s)."""
+    import rclpy
+    from std_srvs.srv import Trigger
+
+    if not client.service_is_ready():
+        return {}
+    future = client.call_async(Trigger.Request())
+    rclpy.spin_until_future_complete(node, future, timeout_sec=1.0)
+    if not future.done() or future.result() is None:
+        return {}
+    return json.loads(future.result().message)
+
+
+def main(args: list[str] | None = None) -> int:
+    """Bring the graph up; stop it cleanly on Ctrl-C / SIGTERM or when a node dies."""
+    parser = argparse.ArgumentParser(prog="primitive_wbc_bringup", description=__doc__)
+    parser.add_argument("--bag-dir", default="bags", help="where bags go (default bags/)")
+    parser.add_argument("--bag-name", default=None, help="bag name (default run_<date_time>)")
+    parser.add_argument("--no-record", action="store_true", help="do not start the recorder")
+    parser.add_argument("--domain-id", type=int, default=None, help="ROS_DOMAIN_ID of the graph")
+    parser.add_argument("--log-dir", default=None, help="node logs to files here")
+    parser.add_argument("--timeout", type=float, default=60.0, help="s for each node to be ready")
+    parser.add_argument(
+        "--specs",
+        type=Path,
+        default=None,
+        help="JSON file: a list of NodeSpec fields (name, command, publishers, services, "
+        "nodes, recorded) to start instead of the default graph",
+    )
+    parser.add_argument("--probe", default=None, help=argparse.SUPPRESS)
+    opts = parser.parse_args(args)
+    if opts.probe is not None:
+        print(json.dumps(probe(json.loads(opts.probe), opts.timeout)), flush=True)
+        return 0
+    logging.basicConfig(level=logging.INFO, format="[bringup] %(message)s")
+    stop: list[int] = []
+    signal.signal(signal.SIGINT, lambda s, f: stop.append(s))
+    signal.signal(signal.SIGTERM, lambda s, f: stop.append(s))
+    bag_name = opts.bag_name or time.strftime("run_%Y%m%d_%H%M%S", time.gmtime())
+    if opts.specs is not None:
+        specs = load_specs(opts.specs)
+    else:
+        specs = default_specs(opts.bag_dir, bag_name, record=not opts.no_record)
+    graph = Graph(
+        specs=specs,
+        bag_dir=opts.bag_dir,
+        bag_name=bag_name,
+        domain_id=opts.domain_id,
+        log_dir=opts.log_dir,
+        ready_timeout=opts.timeout,
+    )
+    status = 0
+    try:
+        for spec in graph.specs:
+            if stop:
+                break
+            graph._launch(spec)
+            graph._wait(graph.procs[-1:], graph.ready_timeout)
+            _log.info("%s ready", spec.name)
+        if not stop:
+            recording = any(s.name == RECORDER for s in specs)
+            where = f", recording to {graph.bag_path}" if recording else ""
+            _log.info("graph up on ROS_DOMAIN_ID=%d%s; Ctrl-C to stop", graph.domain_id, where)
+        while not stop:
+            graph.check_alive()
+            time.sleep(0.1)
+    except RuntimeError as err:
+        _log.error("%s", err)
+        status = 1
+    finally:
+        codes = graph.stop()
+        _log.info("stopped: %s", codes)
+    return status
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,359 @@
+"""Node ``recorder`` (console script ``primitive_wbc_record``): every topic of the run to a bag.
+
+What ``ros2 bag record --all --include-hidden-topics --use-sim-time -s mcap`` does, for a pip
+install without rosbag2:
+
+- Discovers topics every ``discovery_period`` s (``get_topic_names_and_types``), including the
+  hidden ``<service>/_service_event`` topics of service introspection, and subscribes to each
+  one that has a publisher and matches ``include`` / not ``exclude`` (Python regexes,
+  ``re.search`` on the topic name; empty include = all).
+- Topics named in ``preset`` (``topic=pkg/msg/Type[@transient_local]``, comma-separated) are
+  subscribed at start, reliable, before any publisher exists, so that a node starting later
+  is matched with the recorder during its own discovery and its first messages are not
+  missed (a polled discovery subscribes ~1-2 s after a publisher appears: measured 1600
+  lost commands of a 1 kHz controller). When the publishers show up, a subscription whose
+  QoS does not match theirs is re-created with theirs.
+- Subscribes raw (``raw=True``: the CDR bytes, never deserialized) with a QoS adapted to the
+  publishers as rosbag2 does: reliable if all publishers are, transient local if all are (so
+  ``/robot_description`` and ``/reference_trajectory`` are received even when published before
+  the recorder came up), keep-last with a large ``depth`` so a burst at 1 kHz waits in the
+  reader's queue instead of being dropped.
+- Stamps each message with the latest ``/clock`` received (sim time, ns) as ``log_time``
+  (0 before the first ``/clock``, as rosbag2 with ``--use-sim-time``); a ``/clock`` message is
+  stamped with its own time. "Received" means taken by the executor: when the recorder is
+  behind (2 busy cores), rclpy's EventsExecutor takes a burst of one topic before the
+  ``/clock`` messages queued meanwhile, and that burst is stamped early. Measured in a
+  bring-up with sim_bridge: 98 % of ``/joint_states`` stamped exactly with their
+  ``header.stamp``, 1 % more than 44 ms early, the worst 92 ms early. (Exact stamps need each
+  message's receive time, which EventsExecutor does not pass to callbacks; the
+  SingleThreadedExecutor does, but costs 3x the CPU per message, more than a core here.)
+- Answers ``/recorder/counts`` (std_srvs/Trigger: JSON counts per topic in ``message``), so
+  the bring-up can wait until every node's topics actually reach the bag.
+- On SIGINT / SIGTERM: keeps taking messages until its queues have been empty for
+  ``drain_quiet`` s (at most ``drain_max`` s, for publishers that keep going), then closes
+  the bag (a valid MCAP with its summary, plus
+  ``metadata.yaml``) and prints the counts per topic.
+
+Parameters: ``bag_dir`` (default ``bags``), ``bag_name`` (default ``run_<UTC date_time>``),
+``include``, ``exclude``, ``depth``, ``discovery_period``, ``compression``, ``drain_quiet``,
+``drain_max``,
+``executor`` (``events``: rclpy's EventsExecutor, ~2x cheaper per message here; ``single``).
+"""
+
+from __future__ import annotations
+
+import faulthandler
+import importlib
+import json
+import re
+import signal
+import time
+from pathlib import Path
+
+import rclpy
+from rcl_interfaces.msg import ParameterDescriptor
+from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+from rclpy.experimental import EventsExecutor
+from rclpy.node import Node
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+from rclpy.signals import SignalHandlerOptions
+from std_srvs.srv import Trigger
+
+from primitive_wbc import topics
+from primitive_wbc.msg_defs import complete_definition
+from primitive_wbc.recording import BagSummary, BagWriter, clock_stamp_ns, qos_profile
+
+_INFINITE_NS = 9223372036854775807
+
+#: std_srvs/Trigger; the answer's message is JSON {topic: messages recorded so far}.
+COUNTS_SERVICE = "/recorder/counts"
+
+#: name -> (default, description); config/recorder.yaml holds the same defaults.
+PARAMETERS = {
+    "bag_dir": ("bags", "directory of the bags; the bag is <bag_dir>/<bag_name>/"),
+    "bag_name": ("", "bag name; empty = run_<UTC date_time>"),
+    "include": ("", "regex (re.search) of topics to record; empty = every topic"),
+    "exclude": ("", "regex of topics not to record; empty = none"),
+    "depth": (10000, "reader queue per topic, messages (keep last)"),
+    "discovery_period": (0.1, "s between topic discoveries"),
+    "compression": ("zstd", "MCAP chunk compression: zstd, lz4 or none"),
+    "preset": (
+        "",
+        "topics to subscribe to before their publishers exist: "
+        "topic=pkg/msg/Type[@transient_local], comma-separated (reliable; adapted to the "
+        "publishers once they appear)",
+    ),
+    "drain_quiet": (0.3, "s without messages before the bag is closed after SIGINT"),
+    "drain_max": (5.0, "s at most of draining after SIGINT (publishers still running)"),
+    "executor": ("events", "events (rclpy EventsExecutor) or single (SingleThreadedExecutor)"),
+}
+
+
+def message_class(type_name: str) -> type:
+    """The Python class of ``pkg/msg/Type`` or ``pkg/srv/Foo_Event`` (``Foo.Event``)."""
+    package, namespace, name = type_name.split("/")
+    module = importlib.import_module(f"{package}.{namespace}")
+    if namespace == "srv":
+        for suffix in ("_Event", "_Request", "_Response"):
+            if name.endswith(suffix):
+                return getattr(getattr(module, name[: -len(suffix)]), suffix[1:])
+    return getattr(module, name)
+
+
+def _duration(d) -> dict[str, int]:
+    ns = int(d.nanoseconds)
+    if ns >= _INFINITE_NS or ns <= 0:
+        return {"sec": 9223372036, "nsec": 854775807}
+    return {"sec": ns // 1_000_000_000, "nsec": ns % 1_000_000_000}
+
+
+def offered_profile(qos: QoSProfile) -> dict:
+    """An rclpy QoS profile in rosbag2's metadata form (:func:`recording.qos_profile`)."""
+    names = {
+        "reliability": qos.reliability.name.lower(),
+        "durability": qos.durability.name.lower(),
+        "history": qos.history.name.lower(),
+        "liveliness": qos.liveliness.name.lower(),
+    }
+    return qos_profile(
+        depth=qos.depth,
+        deadline=_duration(qos.deadline),
+        lifespan=_duration(qos.lifespan),
+        liveliness_lease_duration=_duration(qos.liveliness_lease_duration),
+        **names,
+    )
+
+
+class RecorderNode(Node):
+    """Records every (matching) topic of the graph to one rosbag2 MCAP bag."""
+
+    def __init__(self) -> None:
+        super().__init__("recorder")
+        for name, (default, text) in PARAMETERS.items():
+            self.declare_parameter(name, default, ParameterDescriptor(description=text))
+        p = {n: self.get_parameter(n).value for n in PARAMETERS}
+        name = p["bag_name"] or time.strftime("run_%Y%m%d_%H%M%S", time.gmtime())
+        self.include = re.compile(p["include"]) if p["include"] else None
+        self.exclude = re.compile(p["exclude"]) if p["exclude"] else None
+        self.depth = int(p["depth"])
+        self.drain_quiet = float(p["drain_quiet"])
+        self.drain_max = float(p["drain_max"])
+        self.executor_kind = p["executor"]
+        if self.executor_kind not in ("events", "single"):
+            raise ValueError(f"executor must be 'events' or 'single', got {self.executor_kind!r}")
+        if self.depth < 1:
+            raise ValueError(f"depth must be >= 1, got {self.depth}")
+        self.bag = BagWriter(Path(p["bag_dir"]) / name, compression=p["compression"])
+        self.clock_ns = 0
+        self.received = 0
+        self._subs: dict[str, object] = {}
+        self._types: dict[str, str] = {}
+        self._qos: dict[str, tuple[bool, bool]] = {}  # topic -> (reliable, transient local)
+        self._unverified: set[str] = set()  # preset subscriptions not yet checked
+        self._skipped: set[str] = set()
+        self._clock_only = None
+        for topic, (type_name, latched) in parse_preset(p["preset"]).items():
+            if self._wanted(topic) and self._subscribe(topic, type_name, True, latched):
+                self._unverified.add(topic)
+        self.discovery_timer = self.create_timer(
+            float(p["discovery_period"]), self.discovery_callback
+        )
+        self.create_service(Trigger, COUNTS_SERVICE, self.counts_callback)
+        self.get_logger().info(f"recording to {self.bag.path}")
+        self.discovery_callback()
+
+    def counts_callback(self, request: Trigger.Request, response: Trigger.Response):
+        """``message`` = JSON ``{topic: messages recorded so far}`` (for the bring-up)."""
+        response.success = True
+        response.message = json.dumps(self.bag.counts())
+        return response
+
+    def _wanted(self, topic: str) -> bool:
+        if topic == COUNTS_SERVICE + "/_service_event":
+            return False
+        if self.include is not None and not self.include.search(topic):
+            return False
+        return not (self.exclude is not None and self.exclude.search(topic))
+
+    def discovery_callback(self) -> None:
+        """Subscribe to each new topic that has a publisher; adapt preset subscriptions."""
+        for topic, types in self.get_topic_names_and_types():
+            if topic in self._skipped or not self._wanted(topic):
+                continue
+            if topic in self._subs and topic not in self._unverified:
+                continue
+            if len(types) != 1:
+                self.get_logger().warn(f"{topic} has several types {types}: not recorded")
+                self._skipped.add(topic)
+                continue
+            publishers = self.get_publishers_info_by_topic(topic)
+            if not publishers:
+                continue
+            offered = [e.qos_profile for e in publishers]
+            reliable = all(q.reliability == ReliabilityPolicy.RELIABLE for q in offered)
+            latched = all(q.durability == DurabilityPolicy.TRANSIENT_LOCAL for q in offered)
+            if topic in self._unverified:
+                self._unverified.discard(topic)
+                if types[0] != self._types[topic]:
+                    self.get_logger().warn(
+                        f"{topic} is {types[0]}, not {self._types[topic]} as preset: not recorded"
+                    )
+                    self.destroy_subscription(self._subs.pop(topic))
+                    self._skipped.add(topic)
+                elif self._qos[topic] != (reliable, latched):
+                    self.get_logger().info(f"{topic}: QoS differs from the preset, resubscribing")
+                    self.destroy_subscription(self._subs.pop(topic))
+                    self._subscribe(topic, types[0], reliable, latched)
+                continue
+            self._subscribe(topic, types[0], reliable, latched)
+        if topics.CLOCK not in self._subs and self._clock_only is None:
+            # Sim time is needed for the stamps even when /clock itself is not recorded.
+            if self.count_publishers(topics.CLOCK) and not self._wanted(topics.CLOCK):
+                from rosgraph_msgs.msg import Clock
+
+                self._clock_only = self.create_subscription(
+                    Clock, topics.CLOCK, self.clock_callback, 100, raw=True
+                )
+
+    def _subscribe(self, topic: str, type_name: str, reliable: bool, latched: bool) -> bool:
+        """Subscribe raw; the bag's channel is registered at the first message (or at close)."""
+        try:
+            cls = message_class(type_name)
+            complete_definition(type_name)
+        except (ImportError, AttributeError, ValueError, FileNotFoundError) as err:
+            self.get_logger().warn(f"{topic} ({type_name}) not recorded: {err}")
+            self._skipped.add(topic)
+            return False
+        qos = QoSProfile(
+            history=HistoryPolicy.KEEP_LAST,
+            depth=self.depth,
+            reliability=ReliabilityPolicy.RELIABLE if reliable else ReliabilityPolicy.BEST_EFFORT,
+            durability=DurabilityPolicy.TRANSIENT_LOCAL if latched else DurabilityPolicy.VOLATILE,
+        )
+        if topic == topics.CLOCK:
+            callback = self.clock_callback
+        else:
+            bag_topics = self.bag.topics
+
+            def callback(data: bytes, topic: str = topic) -> None:
+                self.received += 1
+                if topic not in bag_topics:
+                    self._register(topic)
+                self.bag.write(topic, data, self.clock_ns)
+
+        self._types[topic] = type_name
+        self._qos[topic] = (reliable, latched)
+        self._subs[topic] = self.create_subscription(cls, topic, callback, qos, raw=True)
+        self.get_logger().info(
+            f"recording {topic} [{type_name}] "
+            f"({'reliable' if reliable else 'best effort'}, "
+            f"{'transient local' if latched else 'volatile'})"
+        )
+        return True
+
+    def _register(self, topic: str) -> None:
+        """Add ``topic`` to the bag with the QoS its publishers offer (ours if none is known)."""
+        offered = [offered_profile(e.qos_profile) for e in self.get_publishers_info_by_topic(topic)]
+        if not offered:
+            reliable, latched = self._qos[topic]
+            offered = [
+                qos_profile(
+                    reliability="reliable" if reliable else "best_effort",
+                    durability="transient_local" if latched else "volatile",
+                )
+            ]
+        self.bag.add_topic(topic, self._types[topic], offered)
+
+    def clock_callback(self, data: bytes) -> None:
+        """Advance the sim time stamp; record the message if /clock is recorded."""
+        self.clock_ns = clock_stamp_ns(data)
+        self.received += 1
+        if topics.CLOCK in self._subs:
+            if topics.CLOCK not in self.bag.topics:
+                self._register(topics.CLOCK)
+            self.bag.write(topics.CLOCK, data, self.clock_ns)
+
+    def close(self) -> BagSummary:
+        """Close the bag (idempotent); topics subscribed but silent are listed with 0."""
+        if not self.bag.closed:
+            for topic in self._subs:
+                if topic not in self.bag.topics:
+                    self._register(topic)
+        return self.bag.close()
+
+
+def parse_preset(text: str) -> dict[str, tuple[str, bool]]:
+    """``"/a=pkg/msg/A,/b=pkg/msg/B@transient_local"`` -> ``{"/a": ("pkg/msg/A", False), ...}``.
+
+    Raises
+    ------
+    ValueError
+        On an entry without ``=`` or with an unknown ``@`` durability.
+    """
+    out: dict[str, tuple[str, bool]] = {}
+    for entry in filter(None, (e.strip() for e in text.split(","))):
+        topic, sep, rest = entry.partition("=")
+        type_name, _, durability = rest.partition("@")
+        if not sep or not topic or not type_name:
+            raise ValueError(f"preset entry {entry!r} is not topic=pkg/msg/Type[@durability]")
+        if durability not in ("", "volatile", "transient_local"):
+            raise ValueError(f"preset entry {entry!r}: durability {durability!r}")
+        out[topic] = (type_name, durability == "transient_local")
+    return out
+
+
+def format_counts(summary: BagSummary) -> str:
+    """Counts per topic, one line each, for the console."""
+    lines = [f"bag {summary.path}: {summary.message_count} messages"]
+    width = max((len(t) for t in summary.topics), default=0)
+    for name, info in sorted(summary.topics.items()):
+        lines.append(f"  {name:<{width}}  {info.message_count:>8}  {info.type}")
+    return "\n".join(lines)
+
+
+def main(args: list[str] | None = None) -> None:
+    """Record until SIGINT / SIGTERM, then close the bag and print the counts per topic."""
+    rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
+    stop = []
+
+    def request_stop(signum: int, frame: object) -> None:
+        stop.append(signum)
+
+    signal.signal(signal.SIGINT, request_stop)
+    signal.signal(signal.SIGTERM, request_stop)
+    faulthandler.register(signal.SIGUSR1)  # kill -USR1 <pid>: dump the stacks to stderr
+    node = None
+    summary = None
+    try:
+        node = RecorderNode()
+        if node.executor_kind == "events":
+            executor = EventsExecutor()
+        else:
+            executor = SingleThreadedExecutor()
+        executor.add_node(node)
+        while not stop and rclpy.ok():
+            executor.spin_once(timeout_sec=0.05)
+        # Drain what is queued already: until nothing came for drain_quiet seconds.
+        node.destroy_timer(node.discovery_timer)
+        last, quiet_since = node.received, time.monotonic()
+        drain_end = quiet_since + node.drain_max
+        while time.monotonic() - quiet_since < node.drain_quiet and rclpy.ok():
+            executor.spin_once(timeout_sec=0.01)
+            if node.received != last:
+                last, quiet_since = node.received, time.monotonic()
+            if time.monotonic() > drain_end:
+                node.get_logger().warn(f"still receiving after {node.drain_max} s: closing")
+                break
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    finally:
+        if node is not None:
+            summary = node.close()
+            node.destroy_node()
+        rclpy.try_shutdown()
+    if summary is not None:
+        print(format_counts(summary), flush=True)
+
+
+if __name__ == "__main__":
+    main()

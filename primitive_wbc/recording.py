@@ -1,0 +1,473 @@
+"""rosbag2-compatible MCAP bags: writer and reader-side summary (pure core, no rclpy).
+
+A bag is a directory ``<bags>/<name>/`` holding
+
+- ``<name>_0.mcap``: profile ``ros2``; one schema per type, encoding ``ros2msg`` with the
+  complete definition (:func:`primitive_wbc.msg_defs.complete_definition`); one channel per
+  topic, message encoding ``cdr``, channel metadata ``offered_qos_profiles`` (YAML, as rosbag2
+  writes it) and ``topic_type_hash``; chunked, zstd-compressed, with a summary section
+  (statistics, chunk and message indexes), so readers can seek and count without a scan.
+- ``metadata.yaml``: rosbag2's bag information, version 9 (Jazzy): storage ``mcap``,
+  ``duration`` / ``starting_time`` in ns, ``message_count``, ``topics_with_message_count``
+  (name, type, ``serialization_format: cdr``, ``offered_qos_profiles`` as a list of profiles
+  with policy names, ``type_description_hash``), ``relative_file_paths``, ``files``,
+  ``custom_data``, ``ros_distro``.
+
+The writer takes messages already CDR-serialized (the recorder subscribes with
+``raw=True``), so this module never touches ROS. Times are integer nanoseconds; the recorder
+passes sim time (the latest ``/clock``) as ``log_time``.
+"""
+
+from __future__ import annotations
+
+import logging
+import struct
+from collections.abc import Iterable, Mapping
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import yaml
+from mcap.exceptions import McapError
+from mcap.reader import make_reader
+from mcap.writer import CompressionType, Writer
+
+from primitive_wbc.msg_defs import complete_definition, type_hash
+
+_log = logging.getLogger(__name__)
+
+METADATA_FILE = "metadata.yaml"
+METADATA_VERSION = 9
+ROS_DISTRO = "jazzy"
+
+#: rmw's "infinite" duration as rosbag2 writes it (RMW_DURATION_INFINITE).
+INFINITE = {"sec": 9223372036, "nsec": 854775807}
+
+_HISTORY = ("system_default", "keep_last", "keep_all", "unknown")
+_RELIABILITY = ("system_default", "reliable", "best_effort", "unknown", "best_available")
+_DURABILITY = ("system_default", "transient_local", "volatile", "unknown", "best_available")
+_LIVELINESS = (
+    "system_default",
+    "automatic",
+    "manual_by_node",
+    "manual_by_topic",
+    "unknown",
+    "best_available",
+)
+
+
+def qos_profile(
+    reliability: str = "reliable",
+    durability: str = "volatile",
+    history: str = "keep_last",
+    depth: int = 10,
+    liveliness: str = "automatic",
+    deadline: Mapping[str, int] | None = None,
+    lifespan: Mapping[str, int] | None = None,
+    liveliness_lease_duration: Mapping[str, int] | None = None,
+) -> dict[str, Any]:
+    """One offered QoS profile in rosbag2's metadata-v9 form (policy names, durations sec/nsec).
+
+    Raises
+    ------
+    ValueError
+        On an unknown policy name.
+    """
+    for value, names in (
+        (reliability, _RELIABILITY),
+        (durability, _DURABILITY),
+        (history, _HISTORY),
+        (liveliness, _LIVELINESS),
+    ):
+        if value not in names:
+            raise ValueError(f"unknown QoS policy {value!r}, expected one of {names}")
+    return {
+        "history": history,
+        "depth": int(depth),
+        "reliability": reliability,
+        "durability": durability,
+        "deadline": dict(deadline or INFINITE),
+        "lifespan": dict(lifespan or INFINITE),
+        "liveliness": liveliness,
+        "liveliness_lease_duration": dict(liveliness_lease_duration or INFINITE),
+        "avoid_ros_namespace_conventions": False,
+    }
+
+
+def clock_stamp_ns(cdr: bytes) -> int:
+    """The time in a CDR-serialized ``rosgraph_msgs/msg/Clock`` (or ``builtin_interfaces/Time``).
+
+    Parameters
+    ----------
+    cdr
+        The serialized message: 4-byte encapsulation header, then ``int32 sec, uint32 nanosec``.
+
+    Returns
+    -------
+    int
+        ``sec * 1e9 + nanosec``, ns.
+    """
+    if len(cdr) < 12:
+        raise ValueError(f"a Clock message has 12 bytes, got {len(cdr)}")
+    little = cdr[1] & 1
+    sec, nanosec = struct.unpack_from("<iI" if little else ">iI", cdr, 4)
+    return sec * 1_000_000_000 + nanosec
+
+
+@dataclass
+class TopicInfo:
+    """A topic of a bag: name, type, offered QoS profiles and how many messages it holds."""
+
+    name: str
+    type: str
+    offered_qos_profiles: list[dict[str, Any]] = field(default_factory=list)
+    message_count: int = 0
+
+
+@dataclass
+class BagSummary:
+    """What a bag holds (from ``metadata.yaml`` or the MCAP summary).
+
+    Attributes
+    ----------
+    path
+        The bag directory.
+    topics
+        Topic name -> :class:`TopicInfo`.
+    start_ns, end_ns
+        First and last ``log_time``, ns (sim time for this project's bags).
+    """
+
+    path: Path
+    topics: dict[str, TopicInfo]
+    start_ns: int
+    end_ns: int
+    files: list[str] = field(default_factory=list)
+    size_bytes: int = 0
+
+    @property
+    def duration_ns(self) -> int:
+        """``end_ns - start_ns``, ns."""
+        return self.end_ns - self.start_ns
+
+    @property
+    def message_count(self) -> int:
+        """Messages in the bag, all topics."""
+        return sum(t.message_count for t in self.topics.values())
+
+    def counts(self) -> dict[str, int]:
+        """Topic name -> message count."""
+        return {name: t.message_count for name, t in self.topics.items()}
+
+
+class BagWriter:
+    """Write one rosbag2 MCAP bag: ``add_topic`` once per topic, ``write`` each message, ``close``.
+
+    Parameters
+    ----------
+    path
+        The bag directory to create (``bags/<name>``); it must not exist, as for ``ros2 bag
+        record``. The MCAP file is ``<name>_0.mcap`` inside it.
+    compression
+        ``"zstd"`` (rosbag2's default for MCAP), ``"lz4"`` or ``"none"``.
+    chunk_size
+        MCAP chunk size, bytes.
+
+    Examples
+    --------
+    >>> with BagWriter(tmp / "run") as bag:  # doctest: +SKIP
+    ...     bag.add_topic("/clock", "rosgraph_msgs/msg/Clock", [qos_profile()])
+    ...     bag.write("/clock", cdr_bytes, log_time_ns=1_000_000)
+    """
+
+    def __init__(
+        self, path: Path | str, compression: str = "zstd", chunk_size: int = 1024 * 1024
+    ) -> None:
+        self.path = Path(path)
+        if self.path.exists():
+            raise FileExistsError(f"bag directory {self.path} exists already")
+        kinds = {
+            "zstd": CompressionType.ZSTD,
+            "lz4": CompressionType.LZ4,
+            "none": CompressionType.NONE,
+        }
+        if compression not in kinds:
+            raise ValueError(f"compression must be one of {sorted(kinds)}, got {compression!r}")
+        self.path.mkdir(parents=True)
+        self.name = self.path.name
+        self.mcap_name = f"{self.name}_0.mcap"
+        self._stream = open(self.path / self.mcap_name, "wb")  # noqa: SIM115 (closed in close)
+        self._writer = Writer(self._stream, chunk_size=chunk_size, compression=kinds[compression])
+        self._writer.start(profile="ros2", library="primitive_wbc.recording")
+        self._schemas: dict[str, int] = {}
+        self._channels: dict[str, int] = {}
+        self._sequence: dict[str, int] = {}
+        self.topics: dict[str, TopicInfo] = {}
+        self._start_ns: int | None = None
+        self._end_ns = 0
+        self._closed = False
+
+    def __enter__(self) -> BagWriter:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    def add_topic(
+        self, topic: str, type_name: str, offered_qos_profiles: Iterable[Mapping] | None = None
+    ) -> None:
+        """Register ``topic`` of ``type_name`` (``pkg/msg/Type``); idempotent for the same type.
+
+        Raises
+        ------
+        ValueError
+            If the topic was registered with another type.
+        FileNotFoundError
+            If the type's definition is not installed.
+        """
+        if topic in self.topics:
+            if self.topics[topic].type != type_name:
+                raise ValueError(
+                    f"{topic} is {self.topics[topic].type} in this bag, not {type_name}"
+                )
+            return
+        profiles = [dict(p) for p in (offered_qos_profiles or [qos_profile()])]
+        if type_name not in self._schemas:
+            text = complete_definition(type_name)
+            self._schemas[type_name] = self._writer.register_schema(
+                name=type_name, encoding="ros2msg", data=text.encode()
+            )
+        metadata = {
+            "offered_qos_profiles": yaml.safe_dump(profiles, sort_keys=False),
+            "topic_type_hash": type_hash(type_name),
+        }
+        self._channels[topic] = self._writer.register_channel(
+            topic=topic,
+            message_encoding="cdr",
+            schema_id=self._schemas[type_name],
+            metadata=metadata,
+        )
+        self._sequence[topic] = 0
+        self.topics[topic] = TopicInfo(topic, type_name, profiles)
+
+    def write(
+        self, topic: str, data: bytes, log_time_ns: int, publish_time_ns: int | None = None
+    ) -> None:
+        """Append one CDR-serialized message of a registered topic.
+
+        Parameters
+        ----------
+        data
+            The serialized message as received (encapsulation header included).
+        log_time_ns
+            When it was recorded, ns (sim time here); need not be monotonic across topics.
+        publish_time_ns
+            When it was published, ns; ``log_time_ns`` if not given.
+        """
+        if self._closed:
+            raise RuntimeError(f"bag {self.path} is closed")
+        channel = self._channels.get(topic)
+        if channel is None:
+            raise KeyError(f"{topic} is not a topic of this bag (add_topic first)")
+        log_time_ns = int(log_time_ns)
+        self._sequence[topic] += 1
+        self._writer.add_message(
+            channel_id=channel,
+            log_time=log_time_ns,
+            data=data,
+            publish_time=log_time_ns if publish_time_ns is None else int(publish_time_ns),
+            sequence=self._sequence[topic],
+        )
+        self.topics[topic].message_count += 1
+        if self._start_ns is None or log_time_ns < self._start_ns:
+            self._start_ns = log_time_ns
+        if log_time_ns > self._end_ns:
+            self._end_ns = log_time_ns
+
+    @property
+    def closed(self) -> bool:
+        """True once :meth:`close` ran."""
+        return self._closed
+
+    def counts(self) -> dict[str, int]:
+        """Topic name -> messages written so far."""
+        return {name: t.message_count for name, t in self.topics.items()}
+
+    def summary(self) -> BagSummary:
+        """What was written so far."""
+        start = self._start_ns or 0
+        return BagSummary(
+            self.path, dict(self.topics), start, max(self._end_ns, start), [self.mcap_name]
+        )
+
+    def close(self) -> BagSummary:
+        """Finish the MCAP file (summary section, footer) and write ``metadata.yaml``.
+
+        Idempotent; returns the bag's summary.
+        """
+        summary = self.summary()
+        if self._closed:
+            return summary
+        self._closed = True
+        metadata = bag_metadata(summary)
+        self._writer.add_metadata(
+            "rosbag2",
+            {"ros_distro": ROS_DISTRO, "serialized_metadata": yaml.safe_dump(metadata)},
+        )
+        self._writer.finish()
+        self._stream.close()
+        with open(self.path / METADATA_FILE, "w") as f:
+            yaml.safe_dump(metadata, f, sort_keys=False)
+        summary.size_bytes = (self.path / self.mcap_name).stat().st_size
+        _log.info("closed bag %s: %d messages", self.path, summary.message_count)
+        return summary
+
+
+def bag_metadata(summary: BagSummary) -> dict[str, Any]:
+    """The ``metadata.yaml`` document (rosbag2 v9) of a bag with one MCAP file."""
+    return {
+        "rosbag2_bagfile_information": {
+            "version": METADATA_VERSION,
+            "storage_identifier": "mcap",
+            "duration": {"nanoseconds": summary.duration_ns},
+            "starting_time": {"nanoseconds_since_epoch": summary.start_ns},
+            "message_count": summary.message_count,
+            "topics_with_message_count": [
+                {
+                    "topic_metadata": {
+                        "name": t.name,
+                        "type": t.type,
+                        "serialization_format": "cdr",
+                        "offered_qos_profiles": t.offered_qos_profiles,
+                        "type_description_hash": type_hash(t.type),
+                    },
+                    "message_count": t.message_count,
+                }
+                for t in summary.topics.values()
+            ],
+            "compression_format": "",
+            "compression_mode": "",
+            "relative_file_paths": list(summary.files),
+            "files": [
+                {
+                    "path": f,
+                    "starting_time": {"nanoseconds_since_epoch": summary.start_ns},
+                    "duration": {"nanoseconds": summary.duration_ns},
+                    "message_count": summary.message_count,
+                }
+                for f in summary.files
+            ],
+            "custom_data": {},
+            "ros_distro": ROS_DISTRO,
+        }
+    }
+
+
+def resolve_bag(path: Path | str) -> tuple[Path, Path]:
+    """``(bag directory, its MCAP file)`` for a bag directory or an ``.mcap`` file.
+
+    Raises
+    ------
+    FileNotFoundError
+        With a message naming what is missing.
+    """
+    path = Path(path)
+    if path.is_file() and path.suffix == ".mcap":
+        return path.parent, path
+    if not path.exists():
+        raise FileNotFoundError(f"no bag at {path}: no such directory or .mcap file")
+    if not path.is_dir():
+        raise FileNotFoundError(f"{path} is neither a bag directory nor an .mcap file")
+    meta = path / METADATA_FILE
+    if meta.is_file():
+        info = yaml.safe_load(meta.read_text())["rosbag2_bagfile_information"]
+        files = [path / f for f in info.get("relative_file_paths", [])]
+        files = [f for f in files if f.suffix == ".mcap"]
+        if files and files[0].is_file():
+            return path, files[0]
+    found = sorted(path.glob("*.mcap"))
+    if not found:
+        raise FileNotFoundError(f"{path} holds no .mcap file (is it a bag directory?)")
+    return path, found[0]
+
+
+def read_metadata(path: Path | str) -> dict[str, Any]:
+    """The ``rosbag2_bagfile_information`` mapping of a bag's ``metadata.yaml``."""
+    directory, _ = resolve_bag(path)
+    meta = directory / METADATA_FILE
+    if not meta.is_file():
+        raise FileNotFoundError(f"{directory} has no {METADATA_FILE}")
+    return yaml.safe_load(meta.read_text())["rosbag2_bagfile_information"]
+
+
+def read_summary(path: Path | str) -> BagSummary:
+    """Counts per topic, types, QoS and time range of a bag, from its MCAP summary section.
+
+    Uses the ``mcap`` package's reader (independent of the writer above); falls back to a
+    scan of the messages if the file has no statistics (an unfinished recording).
+
+    Raises
+    ------
+    FileNotFoundError
+        If there is no bag at ``path``.
+    """
+    directory, mcap_path = resolve_bag(path)
+    try:
+        return _read_summary(directory, mcap_path)
+    except McapError as err:
+        raise ValueError(f"{mcap_path} is not a readable MCAP file: {err!r}") from err
+
+
+def _read_summary(directory: Path, mcap_path: Path) -> BagSummary:
+    with open(mcap_path, "rb") as f:
+        reader = make_reader(f)
+        summary = reader.get_summary()
+        if summary is None or summary.statistics is None:
+            return _scan_summary(directory, mcap_path)
+        stats = summary.statistics
+        topics: dict[str, TopicInfo] = {}
+        for cid, channel in sorted(summary.channels.items()):
+            schema = summary.schemas.get(channel.schema_id)
+            qos = yaml.safe_load(channel.metadata.get("offered_qos_profiles", "[]")) or []
+            topics[channel.topic] = TopicInfo(
+                channel.topic,
+                schema.name if schema else "",
+                qos,
+                int(stats.channel_message_counts.get(cid, 0)),
+            )
+        return BagSummary(
+            directory,
+            topics,
+            int(stats.message_start_time),
+            int(stats.message_end_time),
+            [mcap_path.name],
+            mcap_path.stat().st_size,
+        )
+
+
+def _scan_summary(directory: Path, mcap_path: Path) -> BagSummary:
+    topics: dict[str, TopicInfo] = {}
+    start, end = None, 0
+    with open(mcap_path, "rb") as f:
+        for schema, channel, message in make_reader(f).iter_messages():
+            info = topics.setdefault(
+                channel.topic, TopicInfo(channel.topic, schema.name if schema else "")
+            )
+            info.message_count += 1
+            start = message.log_time if start is None else min(start, message.log_time)
+            end = max(end, message.log_time)
+    return BagSummary(
+        directory, topics, start or 0, end, [mcap_path.name], mcap_path.stat().st_size
+    )
+
+
+def iter_raw_messages(
+    path: Path | str, topics: Iterable[str] | None = None
+) -> Iterable[tuple[str, str, int, bytes]]:
+    """``(topic, type, log_time_ns, cdr bytes)`` of a bag in log-time order."""
+    _, mcap_path = resolve_bag(path)
+    wanted = None if topics is None else list(topics)
+    with open(mcap_path, "rb") as f:
+        reader = make_reader(f)
+        for schema, channel, message in reader.iter_messages(topics=wanted, log_time_order=True):
+            yield channel.topic, schema.name if schema else "", message.log_time, message.data

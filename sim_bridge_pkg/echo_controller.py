@@ -1,0 +1,136 @@
+"""A minimal controller for tests and benchmarks of ``sim_bridge``: one command per state.
+
+On every new ``/joint_states`` message it publishes one ``/joint_commands``: gravity
+compensation plus a joint PD towards the first posture it saw,
+``tau = g(q) + Kp (q0 - q) - Kd qdot`` (N m; ``g`` from Pinocchio with the latest
+``/base_state``, gains capped by joint inertia as in :func:`simulator.inertia_capped_gains`),
+so the seated robot stays seated and the bridge simulates the contacts of a real run
+(under a plain PD the robot slides off the seat). ``--mode pd`` drops ``g``. It stops
+after ``--count`` commands (0: never) and prints one JSON line with what it measured
+(commands sent, wall time, sim time span): bench/bench_sim_bridge.py.
+
+Usage: ``python -m sim_bridge_pkg.echo_controller --count 5000``
+"""
+
+from __future__ import annotations
+
+import argparse
+import array
+import json
+import sys
+import time
+
+import numpy as np
+import rclpy
+from nav_msgs.msg import Odometry
+from rclpy.executors import ExternalShutdownException
+from rclpy.node import Node
+from rclpy.qos import QoSProfile, ReliabilityPolicy
+from sensor_msgs.msg import JointState
+
+from primitive_wbc import robot, topics
+from sim_bridge_pkg.simulator import inertia_capped_gains
+
+
+class EchoController(Node):
+    """Answers each joint state with one torque command (see module docstring)."""
+
+    def __init__(self, count: int = 0, mode: str = "gravity"):
+        import pinocchio as pin
+
+        super().__init__("echo_controller")
+        qos = QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE)
+        self.pub = self.create_publisher(JointState, topics.JOINT_COMMAND, qos)
+        self.create_subscription(JointState, topics.JOINT_STATES, self.joint_states_callback, qos)
+        self.create_subscription(Odometry, topics.BASE_STATE, self.base_state_callback, qos)
+        self.count, self.mode = count, mode
+        self.pin = pin
+        self.model = robot.load_pinocchio_model()
+        self.data = self.model.createData()
+        self.q = np.zeros(self.model.nq)
+        self.q[6] = 1.0
+        self.kp = self.kd = None
+        self.sent = 0
+        self.q0: np.ndarray | None = None
+        self.cmd = JointState()
+        self.t_first = self.t_last = 0.0
+        self.stamp_first = self.stamp_last = None
+        self.last_stamp_ns = -1
+        self.duplicates = 0
+
+    def base_state_callback(self, msg: Odometry) -> None:
+        p, o = msg.pose.pose.position, msg.pose.pose.orientation
+        self.q[:7] = (p.x, p.y, p.z, o.x, o.y, o.z, o.w)
+
+    def joint_states_callback(self, msg: JointState) -> None:
+        if self.count and self.sent >= self.count:
+            return
+        stamp_ns = msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec
+        if stamp_ns == self.last_stamp_ns:
+            self.duplicates += 1  # a re-publication of a state already answered
+            return
+        self.last_stamp_ns = stamp_ns
+        q = np.frombuffer(msg.position, dtype=np.float64)
+        v = np.frombuffer(msg.velocity, dtype=np.float64)
+        self.q[7:] = q  # names in Pinocchio order (the bridge's), checked on the first message
+        if self.q0 is None:
+            if list(msg.name) != robot.joint_names(self.model):
+                raise RuntimeError("echo_controller expects joint states in Pinocchio order")
+            self.q0 = q.copy()
+            self.kp, self.kd = inertia_capped_gains(self.model, [self.q.copy()], 1e-3)
+            self.cmd.name = list(msg.name)
+            self.t_first = time.perf_counter()
+            self.stamp_first = stamp_ns
+        tau = self.kp * (self.q0 - q) - self.kd * v
+        if self.mode == "gravity":
+            tau += self.pin.computeGeneralizedGravity(self.model, self.data, self.q)[6:]
+        self.cmd.header.stamp = msg.header.stamp
+        self.cmd.effort = array.array("d", tau.tobytes())
+        self.pub.publish(self.cmd)
+        self.sent += 1
+        self.t_last = time.perf_counter()
+        self.stamp_last = stamp_ns
+
+    def done(self) -> bool:
+        return bool(self.count) and self.sent >= self.count
+
+    def report(self) -> dict:
+        wall = self.t_last - self.t_first
+        sim = 0.0 if self.stamp_first is None else (self.stamp_last - self.stamp_first) * 1e-9
+        return {
+            "sent": self.sent,
+            "wall_s": wall,
+            "sim_s": sim,
+            "rtf": sim / wall if wall > 0 else 0.0,
+            "duplicates": self.duplicates,
+        }
+
+
+def main(args=None) -> None:
+    from rclpy.experimental import EventsExecutor
+
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--count", type=int, default=0, help="stop after this many commands")
+    parser.add_argument(
+        "--timeout", type=float, default=0.0, help="give up after s of wall time (0: never)"
+    )
+    parser.add_argument("--mode", choices=("gravity", "pd"), default="gravity")
+    ns, ros_args = parser.parse_known_args(sys.argv[1:] if args is None else args)
+    rclpy.init(args=[sys.argv[0], *ros_args])
+    node = EchoController(ns.count, ns.mode)
+    executor = EventsExecutor()
+    executor.add_node(node)
+    t_end = time.monotonic() + ns.timeout if ns.timeout > 0 else float("inf")
+    try:
+        while rclpy.ok() and not node.done() and time.monotonic() < t_end:
+            executor.spin_once(timeout_sec=0.1)
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    finally:
+        print(json.dumps(node.report()), flush=True)
+        node.destroy_node()
+        rclpy.try_shutdown()
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,499 @@
+"""Node tests of sim_bridge on a real rclpy graph: the bridge runs in its own process.
+
+Lock-step bridge (command_timeout 0.02 s of sim time, so the timeout is reachable in a
+few commands, started once per module), a real-time bridge and one with the standing
+scene's parameter file, each with ``python -m sim_bridge_pkg.sim_bridge_node`` on a DDS
+domain of its own (localhost only) that no other participant uses when the test starts:
+other test runs on the machine may start bridges too.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import random
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+import rclpy
+import rclpy.executors
+from geometry_msgs.msg import WrenchStamped
+from nav_msgs.msg import Odometry
+from rclpy.node import Node
+from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
+from rosgraph_msgs.msg import Clock
+from sensor_msgs.msg import JointState
+from std_msgs.msg import String
+from std_srvs.srv import SetBool, Trigger
+
+from primitive_wbc import robot, topics
+from primitive_wbc.ros_env import isolated_ros_env
+from sim_bridge_pkg.simulator import load_scene_config
+
+TIMEOUT = 0.02  # s of sim time (lock-step bridge)
+DAMPING = 2.0  # N m s/rad (config default)
+SCENE = load_scene_config()
+JOINTS = robot.joint_names(robot.load_pinocchio_model())
+
+
+def stamp_ns(stamp) -> int:
+    return stamp.sec * 1_000_000_000 + stamp.nanosec
+
+
+def start_bridge(log: Path, *params: str, domain_id: int | None = None) -> subprocess.Popen:
+    args = [sys.executable, "-m", "sim_bridge_pkg.sim_bridge_node", "--ros-args"]
+    for p in params:
+        args += ["-p", p]
+    env = isolated_ros_env(domain_id)
+    with open(log, "w") as out:
+        return subprocess.Popen(args, env=env, stdout=out, stderr=subprocess.STDOUT)
+
+
+def stop_bridge(proc: subprocess.Popen) -> int:
+    if proc.poll() is None:
+        proc.send_signal(signal.SIGINT)
+        try:
+            proc.wait(timeout=10)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            proc.wait()
+    return proc.returncode
+
+
+class Client(Node):
+    """Test-side node: records every message of the bridge, sends commands, calls services."""
+
+    def __init__(self, name: str, context=None):
+        super().__init__(name, context=context)
+        qos = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE)
+        self.joint_states: list[JointState] = []
+        self.base: list[Odometry] = []
+        self.base_by_stamp: dict[int, Odometry] = {}
+        self.clock: list[int] = []
+        self.wrenches: dict[str, list[WrenchStamped]] = {n: [] for n in SCENE.contact_links}
+        self.order: list[str] = []  # topic of each message in arrival order
+        self.create_subscription(JointState, topics.JOINT_STATES, self.js_callback, qos)
+        self.create_subscription(Odometry, topics.BASE_STATE, self.base_callback, qos)
+        self.create_subscription(Clock, topics.CLOCK, self.clock_callback, qos)
+        for n in SCENE.contact_links:
+            self.create_subscription(
+                WrenchStamped,
+                topics.contact_wrench_topic(n),
+                lambda m, n=n: self.wrench_callback(n, m),
+                qos,
+            )
+        self.cmd_pub = self.create_publisher(JointState, topics.JOINT_COMMAND, qos)
+        self.reset_cli = self.create_client(Trigger, topics.SIM_RESET)
+        self.pause_cli = self.create_client(SetBool, topics.SIM_PAUSE)
+        self.exe = rclpy.executors.SingleThreadedExecutor(context=context)
+        self.exe.add_node(self)
+
+    def js_callback(self, m):
+        self.joint_states.append(m)
+        self.order.append("joint_states")
+
+    def base_callback(self, m):
+        self.base.append(m)
+        self.base_by_stamp[stamp_ns(m.header.stamp)] = m
+        self.order.append("base")
+
+    def clock_callback(self, m):
+        self.clock.append(stamp_ns(m.clock))
+
+    def wrench_callback(self, n, m):
+        self.wrenches[n].append(m)
+        self.order.append("wrench")
+
+    def spin_until(self, pred, timeout: float = 10.0) -> bool:
+        deadline = time.monotonic() + timeout
+        while time.monotonic() < deadline:
+            if pred():
+                return True
+            self.exe.spin_once(timeout_sec=0.01)
+        return pred()
+
+    def latest_stamp(self) -> int:
+        return stamp_ns(self.joint_states[-1].header.stamp)
+
+    def command(self, effort, names=None) -> None:
+        msg = JointState()
+        msg.name = list(JOINTS if names is None else names)
+        msg.effort = [float(e) for e in effort]
+        self.cmd_pub.publish(msg)
+
+    def step(self, effort, names=None, timeout: float = 5.0) -> JointState:
+        """Send one command and wait for the joint state of the next step."""
+        before = self.latest_stamp()
+        self.command(effort, names)
+        assert self.spin_until(lambda: self.latest_stamp() > before, timeout), "no step"
+        js = self.joint_states[-1]
+        # topics arrive independently: wait for this step's base state too
+        t = stamp_ns(js.header.stamp)
+        assert self.spin_until(lambda: t in self.base_by_stamp, timeout), "no base state"
+        return js
+
+    def call(self, client, request, timeout: float = 10.0):
+        assert client.wait_for_service(timeout_sec=timeout)
+        future = client.call_async(request)
+        assert self.spin_until(future.done, timeout)
+        return future.result()
+
+
+_USED_DOMAINS: set[int] = set()
+
+
+def free_domain() -> int:
+    """A DDS domain (1..101) on which no participant is seen for 0.5 s, not used before."""
+    base = int(os.environ.get("ROS_DOMAIN_ID", "1"))
+    candidates = [base] + random.Random(os.getpid()).sample(range(1, 102), 101)
+    for domain in candidates:
+        if domain in _USED_DOMAINS:
+            continue
+        context = rclpy.Context()
+        rclpy.init(context=context, domain_id=domain)
+        try:
+            probe = rclpy.create_node("sim_bridge_test_probe", context=context)
+            busy = False
+            deadline = time.monotonic() + 0.5
+            while not busy and time.monotonic() < deadline:
+                busy = any(n != "sim_bridge_test_probe" for n in probe.get_node_names())
+                time.sleep(0.05)
+            probe.destroy_node()
+        finally:
+            rclpy.try_shutdown(context=context)
+        if not busy:
+            _USED_DOMAINS.add(domain)
+            return domain
+    raise RuntimeError("no free DDS domain")
+
+
+@pytest.fixture
+def graph():
+    """(rclpy context, domain id) of a free domain, shut down after the test."""
+    domain = free_domain()
+    context = rclpy.Context()
+    rclpy.init(context=context, domain_id=domain)
+    yield context, domain
+    rclpy.try_shutdown(context=context)
+
+
+@pytest.fixture(scope="module")
+def bridge(tmp_path_factory):
+    domain = free_domain()
+    context = rclpy.Context()
+    rclpy.init(context=context, domain_id=domain)
+    log = tmp_path_factory.mktemp("bridge") / "sim_bridge.log"
+    proc = start_bridge(log, "step_mode:=lockstep", f"command_timeout:={TIMEOUT}", domain_id=domain)
+    client = Client("sim_bridge_test_client", context=context)
+    try:
+        ok = client.spin_until(lambda: len(client.joint_states) > 0, timeout=60.0)
+        assert ok, f"bridge never published: {log.read_text()[-2000:]}"
+        assert client.spin_until(lambda: client.cmd_pub.get_subscription_count() > 0)
+        yield client, proc, log
+    finally:
+        client.destroy_node()
+        rclpy.try_shutdown(context=context)
+        rc = stop_bridge(proc)
+        assert rc == 0, f"bridge exit code {rc}: {log.read_text()[-2000:]}"
+
+
+def damping_torque(prev: JointState) -> np.ndarray:
+    """The bridge's safe torque for the step after ``prev``: -d * joint rate (N m)."""
+    from sim_bridge_pkg import simulator as sm
+
+    model = robot.load_pinocchio_model()
+    q0 = np.zeros(model.nq)
+    q0[:3], q0[6], q0[7:] = SCENE.base_position, 1.0, robot.posture_vector(JOINTS, SCENE.posture)
+    q1 = q0.copy()
+    for name, value in robot.REACH_POSTURE.items():
+        q1[7 + JOINTS.index(name)] = value
+    d = sm.safe_damping_gains(model, [q0, q1], SCENE.dt, DAMPING)
+    assert d.max() == DAMPING and d.min() < 0.5 * DAMPING  # capped on light joints
+    effort = robot.joint_limits(model)[2]  # the bridge clips to the URDF effort limits
+    return np.clip(-d * np.asarray(prev.velocity), -effort, effort)
+
+
+def hold_torque(js: JointState) -> np.ndarray:
+    """A small joint PD to the current posture (N m): keeps commands valid and harmless."""
+    return -5.0 * np.asarray(js.velocity)
+
+
+def test_late_joiner_gets_state_and_description(bridge):
+    client, proc, _ = bridge
+    # lock-step, no command sent yet by anyone: the state is re-published while waiting
+    n = len(client.joint_states)
+    assert client.spin_until(lambda: len(client.joint_states) >= n + 2, timeout=2.0)
+    js = client.joint_states[-1]
+    assert list(js.name) == JOINTS
+    assert stamp_ns(js.header.stamp) == 0
+    q0 = robot.posture_vector(JOINTS, SCENE.posture)
+    np.testing.assert_allclose(js.position, q0, atol=1e-9)  # rad, seated posture at t = 0
+    # robot description: transient local, a subscriber that joins late still gets it
+    got: list[str] = []
+    latched = QoSProfile(
+        depth=1, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL
+    )
+    sub = client.create_subscription(String, topics.ROBOT_DESCRIPTION, got.append, latched)
+    assert client.spin_until(lambda: len(got) > 0, timeout=5.0)
+    assert "<robot" in got[0].data and robot.HAND_CONTACT_LINK in got[0].data
+    client.destroy_subscription(sub)
+
+
+def test_lockstep_n_commands_give_n_steps(bridge):
+    client, _, _ = bridge
+    client.call(client.reset_cli, Trigger.Request())
+    assert client.spin_until(lambda: client.latest_stamp() == 0)
+    start = client.latest_stamp()
+    n_js, n_clock = len(client.joint_states), len(client.clock)
+    n_w = {k: len(v) for k, v in client.wrenches.items()}
+    n_steps = 200
+    js = client.joint_states[-1]
+    for _ in range(n_steps):  # ping-pong
+        js = client.step(hold_torque(js))
+    assert client.latest_stamp() == start + n_steps * 1_000_000
+    # a burst: N commands without waiting are N steps as well
+    for _ in range(50):
+        client.command(np.zeros(29))
+    end = start + (n_steps + 50) * 1_000_000
+    assert client.spin_until(lambda: client.latest_stamp() >= end)
+    client.spin_until(lambda: False, timeout=0.3)  # nothing more arrives
+    assert client.latest_stamp() == end
+    # every step published once (the idle re-publication may repeat the last state only)
+    stamps = [stamp_ns(m.header.stamp) for m in client.joint_states[n_js:]]
+    new = sorted(set(stamps) - {start})
+    assert new == [start + k * 1_000_000 for k in range(1, n_steps + 51)]
+    # /clock: monotonic, 1 ms per step
+    clock = np.array(client.clock[n_clock:])
+    assert np.all(np.diff(clock) >= 0)
+    assert set(np.diff(np.unique(clock))) == {1_000_000}
+    # wrenches: one per step per contact link, in the link frame
+    for link in SCENE.contact_links:
+        msgs = client.wrenches[link][n_w[link] :]
+        assert {stamp_ns(m.header.stamp) for m in msgs} >= set(new)
+        assert all(m.header.frame_id == link for m in msgs)
+
+
+def test_messages_names_and_units(bridge):
+    client, _, _ = bridge
+    client.call(client.reset_cli, Trigger.Request())
+    assert client.spin_until(lambda: client.latest_stamp() == 0)
+    ctl = GravityPDClient()
+    js = client.joint_states[-1]
+    for _ in range(1000):  # 1 s: past the PD's settling (see test_sim_core)
+        js = client.step(ctl(client, js))
+    t = client.latest_stamp()
+    base = client.base_by_stamp[t]
+    assert base.header.frame_id == "world" and base.child_frame_id == "pelvis"
+    p, o = base.pose.pose.position, base.pose.pose.orientation
+    assert abs(p.z - 0.4708) < 0.03  # m: the pelvis frame, seated (not the base COM)
+    assert math.isclose(o.x**2 + o.y**2 + o.z**2 + o.w**2, 1.0, rel_tol=1e-9)
+    # effort = the torque applied in the step = the last command
+    np.testing.assert_allclose(js.effort, ctl.last, atol=1e-9)
+    # the seated robot's weight is on feet and seat: wrench z in link frames -> world
+    fz = 0.0
+    for link in SCENE.contact_links:
+        msgs = client.wrenches[link]
+        assert client.spin_until(lambda msgs=msgs: stamp_ns(msgs[-1].header.stamp) == t)
+        w = msgs[-1]
+        f = np.array([w.wrench.force.x, w.wrench.force.y, w.wrench.force.z])
+        fz += f @ link_rotation(js, base, link)[2]  # world z row of R
+    mass = 33.342
+    assert fz == pytest.approx(mass * 9.81, rel=0.02)  # N, as in the core test
+
+
+class GravityPDClient:
+    """Gravity compensation + joint PD from the published state (the core's test baseline)."""
+
+    def __init__(self):
+        from sim_bridge_pkg import simulator as sm
+
+        self.model = robot.load_pinocchio_model()
+        q = np.zeros(self.model.nq)
+        q[:3] = SCENE.base_position
+        q[6] = 1.0
+        q[7:] = robot.posture_vector(JOINTS, SCENE.posture)
+        kp, kd = sm.inertia_capped_gains(self.model, [q], SCENE.dt)
+        self.pd = sm.GravityPD(self.model, q[7:], kp, kd)
+        self.sm = sm
+        self.last = np.zeros(29)
+
+    def __call__(self, client: Client, js: JointState) -> np.ndarray:
+        t = stamp_ns(js.header.stamp)
+        assert client.spin_until(lambda: t in client.base_by_stamp)
+        base = client.base_by_stamp[t]
+        p, o = base.pose.pose.position, base.pose.pose.orientation
+        tw = base.twist.twist
+        q = np.concatenate([[p.x, p.y, p.z, o.x, o.y, o.z, o.w], js.position])
+        v = np.concatenate(
+            [
+                [tw.linear.x, tw.linear.y, tw.linear.z, tw.angular.x, tw.angular.y, tw.angular.z],
+                js.velocity,
+            ]
+        )
+        state = self.sm.RobotState(time=t * 1e-9, q=q, v=v, tau=np.asarray(js.effort))
+        self.last = self.pd(state)
+        return self.last
+
+
+def link_rotation(js: JointState, base: Odometry, link: str) -> np.ndarray:
+    """World rotation of ``link`` from the published state (Pinocchio forward kinematics)."""
+    import pinocchio as pin
+
+    model = robot.load_pinocchio_model()
+    data = model.createData()
+    q = np.zeros(model.nq)
+    p, o = base.pose.pose.position, base.pose.pose.orientation
+    q[:7] = [p.x, p.y, p.z, o.x, o.y, o.z, o.w]
+    q[7:] = [dict(zip(js.name, js.position, strict=True))[n] for n in JOINTS]
+    pin.framesForwardKinematics(model, data, q)
+    return data.oMf[model.getFrameId(link)].rotation
+
+
+def test_bad_commands_rejected_node_stays_up(bridge):
+    client, proc, log = bridge
+    js = client.joint_states[-1]
+    good = np.linspace(-1.0, 1.0, 29)  # N m, small
+    js = client.step(good)
+    np.testing.assert_allclose(js.effort, good, atol=1e-12)
+    unknown = list(JOINTS)
+    unknown[3] = "no_such_joint"
+    nan = good.copy()
+    nan[5] = np.nan
+    bad = [
+        (good, unknown),  # unknown name
+        (good[:-1], JOINTS[:-1]),  # wrong length
+        (np.append(good, 0.0), JOINTS),  # names and efforts differ in length
+        (nan, None),  # non-finite
+        (np.full(29, np.inf), None),
+    ]
+    for effort, names in bad:
+        js = client.step(effort, names)  # lock-step: still one step, previous command in force
+        np.testing.assert_allclose(js.effort, good, atol=1e-12)
+    assert proc.poll() is None
+    # by name, any order: a permuted valid command is applied joint by joint
+    perm = np.random.default_rng(3).permutation(29)
+    js = client.step(-good[perm], [JOINTS[k] for k in perm])
+    np.testing.assert_allclose(js.effort, -good, atol=1e-12)
+    text = log.read_text()
+    assert "rejected /joint_commands: unknown joint names ['no_such_joint']" in text
+    assert "rejected /joint_commands" in text and "non-finite" in text
+
+
+def test_timeout_switches_to_damping(bridge):
+    client, proc, log = bridge
+    client.call(client.reset_cli, Trigger.Request())
+    assert client.spin_until(lambda: client.latest_stamp() == 0)
+    good = np.full(29, 0.5)
+    client.step(good)
+    bad = ["nope"] * 29
+    n_timeout = int(round(TIMEOUT / SCENE.dt))
+    history = []
+    for _ in range(n_timeout + 10):
+        history.append(client.step(good, bad))
+    # until the timeout the last valid command stays; after it, damping -d * qdot
+    for k, js in enumerate(history):
+        if k + 1 <= n_timeout:
+            np.testing.assert_allclose(js.effort, good, atol=1e-12)
+        else:
+            prev = history[k - 1]
+            np.testing.assert_allclose(js.effort, damping_torque(prev), atol=1e-9)
+    js = client.step(good)  # valid again: torque control resumes
+    np.testing.assert_allclose(js.effort, good, atol=1e-12)
+    text = log.read_text()
+    assert "safe damping torque" in text and "torque control resumed" in text
+
+
+def test_pause_and_reset_services(bridge):
+    client, proc, _ = bridge
+    js = client.step(np.zeros(29))
+    t = client.latest_stamp()
+    assert t > 0
+    res = client.call(client.pause_cli, SetBool.Request(data=True))
+    assert res.success
+    for _ in range(5):
+        client.command(np.zeros(29))
+    client.spin_until(lambda: False, timeout=0.3)
+    assert client.latest_stamp() == t  # paused: commands do not step
+    assert client.call(client.pause_cli, SetBool.Request(data=False)).success
+    client.step(np.zeros(29))
+    assert client.latest_stamp() == t + 1_000_000
+    res = client.call(client.reset_cli, Trigger.Request())
+    assert res.success
+    assert client.spin_until(lambda: client.latest_stamp() == 0)
+    np.testing.assert_allclose(
+        client.joint_states[-1].position, robot.posture_vector(JOINTS, SCENE.posture), atol=1e-9
+    )
+    del js
+
+
+def test_realtime_mode_rate_and_timeout(graph, tmp_path):
+    """Free-running bridge: /clock advances at 1 kHz at most real time; without any command
+    it applies the damping torque after command_timeout (wall time)."""
+    log = tmp_path / "sim_bridge_rt.log"
+    context, domain = graph  # its own domain: the module's lock-step bridge is still running
+    proc = start_bridge(log, "step_mode:=realtime", "command_timeout:=0.2", domain_id=domain)
+    client = Client("sim_bridge_rt_client", context=context)
+    try:
+        assert client.spin_until(lambda: len(client.clock) > 0, timeout=60.0), log.read_text()
+        t0_wall, t0_sim = time.monotonic(), client.clock[-1]
+        client.spin_until(lambda: False, timeout=2.0)
+        wall = time.monotonic() - t0_wall
+        sim = (client.clock[-1] - t0_sim) * 1e-9
+        rtf = sim / wall
+        assert 0.2 < rtf < 1.05, rtf  # never faster than real time; loaded CI: >= 0.2
+        stamps = np.array([stamp_ns(m.header.stamp) for m in client.joint_states])
+        assert np.all(np.diff(stamps) > 0)
+        # damping: effort of step k = -d * velocity after step k-1
+        by_stamp = {stamp_ns(m.header.stamp): m for m in client.joint_states}
+        checked = 0
+        for s, m in by_stamp.items():
+            prev = by_stamp.get(s - 1_000_000)
+            if prev is not None and s * 1e-9 > 0.25:  # damping from 0.2 s (wall) on
+                np.testing.assert_allclose(m.effort, damping_torque(prev), atol=1e-9)
+                checked += 1
+        assert checked > 100
+        assert "safe damping torque" in log.read_text()
+    finally:
+        client.destroy_node()
+        assert stop_bridge(proc) == 0
+
+
+def test_params_file_standing_scene(graph, tmp_path):
+    """``--params-file config/sim_bridge_standing.yaml``: the standing scene's contacts."""
+    from primitive_wbc.params import config_dir
+
+    log = tmp_path / "sim_bridge_standing.log"
+    context, domain = graph
+    args = [sys.executable, "-m", "sim_bridge_pkg.sim_bridge_node", "--ros-args"]
+    args += ["--params-file", str(config_dir() / "sim_bridge_standing.yaml")]
+    with open(log, "w") as out:
+        proc = subprocess.Popen(
+            args, env=isolated_ros_env(domain), stdout=out, stderr=subprocess.STDOUT
+        )
+    client = Client("sim_bridge_standing_client", context=context)
+    try:
+        assert client.spin_until(lambda: len(client.base) > 0, timeout=60.0), log.read_text()
+        assert client.base[-1].pose.pose.position.z == pytest.approx(0.8005, abs=1e-6)
+        expected = {
+            topics.contact_wrench_topic(n)
+            for n in ("left_ankle_roll_link", "right_ankle_roll_link", "right_hand_contact")
+        }
+
+        def published():  # the client subscribes to all six: count the bridge's publishers
+            links = SCENE.contact_links
+            return {
+                topics.contact_wrench_topic(n)
+                for n in links
+                if client.count_publishers(topics.contact_wrench_topic(n)) > 0
+            }
+
+        assert client.spin_until(lambda: published() == expected, timeout=10.0), published()
+        assert "seat False, wall False" in log.read_text()
+    finally:
+        client.destroy_node()
+        assert stop_bridge(proc) == 0

@@ -1,0 +1,321 @@
+"""Core tests of the whole-body controller (no simulator, no ROS): reference sampler, QPs,
+fallback, hand-contact blending, configuration."""
+
+from dataclasses import replace
+
+import numpy as np
+import pinocchio as pin
+import pytest
+
+from primitive_wbc import robot
+from wbc_controller_pkg.config import ControllerConfig, load_controller_config
+from wbc_controller_pkg.controller import WholeBodyController
+from wbc_controller_pkg.dynamics import NB
+from wbc_controller_pkg.reference import JointReference, QuinticTrajectory, min_jerk_trajectory
+
+SEATED_BASE = (0.0, 0.0, 0.4708)
+
+
+@pytest.fixture(scope="module")
+def cfg() -> ControllerConfig:
+    return load_controller_config()
+
+
+@pytest.fixture(scope="module")
+def model():
+    return robot.load_pinocchio_model()
+
+
+def seated_q(ctrl: WholeBodyController) -> np.ndarray:
+    return ctrl.dyn.neutral_q(robot.posture_vector(ctrl.joint_names, robot.SEATED_POSTURE), SEATED_BASE)
+
+
+def random_state(ctrl: WholeBodyController, rng: np.random.Generator):
+    """A seated-like random state: posture +- 0.3 rad, tilted base, random velocities."""
+    q = seated_q(ctrl)
+    q[7:] += rng.uniform(-0.2, 0.2, ctrl.na)
+    q[7:] = np.clip(q[7:], ctrl.dyn.lower, ctrl.dyn.upper)
+    rot = pin.exp3(rng.normal(0.0, 0.1, 3))
+    q[3:7] = pin.Quaternion(rot).coeffs()
+    v = rng.normal(0.0, 0.1, ctrl.nv)
+    return q, v
+
+
+# ----------------------------------------------------------------------------- reference
+def test_quintic_matches_knots_and_is_c2():
+    rng = np.random.default_rng(0)
+    t = np.cumsum(rng.uniform(0.02, 0.05, 12))  # ~30 Hz knots
+    t -= t[0]
+    p = np.cumsum(rng.normal(0.0, 0.05, (12, 3)), axis=0)
+    traj = QuinticTrajectory(t, p)
+    dt = 1e-3
+    ts = np.arange(-0.01, t[-1] + 0.01, dt)
+    P, V, A = (np.zeros((len(ts), 3)) for _ in range(3))
+    for k, tk in enumerate(ts):
+        traj.sample(tk, P[k], V[k], A[k])
+    # the knots are interpolated
+    for tk, pk in zip(t, p, strict=True):
+        out = [np.zeros(3) for _ in range(3)]
+        traj.sample(tk + 1e-12, *out)
+        np.testing.assert_allclose(out[0], pk, atol=1e-9)
+    # velocity and acceleration are the derivatives of position and velocity
+    v_scale, a_scale = np.abs(V).max(), np.abs(A).max()
+    dP = np.diff(P, axis=0) / dt
+    np.testing.assert_allclose(dP, 0.5 * (V[1:] + V[:-1]), atol=1e-2 * v_scale)
+    np.testing.assert_allclose(np.diff(V, axis=0) / dt, 0.5 * (A[1:] + A[:-1]), atol=5e-2 * a_scale)
+    # C2: the acceleration never jumps (bounded jerk), including where the motion starts/ends
+    jerk = np.abs(np.diff(A, axis=0)) / dt
+    acc_scale = np.abs(A).max()
+    assert jerk.max() * dt < 0.05 * acc_scale
+    np.testing.assert_allclose(V[0], 0.0)
+    np.testing.assert_allclose(A[-1], 0.0)
+
+
+def test_quintic_uses_given_derivatives():
+    traj = QuinticTrajectory([0.0, 1.0], [[0.0], [1.0]], [[0.5], [-0.2]], [[1.0], [2.0]])
+    p, v, a = np.zeros(1), np.zeros(1), np.zeros(1)
+    traj.sample(1e-9, p, v, a)
+    assert v[0] == pytest.approx(0.5, abs=1e-6) and a[0] == pytest.approx(1.0, abs=1e-6)
+    traj.sample(1.0 - 1e-9, p, v, a)
+    assert p[0] == pytest.approx(1.0, abs=1e-6)
+    assert v[0] == pytest.approx(-0.2, abs=1e-6) and a[0] == pytest.approx(2.0, abs=1e-5)
+
+
+def test_quintic_rejects_bad_input():
+    with pytest.raises(ValueError):
+        QuinticTrajectory([0.0, 0.0], [[0.0], [1.0]])
+    with pytest.raises(ValueError):
+        QuinticTrajectory([0.0, 1.0], [[0.0], [np.nan]])
+
+
+def test_joint_reference_holds_then_tracks_a_subset():
+    names = ["a", "b", "c"]
+    ref = JointReference(names, np.array([0.1, 0.2, 0.3]))
+    q, v, a = ref.sample(5.0)
+    np.testing.assert_allclose(q, [0.1, 0.2, 0.3])
+    assert not v.any() and not a.any()
+    # a trajectory of joint "b" only, first knot after its start: the current value is prepended
+    traj = QuinticTrajectory([0.5, 1.0], [[0.6], [0.8]], names=["b"])
+    ref.set_trajectory(traj, start_time=10.0)
+    q, _, _ = ref.sample(10.0)
+    np.testing.assert_allclose(q, [0.1, 0.2, 0.3])
+    q, v, _ = ref.sample(10.75)
+    assert q[0] == 0.1 and q[2] == 0.3 and 0.6 < q[1] < 0.8 and v[1] > 0
+    q, v, a = ref.sample(12.0)
+    np.testing.assert_allclose(q, [0.1, 0.8, 0.3])
+    with pytest.raises(ValueError):
+        ref.set_trajectory(QuinticTrajectory([0.0, 1.0], [[0.0], [1.0]], names=["zz"]), 0.0)
+
+
+def test_min_jerk_is_rest_to_rest():
+    traj = min_jerk_trajectory(np.zeros(2), np.ones(2), 2.0)
+    p, v, a = np.zeros(2), np.zeros(2), np.zeros(2)
+    traj.sample(1.0, p, v, a)
+    np.testing.assert_allclose(p, 0.5)
+    np.testing.assert_allclose(v, 1.875 / 2.0)  # peak speed of a minimum-jerk move
+
+
+# ----------------------------------------------------------------------------- QPs
+def _eom_residual(ctrl: WholeBodyController, q, v) -> float:
+    dyn = ctrl.dyn
+    qp = ctrl._current_qp()
+    a = qp.result.a
+    lhs = dyn.rnea(q, v, a)
+    rhs = dyn.J.T @ qp.result.F
+    rhs[NB:] += qp.result.tau  # the QP's torque (the command is clipped to the URDF limits)
+    return float(np.abs(lhs - rhs).max())
+
+
+@pytest.mark.parametrize("mode", ["paper", "consistent"])
+def test_qp_satisfies_equation_of_motion_on_random_states(cfg, mode):
+    ctrl = WholeBodyController(cfg.with_mode(mode))
+    rng = np.random.default_rng(42)
+    for i in range(20):
+        ctrl.reset()
+        q, v = random_state(ctrl, rng)
+        ctrl.update(0.0, seated_q(ctrl), np.zeros(ctrl.nv))  # hold the seated posture
+        ctrl.update(0.001 * (i + 1), q, v)
+        assert ctrl.stats.fallbacks == 0, f"state {i}: QP status {ctrl.stats.qp_status}"
+        assert _eom_residual(ctrl, q, v) < 1e-6
+
+
+@pytest.mark.parametrize("mode", ["paper", "consistent"])
+def test_static_posture_reproduces_inverse_dynamics(cfg, model, mode):
+    # no desired force, static posture, reference = the posture: tau is pin.rnea's with the
+    # contact forces the QP returns
+    zero = tuple(replace(c, wrench=(0.0,) * 6) for c in cfg.contacts)
+    ctrl = WholeBodyController(replace(cfg, mode=mode, contacts=zero, support_weight_share=0.0))
+    q = seated_q(ctrl)
+    v = np.zeros(ctrl.nv)
+    tau = ctrl.update(0.0, q, v)
+    assert ctrl.stats.fallbacks == 0
+    data = model.createData()
+    tau_id = pin.rnea(model, data, q, v, np.zeros(ctrl.nv)) - ctrl.dyn.J.T @ ctrl.F_qp
+    np.testing.assert_allclose(tau, tau_id[NB:], atol=1e-6)
+    assert np.abs(tau_id[:NB]).max() < 1e-6  # the base is balanced by the contact forces
+    # and the forces carry the weight
+    weight = ctrl.dyn.mass * 9.81
+    fz = sum(ctrl.F_qp[s][2] for s in ctrl.dyn.slices)
+    assert fz == pytest.approx(weight, rel=1e-6)
+
+
+def test_consistent_solutions_respect_friction_cop_and_torque_limits(cfg):
+    ctrl = WholeBodyController(cfg.with_mode("consistent"))
+    qp = ctrl._consistent
+    mu = cfg.mu
+    rng = np.random.default_rng(7)
+    checked = 0
+    for i in range(20):
+        ctrl.reset()
+        q, v = random_state(ctrl, rng)
+        ctrl.update(0.0, seated_q(ctrl), np.zeros(ctrl.nv))
+        ctrl.update(0.001 * (i + 1), q, v)
+        assert ctrl.stats.fallbacks == 0
+        for k, c in enumerate(ctrl.cfg.contacts):
+            f = ctrl.F_qp[ctrl.dyn.slices[k]][:3]
+            n = np.asarray(c.normal)
+            fn = f @ n
+            ft = f - fn * n
+            assert fn >= -1e-6
+            # the pyramid is inscribed in the cone: |f_t| <= mu fn holds, axis by axis <= mu fn
+            assert np.abs(ft).max() <= mu * fn + 1e-6
+            if c.kind == "foot":
+                R = ctrl.dyn.oMc[k].rotation
+                w = ctrl.F_qp[ctrl.dyn.slices[k]]
+                fl, tl = R.T @ w[:3], R.T @ w[3:]
+                tau_sy = tl[1] - c.sole_z * fl[0]
+                tau_sx = tl[0] + c.sole_z * fl[1]
+                if fl[2] > 1e-6:
+                    x_cop, y_cop = -tau_sy / fl[2], tau_sx / fl[2]
+                    assert c.sole_x[0] - 1e-6 <= x_cop <= c.sole_x[1] + 1e-6
+                    assert c.sole_y[0] - 1e-6 <= y_cop <= c.sole_y[1] + 1e-6
+        assert np.all(np.abs(ctrl.tau) <= ctrl.dyn.effort_limit + 1e-6)
+        assert np.all(np.isfinite(qp.slack))
+        checked += 1
+    assert checked == 20
+
+
+def test_torque_limits_bind_when_the_reference_demands_too_much(cfg):
+    ctrl = WholeBodyController(replace(cfg, mode="consistent", joint_kp=4e4, joint_kd=0.0))
+    q = seated_q(ctrl)
+    ctrl.update(0.0, q, np.zeros(ctrl.nv))
+    q_far = q.copy()
+    q_far[7:] += 0.5  # a big posture error: Eq. 34 asks for huge accelerations
+    tau = ctrl.update(0.001, q_far, np.zeros(ctrl.nv))
+    assert ctrl.stats.fallbacks == 0
+    lim = ctrl.dyn.effort_limit
+    assert np.all(np.abs(tau) <= lim + 1e-6)
+    assert np.any(np.abs(tau) >= lim - 1e-3), "no torque limit was active"
+    assert ctrl.stats.torque_clips == 0  # the QP itself respects them: nothing to clip
+
+
+# ----------------------------------------------------------------------------- fallback
+@pytest.mark.parametrize("mode", ["paper", "consistent"])
+def test_fallback_on_forced_failure(cfg, mode):
+    # max_iter = 1 forces the solver to stop unsolved
+    ctrl = WholeBodyController(replace(cfg, mode=mode, qp_max_iter=1))
+    q = seated_q(ctrl)
+    rng = np.random.default_rng(3)
+    v = rng.normal(0.0, 0.5, ctrl.nv)
+    tau = ctrl.update(0.0, q, v).copy()
+    assert ctrl.stats.fallbacks == 1
+    assert ctrl.stats.qp_status != 0
+    safe = ctrl.dyn.gravity(q)[NB:] - cfg.safe_damping * v[NB:]
+    np.testing.assert_allclose(tau, np.clip(safe, -ctrl.dyn.effort_limit, ctrl.dyn.effort_limit))
+    # a non-finite state never reaches the solver: zero torque, counted
+    v[3] = np.nan
+    tau = ctrl.update(0.001, q, v)
+    assert ctrl.stats.fallbacks == 2
+    assert np.all(tau == 0.0)
+
+
+def test_no_fallback_in_normal_operation(cfg):
+    ctrl = WholeBodyController(cfg.with_mode("consistent"))
+    q = seated_q(ctrl)
+    for k in range(50):
+        ctrl.update(0.001 * k, q, np.zeros(ctrl.nv))
+    assert ctrl.stats.fallbacks == 0 and ctrl.stats.qp_status == 0
+
+
+# ----------------------------------------------------------------------------- hand contact
+@pytest.mark.parametrize("mode", ["paper", "consistent"])
+def test_hand_contact_switch_does_not_make_the_torque_jump(cfg, mode):
+    ctrl = WholeBodyController(cfg.with_mode(mode))
+    q = seated_q(ctrl)
+    v = np.zeros(ctrl.nv)
+    hand = cfg.hand
+    n = np.asarray(cfg.contact(hand).normal)
+    taus = []
+    for k in range(800):
+        touching = k >= 100
+        wrench = {hand: np.r_[n * (2.0 if touching else 0.0), np.zeros(3)]}
+        taus.append(ctrl.update(0.001 * k, q, v, wrench).copy())
+    taus = np.array(taus)
+    assert ctrl.stats.hand_active
+    assert ctrl.stats.hand_blend == pytest.approx(1.0)
+    steps = np.abs(np.diff(taus, axis=0)).max(axis=1)
+    total = np.abs(taus[-1] - taus[90]).max()
+    assert total > 0.3  # the hand force does change the torque ...
+    assert steps[95:].max() < 0.05 * total + 1e-3  # ... but smoothly, never in one tick
+    # desired hand force reached, ramped in: the command never exceeds it
+    cmd = ctrl.F_cmd[ctrl.hand_slice]
+    if mode == "paper":
+        np.testing.assert_allclose(cmd, cfg.contact(hand).wrench[:3])
+
+
+def test_hand_contact_hysteresis(cfg):
+    ctrl = WholeBodyController(cfg.with_mode("consistent"))
+    q = seated_q(ctrl)
+    v = np.zeros(ctrl.nv)
+    n = np.asarray(cfg.contact(cfg.hand).normal)
+    ctrl.update(0.0, q, v, {cfg.hand: np.r_[n * 1.0, np.zeros(3)]})
+    assert ctrl.stats.hand_active
+    for k in range(cfg.hand_off_ticks - 1):  # a short loss of contact keeps it on
+        ctrl.update(0.001 * (k + 1), q, v, {cfg.hand: np.zeros(6)})
+    assert ctrl.stats.hand_active
+    for k in range(5):
+        ctrl.update(0.1 + 0.001 * k, q, v, {cfg.hand: np.zeros(6)})
+    assert not ctrl.stats.hand_active
+
+
+def test_desired_wrench_changes_at_run_time(cfg):
+    ctrl = WholeBodyController(cfg.with_mode("paper"))
+    ctrl.set_desired_wrench(cfg.hand, [-5.0, 0.0, 0.0])
+    np.testing.assert_allclose(ctrl.desired_wrench(cfg.hand)[:3], [-5.0, 0.0, 0.0])
+    with pytest.raises(ValueError):
+        ctrl.set_desired_wrench(cfg.hand, [np.nan, 0.0, 0.0])
+
+
+# ----------------------------------------------------------------------------- config, PD
+def test_config_from_yaml_and_validation(cfg):
+    assert cfg.mode in ("paper", "consistent", "pd")
+    assert cfg.hand == "right_hand_contact"
+    hand = cfg.contact(cfg.hand)
+    assert hand.wrench[:3] == (-10.0, 0.0, 0.0)  # the hand pushes the wall with 10 N
+    assert {c.link for c in cfg.contacts} >= {"left_ankle_roll_link", "right_ankle_roll_link"}
+    with pytest.raises(ValueError):
+        replace(cfg, mode="nope")
+    with pytest.raises(ValueError):
+        ControllerConfig.from_params({"mode": "pd", "contacts": {"names": ["x"], "x": {"normal": [0, 0, 0]}}})
+
+
+def test_support_desired_forces_are_a_quarter_of_the_weight(cfg):
+    ctrl = WholeBodyController(cfg)
+    weight = ctrl.dyn.mass * 9.81
+    for c in ctrl.cfg.contacts:
+        if c.link != cfg.hand and c.desired:
+            assert ctrl.desired_wrench(c.link)[2] == pytest.approx(0.25 * weight)
+
+
+def test_pd_gains_are_inertia_capped(cfg):
+    ctrl = WholeBodyController(cfg.with_mode("pd"))
+    assert np.all(ctrl.pd_kp <= cfg.pd_kp_max + 1e-9) and np.all(ctrl.pd_kp > 0)
+    wrist = ctrl.joint_names.index("right_wrist_yaw_joint")
+    hip = ctrl.joint_names.index("left_hip_pitch_joint")
+    assert ctrl.pd_kp[wrist] < ctrl.pd_kp[hip]  # the light wrist gets a capped gain
+    q = seated_q(ctrl)
+    qd = q.copy()
+    qd[7 + hip] += 0.1
+    ctrl.update(0.0, qd, np.zeros(ctrl.nv))  # hold qd
+    tau = ctrl.update(0.001, q, np.zeros(ctrl.nv))
+    assert tau[hip] == pytest.approx(ctrl.pd_kp[hip] * 0.1)  # Eq. 45, no gravity term

@@ -1,0 +1,431 @@
+"""The whole-body torque controller: one :meth:`WholeBodyController.update` per 1 ms tick.
+
+Per tick (modes ``paper`` and ``consistent``): dynamics (M, h, contact Jacobians), the
+reference of Eq. 34 (joints from the trajectory or the hold posture, base holding its initial
+pose), the hand-contact state machine, the QP of :mod:`wbc_controller_pkg.qp`, the status
+gate and a safe fallback torque. Mode ``pd`` is the Eq. 45 baseline on the same reference.
+
+Hand contact
+------------
+The hand enters the QP only while it touches: it is switched on when the measured normal
+force exceeds ``hand_on_threshold`` and off after ``hand_off_ticks`` ticks below
+``hand_off_threshold``. A phase p in [0, 1] rises over ``hand_ramp_time`` while touching and
+falls four times faster when not; the blend ``s = smoothstep(p)`` scales the hand's desired
+force and (consistent) its row of the consistency projection, so neither the torque nor the
+force command jumps at the switch.
+
+Closed force loop (consistent, beyond the paper's feed-forward)
+---------------------------------------------------------------
+``F_cmd = s F_d + xi``, ``d xi / dt = k_i (s F_d - F_measured)`` while touching, each axis
+clamped to ``force_loop_limit`` (anti-windup), frozen while the QP's hand force sits on a
+bound or a solve failed, and reset when the contact is dropped.
+
+Pure Python: no rclpy import.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import time
+from collections.abc import Mapping
+from dataclasses import dataclass, field, replace
+from typing import Any
+
+import numpy as np
+
+from primitive_wbc import robot
+from wbc_controller_pkg.config import ControllerConfig
+from wbc_controller_pkg.dynamics import NB, RobotDynamics
+from wbc_controller_pkg.pd import inertia_capped_gains, pd_torque
+from wbc_controller_pkg.qp import ConsistentQP, PaperQP, desired_acceleration
+from wbc_controller_pkg.reference import JointReference, QuinticTrajectory
+
+log = logging.getLogger(__name__)
+
+#: Ticks kept for the median / p99 of the tick cost.
+TIMING_WINDOW = 1000
+
+
+def smoothstep(x: float) -> float:
+    """C1 ramp 0 -> 1 on [0, 1] (3x^2 - 2x^3), clipped outside."""
+    x = min(max(x, 0.0), 1.0)
+    return x * x * (3.0 - 2.0 * x)
+
+
+def wrench_vector(w: Any) -> np.ndarray:
+    """(6,) [force N, torque N m], world axes about the link origin, from a ContactWrench-like
+    object (``force_world``, ``torque_world``) or an array; None -> zeros."""
+    if w is None:
+        return np.zeros(6)
+    if hasattr(w, "force_world"):
+        return np.concatenate([np.asarray(w.force_world, float), np.asarray(w.torque_world, float)])
+    arr = np.asarray(w, dtype=float).reshape(-1)
+    if arr.shape == (3,):
+        return np.concatenate([arr, np.zeros(3)])
+    if arr.shape != (6,):
+        raise ValueError(f"wrench must have 3 or 6 components, got {arr.shape}")
+    return arr
+
+
+@dataclass
+class ControllerStats:
+    """What the controller reports (diagnostics); times in microseconds."""
+
+    ticks: int = 0
+    fallbacks: int = 0
+    torque_clips: int = 0
+    qp_status: int = -1
+    qp_iterations: int = 0
+    tick_us: float = 0.0
+    dynamics_us: float = 0.0
+    build_us: float = 0.0
+    solve_us: float = 0.0
+    tracking_error_rms_rad: float = 0.0
+    tracking_error_max_rad: float = 0.0
+    trajectory_time_s: float = -1.0
+    hand_active: bool = False
+    hand_blend: float = 0.0
+    force_integral: np.ndarray = field(default_factory=lambda: np.zeros(3))
+    tick_history_us: np.ndarray = field(default_factory=lambda: np.zeros(TIMING_WINDOW))
+
+    def tick_percentiles(self) -> tuple[float, float]:
+        """Median and p99 of the tick cost over the last window, microseconds."""
+        n = min(self.ticks, TIMING_WINDOW)
+        if n == 0:
+            return 0.0, 0.0
+        h = self.tick_history_us[:n]
+        return float(np.median(h)), float(np.percentile(h, 99))
+
+
+class WholeBodyController:
+    """Joint torques that track the reference while the contacts carry the desired wrenches.
+
+    Parameters
+    ----------
+    config : ControllerConfig
+        Frozen configuration (``config/torque_controller.yaml``).
+    model : pinocchio.Model, optional
+        The controller's model; by default G1 from :mod:`primitive_wbc.robot`.
+
+    Notes
+    -----
+    Call :meth:`update` once per tick with the measured state. Until a trajectory is set the
+    reference holds the posture of the first update; the base reference holds the base pose
+    of the first update throughout.
+    """
+
+    def __init__(self, config: ControllerConfig, model=None) -> None:
+        if config.hand:
+            # The hand goes last in the stacked wrench (the QP's projection relies on it).
+            others = tuple(c for c in config.contacts if c.link != config.hand)
+            config = replace(config, contacts=others + (config.contact(config.hand),))
+        self.cfg = config
+        self.dyn = RobotDynamics(config.contacts, model)
+        dyn = self.dyn
+        self.joint_names = dyn.joint_names
+        self.na, self.nv, self.nf = dyn.na, dyn.nv, dyn.nf
+        self.contact_links = [c.link for c in config.contacts]
+        self._link_frame = [dyn.model.getFrameId(n) for n in self.contact_links]
+        self.hand = self.contact_links.index(config.hand) if config.hand else None
+        self.hand_slice = dyn.slices[self.hand] if self.hand is not None else None
+        # Desired wrenches F^(d) (world, about the contact point) and weights per component.
+        self.F_desired = np.zeros(self.nf)
+        self.w_F = np.zeros(self.nf)
+        weight = dyn.mass * dyn.gravity_norm
+        for i, c in enumerate(config.contacts):
+            s = dyn.slices[i]
+            wrench = np.asarray(c.wrench, dtype=float)
+            if i != self.hand and c.desired and config.support_weight_share > 0:
+                wrench = wrench.copy()
+                wrench[:3] += config.support_weight_share * weight * np.asarray(c.normal)
+            self.F_desired[s] = wrench[: c.dim]
+            self.w_F[s] = config.w_desired_force if c.desired else config.w_other_force
+            if c.dim == 6:
+                self.w_F[s.start + 3 : s.stop] /= config.moment_length**2
+        # The consistent QP weighs the hand's closed-loop target with w_hand_force instead.
+        self.w_F_consistent = self.w_F.copy()
+        if self.hand is not None:
+            self.w_F_consistent[dyn.slices[self.hand]] = config.w_hand_force
+        self._hand_normal = (
+            np.asarray(config.contacts[self.hand].normal) if self.hand is not None else None
+        )
+        self.kp = np.r_[np.full(NB, config.base_kp), np.full(self.na, config.joint_kp)]
+        self.kd = np.r_[np.full(NB, config.base_kd), np.full(self.na, config.joint_kd)]
+        self.pd_kp, self.pd_kd = self._pd_gains()
+        self.stats = ControllerStats()
+        self._paper: PaperQP | None = None
+        self._consistent: ConsistentQP | None = None
+        self.mode = config.mode
+        self._build_qp(self.mode)
+        # Per-tick buffers.
+        self.tau = np.zeros(self.na)
+        self.F_cmd = np.zeros(self.nf)
+        self.F_qp = np.zeros(self.nf)
+        self.F_measured = np.zeros(self.nf)
+        self.a_d = np.zeros(self.nv)
+        self.a_c = np.zeros(self.nv)
+        self._q_ref = np.zeros(dyn.nq)
+        self._v_ref = np.zeros(self.nv)
+        self._a_ref = np.zeros(self.nv)
+        self._active = np.ones(self.nf, dtype=bool)
+        self._err = np.zeros(self.na)
+        self.reference: JointReference | None = None
+        self._pending: tuple[QuinticTrajectory, float | None] | None = None
+        self.reset()
+
+    # ------------------------------------------------------------------ set-up
+    def _pd_gains(self) -> tuple[np.ndarray, np.ndarray]:
+        names = self.joint_names
+        seated = robot.posture_vector(names, robot.SEATED_POSTURE)
+        reach = seated.copy()
+        reach[self.dyn.joint_index(list(robot.REACH_POSTURE))] = list(robot.REACH_POSTURE.values())
+        postures = [self.dyn.neutral_q(p, (0.0, 0.0, 0.47)) for p in (seated, reach)]
+        return inertia_capped_gains(self.dyn, postures, self.cfg)
+
+    def _build_qp(self, mode: str) -> None:
+        if mode == "paper" and self._paper is None:
+            self._paper = PaperQP(self.dyn, self.cfg)
+        if mode == "consistent" and self._consistent is None:
+            hand = self.cfg.hand if self.hand is not None else None
+            self._consistent = ConsistentQP(self.dyn, self.cfg, hand)
+
+    def reset(self) -> None:
+        """Forget the state: the next update holds its posture and base pose again."""
+        self.reference = None
+        self._base_ref = None
+        self._hand_phase = 0.0
+        self._hand_on = False
+        self._below = 0
+        self._xi = np.zeros(3)
+        self.stats = ControllerStats()
+        self.tau[:] = 0.0
+
+    def set_mode(self, mode: str) -> None:
+        """Switch among ``paper``, ``consistent`` and ``pd`` (the QP is built on first use)."""
+        if mode not in ("paper", "consistent", "pd"):
+            raise ValueError(f"unknown mode {mode!r}")
+        self._build_qp(mode)
+        self.mode = mode
+
+    def set_desired_wrench(self, link: str, force, torque=(0.0, 0.0, 0.0)) -> None:
+        """Change a contact's desired wrench at run time (world axes, N and N m)."""
+        i = self.contact_links.index(link)
+        s = self.dyn.slices[i]
+        w = np.r_[np.asarray(force, float).reshape(3), np.asarray(torque, float).reshape(3)]
+        if not np.all(np.isfinite(w)):
+            raise ValueError("desired wrench must be finite")
+        self.F_desired[s] = w[: s.stop - s.start]
+
+    def desired_wrench(self, link: str) -> np.ndarray:
+        """The desired wrench of ``link`` (6,), world axes, N and N m (zeros past its dim)."""
+        s = self.dyn.slices[self.contact_links.index(link)]
+        out = np.zeros(6)
+        out[: s.stop - s.start] = self.F_desired[s]
+        return out
+
+    def set_trajectory(self, trajectory: QuinticTrajectory, start_time: float | None = None):
+        """Track ``trajectory`` from ``start_time`` (s; None: the next update's time)."""
+        self._pending = (trajectory, start_time)
+
+    # ------------------------------------------------------------------ the tick
+    def _measured(self, measured: Mapping[str, Any] | None) -> None:
+        """Measured wrenches -> F_measured (about each contact point, world axes)."""
+        dyn = self.dyn
+        for i, c in enumerate(self.cfg.contacts):
+            s = dyn.slices[i]
+            w = measured.get(c.link) if measured else None
+            if w is None:
+                self.F_measured[s] = 0.0
+                continue
+            w = wrench_vector(w)
+            if c.dim == 6 and self._link_frame[i] != dyn.frame_ids[i]:
+                # about the contact point p instead of the link origin o: tau_p = tau_o - r x f
+                r = dyn.oMc[i].translation - dyn.data.oMf[self._link_frame[i]].translation
+                f = w[:3]
+                w[3] -= r[1] * f[2] - r[2] * f[1]
+                w[4] -= r[2] * f[0] - r[0] * f[2]
+                w[5] -= r[0] * f[1] - r[1] * f[0]
+            self.F_measured[s] = w[: c.dim]
+
+    def _hand_state(self) -> float:
+        """Update the hand contact's on/off state and ramp; return the blend s in [0, 1]."""
+        if self.hand is None:
+            return 0.0
+        cfg = self.cfg
+        fn = float(self._hand_normal @ self.F_measured[self.hand_slice])
+        if not self._hand_on and fn > cfg.hand_on_threshold:
+            self._hand_on = True
+            self._below = 0
+            log.info("hand contact on (%.2f N)", fn)
+        elif self._hand_on:
+            self._below = self._below + 1 if fn < cfg.hand_off_threshold else 0
+            if self._below >= cfg.hand_off_ticks:
+                self._hand_on = False
+                log.info("hand contact off")
+        ramp = max(cfg.hand_ramp_time, cfg.dt)
+        step = cfg.dt / ramp if self._hand_on else -4.0 * cfg.dt / ramp
+        self._hand_phase = min(max(self._hand_phase + step, 0.0), 1.0)
+        if self._hand_phase == 0.0:
+            self._xi[:] = 0.0
+        return smoothstep(self._hand_phase)
+
+    def update(
+        self,
+        t: float,
+        q: np.ndarray,
+        v: np.ndarray,
+        measured_wrenches: Mapping[str, Any] | None = None,
+    ) -> np.ndarray:
+        """One control tick.
+
+        Parameters
+        ----------
+        t : float
+            State time, s (sim time).
+        q : ndarray, shape (36,)
+            Pelvis position (m), quaternion x, y, z, w and 29 joint angles (rad), Pinocchio order.
+        v : ndarray, shape (35,)
+            Pelvis linear/angular velocity in the pelvis frame and 29 joint rates.
+        measured_wrenches : mapping link -> wrench, optional
+            Measured wrench on each contact link: a ContactWrench (``force_world``,
+            ``torque_world`` about the link origin) or an array (6,) of the same.
+
+        Returns
+        -------
+        ndarray, shape (29,)
+            Joint torques, N m, Pinocchio joint order (a view of an internal buffer).
+        """
+        t0 = time.perf_counter()
+        cfg, dyn, st = self.cfg, self.dyn, self.stats
+        if self.reference is None:
+            self.reference = JointReference(self.joint_names, q[7:])
+            self._base_ref = q[:7].copy()
+        if self._pending is not None:
+            traj, start = self._pending
+            self._pending = None
+            self.reference.set_trajectory(traj, t if start is None else start)
+        qs, vs, as_ = self.reference.sample(t)
+        self._q_ref[:7] = self._base_ref
+        self._q_ref[7:] = qs
+        self._v_ref[NB:] = vs
+        self._a_ref[NB:] = as_
+        err = np.subtract(qs, q[7:], out=self._err)
+        st.tracking_error_rms_rad = math.sqrt(float(err @ err) / self.na)
+        st.tracking_error_max_rad = float(np.abs(err, out=err).max())
+        st.trajectory_time_s = self.reference.progress(t)
+        finite = math.isfinite(float(q.sum()) + float(v.sum()))
+
+        if self.mode == "pd":
+            pd_torque(q[7:], v[NB:], qs, vs, self.pd_kp, self.pd_kd, self.tau)
+            if cfg.pd_gravity_compensation and finite:
+                self.tau += dyn.gravity(q)[NB:]
+            st.qp_status, st.solve_us, st.dynamics_us = -1, 0.0, 0.0
+            ok = finite and bool(np.all(np.isfinite(self.tau)))
+            if finite:
+                dyn.update(q, v)  # for the diagnostics' contact frames
+            self._measured(measured_wrenches)
+            s = self._hand_state()
+            self.F_cmd[:] = 0.0
+            self.F_qp[:] = np.nan
+            if not ok:
+                self._fallback(q, v, finite)
+            return self._finish(t0, 0.0, s)
+
+        if not finite:
+            self._fallback(q, v, False)
+            return self._finish(t0, 0.0, 0.0)
+        td = time.perf_counter()
+        dyn.update(q, v)
+        t_dyn = time.perf_counter() - td
+        self._measured(measured_wrenches)
+        s = self._hand_state()
+        desired_acceleration(dyn, q, v, self._q_ref, self._v_ref, self._a_ref, self.kp, self.kd, self.a_d)
+
+        self.F_cmd[:] = self.F_desired
+        hs = self.hand_slice
+        if self.mode == "paper":
+            if hs is not None:
+                self.F_cmd[hs] *= s
+                self._active[:] = True
+                self._active[hs] = s > 0.0
+            res = self._paper.solve(self.a_d, self.F_cmd, self.w_F, self._active)
+        else:
+            qp = self._consistent
+            w = self.w_F_consistent
+            if hs is not None:
+                self.F_cmd[hs] = s * self.F_desired[hs] + self._xi
+            qp.project(self.a_d, v, dyn.M, s, cfg.project_supports, out=self.a_c)
+            res = qp.solve(self.a_c, self.F_cmd, w, hand_active=self._hand_on or s > 0.0)
+            if res is not None and hs is not None:
+                self._force_loop(s, res.F[hs])
+        if res is None:
+            self._fallback(q, v, True)
+            st.qp_status = self._current_qp().result.status
+        else:
+            self.tau[:] = res.tau
+            self.F_qp[:] = res.F
+            st.qp_status = res.status
+            st.qp_iterations = res.iterations
+        st.solve_us = self._current_qp().result.solve_us
+        return self._finish(t0, t_dyn * 1e6, s)
+
+    def _force_loop(self, s: float, F_hand_qp: np.ndarray) -> None:
+        cfg = self.cfg
+        if not (cfg.force_loop_enabled and self._hand_on and s > 0.0):
+            return
+        hs = self.hand_slice
+        fn_qp = float(self._hand_normal @ F_hand_qp)
+        if fn_qp >= cfg.hand_force_max - 1e-6 or fn_qp <= 1e-6:
+            return  # the QP's hand force is on a bound: freeze the integral (anti-windup)
+        e = s * self.F_desired[hs] - self.F_measured[hs]
+        # an impact spike must not wind the integral up: the error is clipped to the bound
+        np.clip(e, -cfg.force_loop_limit, cfg.force_loop_limit, out=e)
+        self._xi += cfg.force_loop_ki * cfg.dt * e
+        np.clip(self._xi, -cfg.force_loop_limit, cfg.force_loop_limit, out=self._xi)
+
+    def _current_qp(self):
+        return self._paper if self.mode == "paper" else self._consistent
+
+    def _fallback(self, q: np.ndarray, v: np.ndarray, finite: bool) -> None:
+        """Safe torque: gravity compensation minus joint damping (zero if the state is bad)."""
+        self.stats.fallbacks += 1
+        if finite:
+            self.tau[:] = self.dyn.gravity(q)[NB:] - self.cfg.safe_damping * v[NB:]
+        else:
+            self.tau[:] = 0.0
+        if not np.all(np.isfinite(self.tau)):
+            self.tau[:] = 0.0
+        self.F_qp[:] = np.nan
+        if self.stats.fallbacks <= 10 or self.stats.fallbacks % 1000 == 0:
+            log.warning("QP fallback #%d (status %s)", self.stats.fallbacks, self.stats.qp_status)
+
+    def _finish(self, t0: float, dyn_us: float, s: float) -> np.ndarray:
+        st = self.stats
+        lim = self.dyn.effort_limit
+        if (np.abs(self.tau) > lim + 1e-6).any():  # beyond the QP's tolerance
+            st.torque_clips += 1
+        np.clip(self.tau, -lim, lim, out=self.tau)
+        st.hand_active = self._hand_on
+        st.hand_blend = s
+        st.force_integral[:] = self._xi
+        tick = (time.perf_counter() - t0) * 1e6
+        st.tick_us = tick
+        st.dynamics_us = dyn_us
+        st.build_us = max(tick - dyn_us - st.solve_us, 0.0)
+        st.tick_history_us[st.ticks % TIMING_WINDOW] = tick
+        st.ticks += 1
+        return self.tau
+
+    def contact_report(self) -> list[dict[str, Any]]:
+        """Per contact: name, active, desired / measured / commanded (QP) wrench (6,) each."""
+        out = []
+        for i, c in enumerate(self.cfg.contacts):
+            s = self.dyn.slices[i]
+            d, m, k = np.zeros(6), np.zeros(6), np.zeros(6)
+            d[: c.dim] = self.F_cmd[s] if self.mode != "pd" else self.F_desired[s]
+            m[: c.dim] = self.F_measured[s]
+            k[: c.dim] = self.F_qp[s]
+            active = self._hand_on if i == self.hand else True
+            out.append({"name": c.link, "active": active, "desired": d, "measured": m, "commanded": k})
+        return out

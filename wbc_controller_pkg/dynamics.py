@@ -1,0 +1,170 @@
+"""Rigid-body dynamics of G1 for the 1 kHz controller (Pinocchio, free-flyer root).
+
+The model and its data are built once; :meth:`RobotDynamics.update` computes, per tick and
+into preallocated arrays, the terms of the floating-base equation of motion (PAPER.md §3)
+
+    M(q) a + h(q, v) = S^T tau + J_c(q)^T F,      h = C(q, v) v + g(q),
+
+with q (nq = 36): pelvis position (m), quaternion x, y, z, w, 29 joint angles (rad); v (nv = 35):
+pelvis linear and angular velocity in the pelvis frame, 29 joint rates, all in Pinocchio's
+joint order (map other orders by name with :meth:`RobotDynamics.joint_index`).
+
+Contact Jacobians are in ``LOCAL_WORLD_ALIGNED``: the velocity of the contact point (the
+link origin plus the contact's offset) and the angular velocity of the link, both in world
+axes. So ``J_c^T F`` is the generalized force of a wrench F = [force (N), torque (N m)] with
+world axes about the contact point — the wrench the environment exerts on the robot. A foot
+contributes 6 rows (force and torque), a point contact 3 (force only).
+
+Pure Python: no rclpy import.
+"""
+
+from __future__ import annotations
+
+import logging
+from collections.abc import Sequence
+
+import numpy as np
+import pinocchio as pin
+
+from primitive_wbc import robot
+from wbc_controller_pkg.config import ContactConfig
+
+log = logging.getLogger(__name__)
+
+#: Number of base coordinates in v.
+NB = 6
+
+
+class RobotDynamics:
+    """Pinocchio model and per-tick terms of the equation of motion with contacts.
+
+    Parameters
+    ----------
+    contacts : sequence of ContactConfig
+        The contacts whose Jacobians are computed, in the order of the stacked wrench F.
+    model : pinocchio.Model, optional
+        Free-flyer G1 model; by default :func:`primitive_wbc.robot.load_pinocchio_model`.
+
+    Attributes
+    ----------
+    M : ndarray, shape (nv, nv)
+        Joint-space inertia matrix, kg m^2 (symmetric).
+    h : ndarray, shape (nv,)
+        Nonlinear effects C(q, v) v + g(q), N / N m.
+    J : ndarray, shape (nf, nv)
+        Stacked contact Jacobians (LOCAL_WORLD_ALIGNED), rows per contact ``slices[i]``.
+    dJv : ndarray, shape (nf,)
+        Drift J_dot v of the contact points (classical acceleration at a = 0), m/s^2, rad/s^2.
+    oMc : list of pinocchio.SE3
+        World placement of each contact frame.
+    """
+
+    def __init__(self, contacts: Sequence[ContactConfig], model=None) -> None:
+        self.model = model if model is not None else robot.load_pinocchio_model()
+        self.contacts = tuple(contacts)
+        self.frame_ids: list[int] = []
+        for c in self.contacts:
+            if not self.model.existFrame(c.link):
+                raise ValueError(f"no frame {c.link!r} in the model")
+            fid = self.model.getFrameId(c.link)
+            if np.any(np.asarray(c.offset) != 0.0):
+                parent = self.model.frames[fid]
+                placement = parent.placement * pin.SE3(np.eye(3), np.asarray(c.offset))
+                frame = pin.Frame(
+                    f"{c.link}__contact",
+                    parent.parentJoint,
+                    fid,
+                    placement,
+                    pin.FrameType.OP_FRAME,
+                )
+                fid = self.model.addFrame(frame)
+            self.frame_ids.append(fid)
+        self.data = self.model.createData()
+        self.nq, self.nv = self.model.nq, self.model.nv
+        self.na = self.nv - NB
+        self.joint_names = robot.joint_names(self.model)
+        self.lower, self.upper, self.effort_limit = robot.joint_limits(self.model)
+        self.mass = float(pin.computeTotalMass(self.model))
+        self.gravity_norm = float(np.linalg.norm(self.model.gravity.linear))
+        dims = [c.dim for c in self.contacts]
+        starts = np.concatenate([[0], np.cumsum(dims)]).astype(int)
+        self.slices = [slice(int(starts[i]), int(starts[i + 1])) for i in range(len(dims))]
+        self.nf = int(starts[-1])
+        self.M = np.zeros((self.nv, self.nv))
+        self.h = np.zeros(self.nv)
+        self.J = np.zeros((self.nf, self.nv))
+        self.dJv = np.zeros(self.nf)
+        self.oMc: list[pin.SE3] = [pin.SE3.Identity() for _ in self.contacts]
+        self._zero_v = np.zeros(self.nv)
+        self._lwa = pin.ReferenceFrame.LOCAL_WORLD_ALIGNED
+        self._iu = np.triu_indices(self.nv, 1)
+        self._il = np.tril_indices(self.nv, -1)
+        # Pinocchio 4's crba fills both triangles; older ones only the upper one.
+        M0 = pin.crba(self.model, self.data, pin.neutral(self.model))
+        self._mirror_M = not np.allclose(M0, M0.T)
+        self._Minv = np.zeros((self.nv, self.nv))
+
+    def joint_index(self, names: Sequence[str]) -> np.ndarray:
+        """Indices into the 29 actuated joints (Pinocchio order) of ``names``."""
+        lookup = {n: i for i, n in enumerate(self.joint_names)}
+        missing = [n for n in names if n not in lookup]
+        if missing:
+            raise ValueError(f"unknown joints: {missing}")
+        return np.array([lookup[n] for n in names], dtype=int)
+
+    def update(self, q: np.ndarray, v: np.ndarray) -> None:
+        """Compute M, h, the contact placements, Jacobians and drifts at (q, v)."""
+        m, d = self.model, self.data
+        pin.crba(m, d, q)
+        self.M[:] = d.M
+        if self._mirror_M:
+            iu = self._iu
+            self.M[iu[1], iu[0]] = self.M[iu]
+        self.h[:] = pin.nonLinearEffects(m, d, q, v)
+        pin.computeJointJacobians(m, d, q)
+        pin.forwardKinematics(m, d, q, v, self._zero_v)
+        pin.updateFramePlacements(m, d)
+        for i, (c, fid) in enumerate(zip(self.contacts, self.frame_ids, strict=True)):
+            s = self.slices[i]
+            jac = pin.getFrameJacobian(m, d, fid, self._lwa)
+            acc = pin.getFrameClassicalAcceleration(m, d, fid, self._lwa)
+            if c.dim == 6:
+                self.J[s] = jac
+                self.dJv[s.start : s.start + 3] = acc.linear
+                self.dJv[s.start + 3 : s.stop] = acc.angular
+            else:
+                self.J[s] = jac[:3]
+                self.dJv[s] = acc.linear
+            self.oMc[i] = d.oMf[fid]
+
+    def minverse(self, q: np.ndarray) -> np.ndarray:
+        """M(q)^-1, shape (nv, nv) (symmetric; an internal buffer), by Pinocchio's ABA-based
+        algorithm (it fills the upper triangle only: mirrored here)."""
+        Minv = self._Minv
+        Minv[:] = pin.computeMinverse(self.model, self.data, q)
+        il = self._il
+        Minv[il] = Minv.T[il]
+        return Minv
+
+    def gravity(self, q: np.ndarray) -> np.ndarray:
+        """Generalized gravity g(q), shape (nv,), N / N m."""
+        return pin.computeGeneralizedGravity(self.model, self.data, q).copy()
+
+    def rnea(self, q: np.ndarray, v: np.ndarray, a: np.ndarray) -> np.ndarray:
+        """Inverse dynamics M a + h, shape (nv,)."""
+        return pin.rnea(self.model, self.data, q, v, a).copy()
+
+    def effective_joint_inertia(self, q: np.ndarray) -> np.ndarray:
+        """Effective inertia 1 / (M^-1)_jj of each actuated joint at q, shape (29,), kg m^2."""
+        return 1.0 / np.diag(self.minverse(q))[NB:]
+
+    def neutral_q(self, joint_positions: np.ndarray, base_xyz=(0.0, 0.0, 0.0)) -> np.ndarray:
+        """q with an upright base at ``base_xyz`` (m) and the given 29 joint angles (rad)."""
+        q = pin.neutral(self.model)
+        q[:3] = base_xyz
+        q[7:] = joint_positions
+        return q
+
+    def difference(self, q0: np.ndarray, q1: np.ndarray) -> np.ndarray:
+        """Tangent vector from q0 to q1 (``pin.difference``), shape (nv,)."""
+        return pin.difference(self.model, q0, q1)
