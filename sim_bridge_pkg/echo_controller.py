@@ -1,13 +1,18 @@
 """A minimal controller for tests and benchmarks of ``sim_bridge``: one command per state.
 
-On every new ``/joint_states`` message it publishes one ``/joint_commands``: gravity
+On every new ``/joint_states`` stamp it publishes one ``/joint_commands``: gravity
 compensation plus a joint PD towards the first posture it saw,
 ``tau = g(q) + Kp (q0 - q) - Kd qdot`` (N m; ``g`` from Pinocchio with the latest
 ``/base_state``, gains capped by joint inertia as in :func:`simulator.inertia_capped_gains`),
 so the seated robot stays seated and the bridge simulates the contacts of a real run
-(under a plain PD the robot slides off the seat). ``--mode pd`` drops ``g``. It stops
+(under a plain PD the robot slides off the seat). ``--mode pd`` drops ``g``. A state
+re-published by the lock-step bridge while it waits (same stamp) is answered again only if
+the command is more than 50 ms overdue: the first command after discovery can be lost, and
+ignoring repeats would then deadlock the ping-pong. It stops
 after ``--count`` commands (0: never) and prints one JSON line with what it measured
-(commands sent, wall time, sim time span): bench/bench_sim_bridge.py.
+(commands sent, wall time, sim time span): bench/bench_sim_bridge.py. With
+``--min-subscribers 2`` it waits until a recorder also hears its commands (discovery of a
+new participant can take a second here; the ping-pong would run unrecorded meanwhile).
 
 Usage: ``python -m sim_bridge_pkg.echo_controller --count 5000``
 """
@@ -35,15 +40,16 @@ from sim_bridge_pkg.simulator import inertia_capped_gains
 class EchoController(Node):
     """Answers each joint state with one torque command (see module docstring)."""
 
-    def __init__(self, count: int = 0, mode: str = "gravity"):
+    def __init__(self, count: int = 0, mode: str = "gravity", min_subscribers: int = 1):
         import pinocchio as pin
 
         super().__init__("echo_controller")
-        qos = QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE)
+        # depth 1000: a recorder may lag 1 s without losing a command (see sim_bridge_node)
+        qos = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE)
         self.pub = self.create_publisher(JointState, topics.JOINT_COMMAND, qos)
         self.create_subscription(JointState, topics.JOINT_STATES, self.joint_states_callback, qos)
         self.create_subscription(Odometry, topics.BASE_STATE, self.base_state_callback, qos)
-        self.count, self.mode = count, mode
+        self.count, self.mode, self.min_subscribers = count, mode, min_subscribers
         self.pin = pin
         self.model = robot.load_pinocchio_model()
         self.data = self.model.createData()
@@ -57,6 +63,7 @@ class EchoController(Node):
         self.stamp_first = self.stamp_last = None
         self.last_stamp_ns = -1
         self.duplicates = 0
+        self.resent = 0
 
     def base_state_callback(self, msg: Odometry) -> None:
         p, o = msg.pose.pose.position, msg.pose.pose.orientation
@@ -65,9 +72,18 @@ class EchoController(Node):
     def joint_states_callback(self, msg: JointState) -> None:
         if self.count and self.sent >= self.count:
             return
+        if self.sent == 0 and self.pub.get_subscription_count() < self.min_subscribers:
+            return  # not everyone hears the commands yet; the bridge re-publishes the state
         stamp_ns = msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec
         if stamp_ns == self.last_stamp_ns:
-            self.duplicates += 1  # a re-publication of a state already answered
+            # The bridge re-publishes a state only after idling 0.1 s: either our command
+            # for it was lost (a reader that matched us late drops it) or it is paused.
+            # Answer again once the command is clearly overdue; else ignore the repeat.
+            self.duplicates += 1
+            if time.perf_counter() - self.t_last > 0.05:
+                self.pub.publish(self.cmd)
+                self.resent += 1
+                self.t_last = time.perf_counter()
             return
         self.last_stamp_ns = stamp_ns
         q = np.frombuffer(msg.position, dtype=np.float64)
@@ -103,6 +119,7 @@ class EchoController(Node):
             "sim_s": sim,
             "rtf": sim / wall if wall > 0 else 0.0,
             "duplicates": self.duplicates,
+            "resent": self.resent,
         }
 
 
@@ -115,9 +132,15 @@ def main(args=None) -> None:
         "--timeout", type=float, default=0.0, help="give up after s of wall time (0: never)"
     )
     parser.add_argument("--mode", choices=("gravity", "pd"), default="gravity")
+    parser.add_argument(
+        "--min-subscribers",
+        type=int,
+        default=1,
+        help="start only when this many subscribers hear /joint_commands (2: bridge + recorder)",
+    )
     ns, ros_args = parser.parse_known_args(sys.argv[1:] if args is None else args)
     rclpy.init(args=[sys.argv[0], *ros_args])
-    node = EchoController(ns.count, ns.mode)
+    node = EchoController(ns.count, ns.mode, ns.min_subscribers)
     executor = EventsExecutor()
     executor.add_node(node)
     t_end = time.monotonic() + ns.timeout if ns.timeout > 0 else float("inf")
@@ -126,6 +149,11 @@ def main(args=None) -> None:
             executor.spin_once(timeout_sec=0.1)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
+    except RuntimeError:
+        # EventsExecutor.spin_once can raise a RuntimeError when a signal shuts the context
+        # down mid-spin; a shutdown is a clean exit, anything else is a real error
+        if rclpy.ok():
+            raise
     finally:
         print(json.dumps(node.report()), flush=True)
         node.destroy_node()

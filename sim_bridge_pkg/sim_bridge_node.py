@@ -130,8 +130,9 @@ class SimBridge(Node):
         self._stats_physics = 0.0
         self._stats_steps = 0
 
-        # depth 100: a recorder or a slow subscriber can lag 0.1 s without losing a message
-        reliable = QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE)
+        # depth 1000: a recorder or a slow subscriber may lag 1 s (of steps) without losing
+        # a message (reliable KEEP_LAST drops the oldest unacknowledged sample when full)
+        reliable = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE)
         latched = QoSProfile(
             depth=1,
             reliability=ReliabilityPolicy.RELIABLE,
@@ -442,6 +443,11 @@ def main(args=None) -> None:
         node.run(executor)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
+    except RuntimeError:
+        # EventsExecutor.spin_once can raise a RuntimeError when a signal shuts the context
+        # down mid-spin; a shutdown is a clean exit, anything else is a real error
+        if rclpy.ok():
+            raise
     finally:
         if node is not None:
             node.close()

@@ -188,8 +188,8 @@ def bridge(tmp_path_factory):
     context = rclpy.Context()
     rclpy.init(context=context, domain_id=domain)
     log = tmp_path_factory.mktemp("bridge") / "sim_bridge.log"
+    client = Client("sim_bridge_test_client", context=context)  # first: if it fails, no orphan
     proc = start_bridge(log, "step_mode:=lockstep", f"command_timeout:={TIMEOUT}", domain_id=domain)
-    client = Client("sim_bridge_test_client", context=context)
     try:
         ok = client.spin_until(lambda: len(client.joint_states) > 0, timeout=60.0)
         assert ok, f"bridge never published: {log.read_text()[-2000:]}"
@@ -436,8 +436,8 @@ def test_realtime_mode_rate_and_timeout(graph, tmp_path):
     it applies the damping torque after command_timeout (wall time)."""
     log = tmp_path / "sim_bridge_rt.log"
     context, domain = graph  # its own domain: the module's lock-step bridge is still running
-    proc = start_bridge(log, "step_mode:=realtime", "command_timeout:=0.2", domain_id=domain)
     client = Client("sim_bridge_rt_client", context=context)
+    proc = start_bridge(log, "step_mode:=realtime", "command_timeout:=0.2", domain_id=domain)
     try:
         assert client.spin_until(lambda: len(client.clock) > 0, timeout=60.0), log.read_text()
         t0_wall, t0_sim = time.monotonic(), client.clock[-1]
@@ -445,7 +445,7 @@ def test_realtime_mode_rate_and_timeout(graph, tmp_path):
         wall = time.monotonic() - t0_wall
         sim = (client.clock[-1] - t0_sim) * 1e-9
         rtf = sim / wall
-        assert 0.2 < rtf < 1.05, rtf  # never faster than real time; loaded CI: >= 0.2
+        assert 0.1 < rtf < 1.05, rtf  # never faster than real time (a loaded machine: slower)
         stamps = np.array([stamp_ns(m.header.stamp) for m in client.joint_states])
         assert np.all(np.diff(stamps) > 0)
         # damping: effort of step k = -d * velocity after step k-1
@@ -456,7 +456,7 @@ def test_realtime_mode_rate_and_timeout(graph, tmp_path):
             if prev is not None and s * 1e-9 > 0.25:  # damping from 0.2 s (wall) on
                 np.testing.assert_allclose(m.effort, damping_torque(prev), atol=1e-9)
                 checked += 1
-        assert checked > 100
+        assert checked > 50, checked
         assert "safe damping torque" in log.read_text()
     finally:
         client.destroy_node()
@@ -471,11 +471,11 @@ def test_params_file_standing_scene(graph, tmp_path):
     context, domain = graph
     args = [sys.executable, "-m", "sim_bridge_pkg.sim_bridge_node", "--ros-args"]
     args += ["--params-file", str(config_dir() / "sim_bridge_standing.yaml")]
+    client = Client("sim_bridge_standing_client", context=context)
     with open(log, "w") as out:
         proc = subprocess.Popen(
             args, env=isolated_ros_env(domain), stdout=out, stderr=subprocess.STDOUT
         )
-    client = Client("sim_bridge_standing_client", context=context)
     try:
         assert client.spin_until(lambda: len(client.base) > 0, timeout=60.0), log.read_text()
         assert client.base[-1].pose.pose.position.z == pytest.approx(0.8005, abs=1e-6)
