@@ -32,7 +32,7 @@ torque_controller:
       # |F|^2 of a 6-D wrench mixes N and N m: its moment counts as (moment / length)^2, so
       # a foot moment costs what the force that makes it at the sole's edge costs
       moment_length: 0.05  # m
-      base_slack: 1.0e+9  # consistent: per (m/s^2)^2 of base acceleration the QP may give up
+      base_slack: 1.0e+7  # consistent: per (m/s^2)^2 of base acceleration the QP may give up
     qp:
       eps_abs: 1.0e-7  # N, N m: residual of the equalities (the EoM)
       eps_primal_inf: 1.0e-8  # ProxSuite's 1e-4 default reports feasible QPs infeasible
@@ -51,7 +51,11 @@ torque_controller:
       mu: 0.7  # friction coefficient used by the QP (the sim has 1.0)
       support_weight_share: 0.25  # desired vertical force of each support = share * m g
       consistency_kv: 20.0  # 1/s, contact-point velocity damping in the consistent projection
-      project_supports: false  # consistent: project a_d onto the supports too (else the hand only)
+      # consistent: also project a_d onto the supports' contact constraints. Off: seat and feet
+      # over-constrain base and legs, the projection then removes their posture feedback,
+      # and the seated robot tipped over within 1 s in closed loop. The hand is always
+      # projected while it touches.
+      project_supports: false
       left_ankle_roll_link:
         kind: foot
         offset: [0.0, 0.0, 0.0]

@@ -86,7 +86,7 @@ class ControllerConfig:
     w_torque: float = 1e-3
     w_hand_force: float = 1e3
     w_inactive_force: float = 1e6
-    w_base_slack: float = 1e9
+    w_base_slack: float = 1e7
     moment_length: float = 0.05
     qp_eps_abs: float = 1e-7
     qp_eps_primal_inf: float = 1e-8
@@ -188,7 +188,7 @@ class ControllerConfig:
             w_torque=float(w.get("torque", 1e-3)),
             w_hand_force=float(w.get("hand_force", 1e3)),
             w_inactive_force=float(w.get("inactive_force", 1e6)),
-            w_base_slack=float(w.get("base_slack", 1e9)),
+            w_base_slack=float(w.get("base_slack", 1e7)),
             moment_length=float(w.get("moment_length", 0.05)),
             qp_eps_abs=float(qp.get("eps_abs", 1e-7)),
             qp_eps_primal_inf=float(qp.get("eps_primal_inf", 1e-8)),

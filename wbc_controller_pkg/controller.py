@@ -169,7 +169,10 @@ class WholeBodyController:
         self._v_ref = np.zeros(self.nv)
         self._a_ref = np.zeros(self.nv)
         self._active = np.ones(self.nf, dtype=bool)
+        self._w_paper = self.w_F.copy()
+        self._log_w_inactive = math.log(config.w_inactive_force)
         self._err = np.zeros(self.na)
+        self._abs_tau = np.zeros(self.na)
         self.reference: JointReference | None = None
         self._pending: tuple[QuinticTrajectory, float | None] | None = None
         self.reset()
@@ -229,8 +232,12 @@ class WholeBodyController:
         self._pending = (trajectory, start_time)
 
     # ------------------------------------------------------------------ the tick
-    def _measured(self, measured: Mapping[str, Any] | None) -> None:
-        """Measured wrenches -> F_measured (about each contact point, world axes)."""
+    def _measured(self, measured: Mapping[str, Any] | None, local: bool = False) -> None:
+        """Measured wrenches -> F_measured (about each contact point, world axes).
+
+        ``local``: the arrays are in the link frame (as ``/contact_wrench/<link>`` carries
+        them) and are rotated to world axes with the link's placement at the current q.
+        """
         dyn = self.dyn
         for i, c in enumerate(self.cfg.contacts):
             s = dyn.slices[i]
@@ -238,7 +245,14 @@ class WholeBodyController:
             if w is None:
                 self.F_measured[s] = 0.0
                 continue
+            if c.dim == 3 and hasattr(w, "force_world"):  # the common case, no copy
+                self.F_measured[s] = w.force_world
+                continue
             w = wrench_vector(w)
+            if local and not hasattr(measured.get(c.link), "force_world"):
+                R = dyn.data.oMf[self._link_frame[i]].rotation
+                w[:3] = R @ w[:3]
+                w[3:] = R @ w[3:]
             if c.dim == 6 and self._link_frame[i] != dyn.frame_ids[i]:
                 # about the contact point p instead of the link origin o: tau_p = tau_o - r x f
                 r = dyn.oMc[i].translation - dyn.data.oMf[self._link_frame[i]].translation
@@ -276,6 +290,7 @@ class WholeBodyController:
         q: np.ndarray,
         v: np.ndarray,
         measured_wrenches: Mapping[str, Any] | None = None,
+        wrench_frame: str = "world",
     ) -> np.ndarray:
         """One control tick.
 
@@ -290,6 +305,9 @@ class WholeBodyController:
         measured_wrenches : mapping link -> wrench, optional
             Measured wrench on each contact link: a ContactWrench (``force_world``,
             ``torque_world`` about the link origin) or an array (6,) of the same.
+        wrench_frame : str
+            ``"world"`` (default) or ``"local"``: arrays are in the link frame (the
+            ``/contact_wrench/<link>`` topics), still about the link origin.
 
         Returns
         -------
@@ -323,8 +341,8 @@ class WholeBodyController:
             st.qp_status, st.solve_us, st.dynamics_us = -1, 0.0, 0.0
             ok = finite and bool(np.all(np.isfinite(self.tau)))
             if finite:
-                dyn.update(q, v)  # for the diagnostics' contact frames
-            self._measured(measured_wrenches)
+                dyn.update_kinematics(q)  # the contact frames, for the measured wrenches
+            self._measured(measured_wrenches, wrench_frame == "local")
             s = self._hand_state()
             self.F_cmd[:] = 0.0
             self.F_qp[:] = np.nan
@@ -336,20 +354,30 @@ class WholeBodyController:
             self._fallback(q, v, False)
             return self._finish(t0, 0.0, 0.0)
         td = time.perf_counter()
-        dyn.update(q, v)
+        # the drift J_dot v enters the consistency projection only
+        projecting = self.mode == "consistent" and (
+            cfg.project_supports or self._hand_phase > 0.0 or self._hand_on
+        )
+        dyn.update(q, v, drift=projecting)
         t_dyn = time.perf_counter() - td
-        self._measured(measured_wrenches)
+        self._measured(measured_wrenches, wrench_frame == "local")
         s = self._hand_state()
-        desired_acceleration(dyn, q, v, self._q_ref, self._v_ref, self._a_ref, self.kp, self.kd, self.a_d)
+        desired_acceleration(
+            dyn, q, v, self._q_ref, self._v_ref, self._a_ref, self.kp, self.kd, self.a_d
+        )
 
         self.F_cmd[:] = self.F_desired
         hs = self.hand_slice
         if self.mode == "paper":
+            w = self.w_F
             if hs is not None:
                 self.F_cmd[hs] *= s
-                self._active[:] = True
-                self._active[hs] = s > 0.0
-            res = self._paper.solve(self.a_d, self.F_cmd, self.w_F, self._active)
+                # the hand's weight goes from "pinned to zero" to w_F(d) geometrically with
+                # the blend, so the hand's entry into the QP does not make the torque jump
+                w = self._w_paper
+                w[:] = self.w_F
+                w[hs] = math.exp((1.0 - s) * self._log_w_inactive + s * math.log(w[hs][0]))
+            res = self._paper.solve(self.a_d, self.F_cmd, w, self._active)
         else:
             qp = self._consistent
             w = self.w_F_consistent
@@ -360,8 +388,8 @@ class WholeBodyController:
             if res is not None and hs is not None:
                 self._force_loop(s, res.F[hs])
         if res is None:
-            self._fallback(q, v, True)
             st.qp_status = self._current_qp().result.status
+            self._fallback(q, v, True)
         else:
             self.tau[:] = res.tau
             self.F_qp[:] = res.F
@@ -403,9 +431,12 @@ class WholeBodyController:
     def _finish(self, t0: float, dyn_us: float, s: float) -> np.ndarray:
         st = self.stats
         lim = self.dyn.effort_limit
-        if (np.abs(self.tau) > lim + 1e-6).any():  # beyond the QP's tolerance
+        buf = self._abs_tau
+        np.abs(self.tau, out=buf)
+        buf -= lim
+        if buf.max() > 1e-6:  # beyond the QP's tolerance
             st.torque_clips += 1
-        np.clip(self.tau, -lim, lim, out=self.tau)
+            np.clip(self.tau, -lim, lim, out=self.tau)
         st.hand_active = self._hand_on
         st.hand_blend = s
         st.force_integral[:] = self._xi
@@ -427,5 +458,7 @@ class WholeBodyController:
             m[: c.dim] = self.F_measured[s]
             k[: c.dim] = self.F_qp[s]
             active = self._hand_on if i == self.hand else True
-            out.append({"name": c.link, "active": active, "desired": d, "measured": m, "commanded": k})
+            out.append(
+                {"name": c.link, "active": active, "desired": d, "measured": m, "commanded": k}
+            )
         return out

@@ -112,8 +112,10 @@ class RobotDynamics:
             raise ValueError(f"unknown joints: {missing}")
         return np.array([lookup[n] for n in names], dtype=int)
 
-    def update(self, q: np.ndarray, v: np.ndarray) -> None:
-        """Compute M, h, the contact placements, Jacobians and drifts at (q, v)."""
+    def update(self, q: np.ndarray, v: np.ndarray, drift: bool = True) -> None:
+        """Compute M, h, the contact placements and Jacobians at (q, v), and the drifts
+        J_dot v if ``drift`` (else dJv keeps its last value: callers that do not use it skip
+        a kinematics pass)."""
         m, d = self.model, self.data
         pin.crba(m, d, q)
         self.M[:] = d.M
@@ -122,20 +124,31 @@ class RobotDynamics:
             self.M[iu[1], iu[0]] = self.M[iu]
         self.h[:] = pin.nonLinearEffects(m, d, q, v)
         pin.computeJointJacobians(m, d, q)
-        pin.forwardKinematics(m, d, q, v, self._zero_v)
+        if drift:
+            pin.forwardKinematics(m, d, q, v, self._zero_v)
         pin.updateFramePlacements(m, d)
-        for i, (c, fid) in enumerate(zip(self.contacts, self.frame_ids, strict=True)):
+        J, dJv, lwa = self.J, self.dJv, self._lwa
+        for i, fid in enumerate(self.frame_ids):
             s = self.slices[i]
-            jac = pin.getFrameJacobian(m, d, fid, self._lwa)
-            acc = pin.getFrameClassicalAcceleration(m, d, fid, self._lwa)
-            if c.dim == 6:
-                self.J[s] = jac
-                self.dJv[s.start : s.start + 3] = acc.linear
-                self.dJv[s.start + 3 : s.stop] = acc.angular
+            jac = pin.getFrameJacobian(m, d, fid, lwa)
+            if s.stop - s.start == 6:
+                J[s] = jac
             else:
-                self.J[s] = jac[:3]
-                self.dJv[s] = acc.linear
+                J[s] = jac[:3]
+            if drift:
+                acc = pin.getFrameClassicalAcceleration(m, d, fid, lwa)
+                if s.stop - s.start == 6:
+                    dJv[s.start : s.start + 3] = acc.linear
+                    dJv[s.start + 3 : s.stop] = acc.angular
+                else:
+                    dJv[s] = acc.linear
             self.oMc[i] = d.oMf[fid]
+
+    def update_kinematics(self, q: np.ndarray) -> None:
+        """Frame placements only (oMf, oMc) at q: what the PD baseline needs."""
+        pin.framesForwardKinematics(self.model, self.data, q)
+        for i, fid in enumerate(self.frame_ids):
+            self.oMc[i] = self.data.oMf[fid]
 
     def minverse(self, q: np.ndarray) -> np.ndarray:
         """M(q)^-1, shape (nv, nv) (symmetric; an internal buffer), by Pinocchio's ABA-based

@@ -14,9 +14,12 @@ subject only to the equation of motion evaluated at the desired acceleration of 
 ``ConsistentQP`` — what the paper leaves out:
 
 - the desired acceleration is first made consistent with the contacts: the M-weighted
-  projection of a_d onto ``J_c a + J_dot_c v = -k_v J_c v`` (supports always, the hand
-  while it touches, blended in with the contact's ramp), so the joint PD of Eq. 34 never
-  pushes into a support or the wall and the contact points' velocities are damped;
+  projection of a_d onto ``J_c a + J_dot_c v = -k_v J_c v`` for the hand while it
+  touches (blended in with the contact's ramp; the supports optionally), so the joint PD of
+  Eq. 34 never pushes the hand into the wall — the wall force is the QP's, not a side
+  effect of a posture error — and the hand's velocity at the wall is damped;
+- a slack on the base acceleration keeps the QP feasible when the contacts cannot produce
+  the desired base acceleration;
 - tau is eliminated (tau = (M a + h)_j - J_j^T F), leaving the wrenches F as the only
   variables and the 6 base rows of the equation of motion as equalities;
 - unilateral normal forces and friction pyramids on every contact, the centre of pressure
@@ -112,6 +115,8 @@ class _BaseQP:
         self.result = QPResult(self.na, self.nf, self.nv)
         self._initialized = False
         self.qp = None
+        #: Solves that failed warm-started and were retried cold.
+        self.cold_retries = 0
 
     def _gate(self, x: np.ndarray, status) -> bool:
         r = self.result
@@ -129,16 +134,26 @@ class _BaseQP:
             self.result.status = -2
             self.result.solve_us = (time.perf_counter() - t0) * 1e6
             return None
-        if not self._initialized:
+        warm = self._initialized
+        if not warm:
             self.qp.init(H, g, A, b, C, l, u)
             self._initialized = True
         else:
             self.qp.update(H, g, A, b, C, l, u)
         self.qp.solve()
+        x = self.qp.results.x
+        ok = self._gate(x, self.qp.results.info.status)
+        if not ok and warm:
+            # A warm start far from the solution can end "primal infeasible" on a feasible
+            # problem (FACTS.md): retry once from a cold start before falling back.
+            self.cold_retries += 1
+            self.qp.init(H, g, A, b, C, l, u)
+            self.qp.solve()
+            x = self.qp.results.x
+            ok = self._gate(x, self.qp.results.info.status)
         self.result.solve_us = (time.perf_counter() - t0) * 1e6
         self.result.iterations = int(self.qp.results.info.iter)
-        x = self.qp.results.x
-        if not self._gate(x, self.qp.results.info.status):
+        if not ok:
             # Do not warm-start the next solve from a failed one.
             self._initialized = False
             return None
@@ -149,8 +164,8 @@ class PaperQP(_BaseQP):
     """Eqs. 29–44: u = [tau (29); F (nf)], cost Eq. 29, only the 35 EoM equalities.
 
     A contact that is not touching (the hand before contact) stays a variable, pinned to
-    zero by the weight ``w_inactive_force`` — the problem keeps its size, so the solver is
-    built once.
+    zero by a large weight (``w_inactive_force``, blended in by the controller) — the problem
+    keeps its size, so the solver is built once.
     """
 
     def __init__(self, dyn: RobotDynamics, cfg: ControllerConfig) -> None:
@@ -263,18 +278,24 @@ class ConsistentQP(_BaseQP):
             rows[2] = [0, sz, -y1, 1, 0, 0]  # tau_sx - y_max f_z <= 0
             rows[3] = [0, -sz, y0, -1, 0, 0]  # y_min f_z - tau_sx <= 0
             self._cop_local.append(rows)
+        self._cop_local = np.array(self._cop_local).reshape(len(self.feet), 4, 6)
+        self._cop_world = np.zeros_like(self._cop_local)
+        self._RT = np.zeros((len(self.feet), 6, 6))
+        # index arrays of the CoP block of each foot in C (rows r0 + 4k.., its 6 columns)
         r0 = self.n_fric
+        rows = np.array([[r0 + 4 * k + j for j in range(4)] for k in range(len(self.feet))])
+        cols = np.array([np.arange(dyn.slices[i].start, dyn.slices[i].stop) for i in self.feet])
+        self._cop_rows = rows.reshape(len(self.feet), 4, 1)
+        self._cop_cols = cols.reshape(len(self.feet), 1, 6)
         self.l[r0 : r0 + self.n_cop] = -BIG
         self.u[r0 : r0 + self.n_cop] = 0.0
         self._r_tau = self.n_fric + self.n_cop
         self.G = self.C[self._r_tau :]  # tau = tau0 + G x: the torque-limit rows, a view
-        self._cop_world = np.zeros((4, 6))
         self._w_src = None
         self._w = np.zeros(self.n)
         self._w[nf:] = cfg.w_base_slack
         self._F_ref = np.zeros(self.n)
         self._b_full = np.zeros(nv)
-        self._RT = np.zeros((6, 6))
         # Row sets of the consistency projection: supports (every contact but the hand, which
         # must be the last contact) and all.
         if self.hand is not None and self.hand != len(contacts) - 1:
@@ -379,16 +400,15 @@ class ConsistentQP(_BaseQP):
         self.A[:, nf:] = M[:NB, :NB]
         self.A[:, nf:] *= -1.0
         self.b[:] = b[:NB]
-        # CoP rows in the world frame: local rows times blockdiag(R^T, R^T).
-        r0 = self.n_fric
-        RT6 = self._RT
-        for k, i in enumerate(self.feet):
-            s = dyn.slices[i]
-            RT = dyn.oMc[i].rotation.T
-            RT6[:3, :3] = RT
-            RT6[3:, 3:] = RT
-            np.matmul(self._cop_local[k], RT6, out=self._cop_world)
-            self.C[r0 + 4 * k : r0 + 4 * k + 4, s] = self._cop_world
+        # CoP rows in the world frame: local rows times blockdiag(R^T, R^T), all feet at once.
+        if self.feet:
+            RT6 = self._RT
+            for k, i in enumerate(self.feet):
+                RT = dyn.oMc[i].rotation.T
+                RT6[k, :3, :3] = RT
+                RT6[k, 3:, 3:] = RT
+            np.matmul(self._cop_local, RT6, out=self._cop_world)
+            self.C[self._cop_rows, self._cop_cols] = self._cop_world
         rt = self._r_tau
         np.subtract(self.tau_min, tau0, out=self.l[rt:])
         np.subtract(self.tau_max, tau0, out=self.u[rt:])

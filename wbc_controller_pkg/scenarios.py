@@ -26,7 +26,7 @@ import numpy as np
 from primitive_wbc import robot
 from wbc_controller_pkg.config import ControllerConfig, load_controller_config
 from wbc_controller_pkg.controller import WholeBodyController
-from wbc_controller_pkg.reference import QuinticTrajectory, min_jerk_trajectory
+from wbc_controller_pkg.reference import QuinticTrajectory
 
 log = logging.getLogger(__name__)
 
@@ -124,7 +124,9 @@ def reach_trajectory(
         raise ValueError("one duration per goal, at least one goal")
     names = list(goals[0])
     idx = [joint_names.index(n) for n in names]
-    knots = [np.asarray(q_start, dtype=float)[idx]] + [np.array([g[n] for n in names]) for g in goals]
+    knots = [np.asarray(q_start, dtype=float)[idx]] + [
+        np.array([g[n] for n in names]) for g in goals
+    ]
     times = np.concatenate([[0.0], np.cumsum(durations)])
     p = np.vstack(knots)
     z = np.zeros_like(p)
@@ -132,16 +134,36 @@ def reach_trajectory(
 
 
 def wall_reach(
-    model, q_start: np.ndarray, wall_x: float, approach: float = 2.0, press: float = 3.0
+    model,
+    q_start: np.ndarray,
+    wall_x: float,
+    approach: float = 2.0,
+    press: float = 4.0,
+    stop: float = 0.5,
+    gap: float = 0.006,
+    depth: float = 0.003,
 ) -> QuinticTrajectory:
-    """The scripted reach of the wall-contact scenario, in two rest-to-rest segments:
-    to 3 mm before the wall in ``approach`` s, then to 4 mm past it in ``press`` s, so the
-    fingertip meets the wall at a few mm/s (a rigid contact stops the hand within one step:
-    the first-contact spike grows with that speed, ~3 N per mm/s here)."""
+    """The scripted reach of the wall-contact scenario (a placeholder until primitives exist).
+
+    Three C2 segments: from rest to ``gap`` m before the wall in ``approach`` s, arriving at
+    the creep speed; a creep at constant joint rates to ``depth`` m past the wall in
+    ``press`` s (the fingertip meets the wall at ~(gap + depth) / press, ~2 mm/s, wherever
+    the real contact is: a rigid contact stops the hand within one step, and the
+    first-contact spike grows with that speed, ~3 N per mm/s here); a stop in ``stop`` s.
+    Positions come from :func:`reach_goal` at the start's base pose.
+    """
     names = robot.joint_names(model)
-    pre = reach_goal(model, q_start, wall_x, depth=-0.003)
-    final = reach_goal(model, q_start, wall_x, depth=0.004)
-    return reach_trajectory(names, q_start[7:], [pre, final], [approach, press])
+    pre = reach_goal(model, q_start, wall_x, depth=-gap)
+    final = reach_goal(model, q_start, wall_x, depth=depth)
+    joints = list(pre)
+    idx = [names.index(n) for n in joints]
+    p_pre = np.array([pre[n] for n in joints])
+    p_fin = np.array([final[n] for n in joints])
+    vc = (p_fin - p_pre) / press
+    p = np.vstack([np.asarray(q_start)[7:][idx], p_pre, p_fin, p_fin + 0.5 * vc * stop])
+    vel = np.vstack([np.zeros_like(vc), vc, vc, np.zeros_like(vc)])
+    t = np.array([0.0, approach, approach + press, approach + press + stop])
+    return QuinticTrajectory(t, p, vel, np.zeros_like(p), names=joints)
 
 
 @dataclass
@@ -351,7 +373,7 @@ def run_wall_contact(
     extra_torso_mass: float = 0.0,
     reach_start: float = 0.5,
     approach_time: float = 2.0,
-    press_time: float = 3.0,
+    press_time: float = 4.0,
     settle: float = 1.0,
     config: ControllerConfig | None = None,
     **overrides,

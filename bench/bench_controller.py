@@ -1,0 +1,113 @@
+"""Per-tick cost of the whole-body controller and the closed-loop real-time factor.
+
+For each formulation (paper, consistent, pd) the seated G1 is held for ``--seconds`` of sim
+time by the sim core plus the controller core in one process (no ROS); per tick it records
+the controller's cost split into dynamics (Pinocchio), QP build (everything but dynamics and
+solve: reference, Eq. 34, projection, QP data) and QP solve (ProxSuite update + solve), then
+the wall-clock real-time factor of the loop. The bare physics step is timed in the same run
+as the baseline (the machine is shared and noisy: compare ratios).
+
+Writes results/bench/controller.json. Usage: ``python bench/bench_controller.py [--seconds 3]``
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import time
+from pathlib import Path
+
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+os.environ.setdefault("OMP_NUM_THREADS", "1")
+
+import numpy as np  # noqa: E402
+
+from wbc_controller_pkg.config import load_controller_config  # noqa: E402
+from wbc_controller_pkg.controller import WholeBodyController  # noqa: E402
+from wbc_controller_pkg.scenarios import make_world  # noqa: E402
+
+OUT = Path(__file__).resolve().parent.parent / "results" / "bench" / "controller.json"
+GOAL_MEDIAN_US, GOAL_P99_US = 120.0, 250.0
+
+
+def stats(x: np.ndarray) -> dict[str, float]:
+    return {
+        "median": float(np.median(x)),
+        "p99": float(np.percentile(x, 99)),
+        "max": float(np.max(x)),
+    }
+
+
+def run(mode: str, seconds: float) -> dict:
+    world = make_world()
+    world.reset()
+    ctrl = WholeBodyController(load_controller_config().with_mode(mode))
+    n = int(round(seconds / world.dt))
+    q, v = np.zeros(world.nq), np.zeros(world.nv)
+    tick, dyn, solve, build, step = (np.zeros(n) for _ in range(5))
+    t_wall = time.perf_counter()
+    for k in range(n):
+        world.read_state(q, v)
+        wrenches = world.contact_wrenches()
+        tau = ctrl.update(world.time, q, v, wrenches)
+        t0 = time.perf_counter()
+        world.step(tau)
+        step[k] = (time.perf_counter() - t0) * 1e6
+        st = ctrl.stats
+        tick[k], dyn[k], solve[k], build[k] = st.tick_us, st.dynamics_us, st.solve_us, st.build_us
+    wall = time.perf_counter() - t_wall
+    world.close()
+    skip = min(200, n // 10)  # the drop onto the seat and the first cold solve
+    sl = slice(skip, None)
+    return {
+        "tick_us_median": float(np.median(tick[sl])),
+        "tick_us_p99": float(np.percentile(tick[sl], 99)),
+        "tick_us_max": float(np.max(tick[sl])),
+        "dynamics_us": stats(dyn[sl]),
+        "qp_build_us": stats(build[sl]),
+        "qp_solve_us": stats(solve[sl]),
+        "sim_step_us": stats(step[sl]),
+        "closed_loop_rtf": seconds / wall,
+        "fallbacks": int(ctrl.stats.fallbacks),
+        "sim_seconds": seconds,
+    }
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--seconds", type=float, default=3.0, help="sim time per formulation, s")
+    args = ap.parse_args()
+    results = {mode: run(mode, args.seconds) for mode in ("paper", "consistent", "pd")}
+    results["closed_loop_rtf"] = results["consistent"]["closed_loop_rtf"]
+    results["goal"] = {
+        "consistent_tick_us_median": GOAL_MEDIAN_US,
+        "consistent_tick_us_p99": GOAL_P99_US,
+    }
+    OUT.parent.mkdir(parents=True, exist_ok=True)
+    OUT.write_text(json.dumps(results, indent=2))
+    print(
+        f"{'formulation':<12} {'tick med':>9} {'p99':>8} {'max':>8} | {'dyn med':>8} "
+        f"{'build med':>9} {'solve med':>9} {'solve p99':>9} | {'sim step':>8} {'RTF':>5} {'fb':>3}"
+    )
+    for mode in ("paper", "consistent", "pd"):
+        r = results[mode]
+        print(
+            f"{mode:<12} {r['tick_us_median']:9.1f} {r['tick_us_p99']:8.1f} "
+            f"{r['tick_us_max']:8.1f} | "
+            f"{r['dynamics_us']['median']:8.1f} {r['qp_build_us']['median']:9.1f} "
+            f"{r['qp_solve_us']['median']:9.1f} {r['qp_solve_us']['p99']:9.1f} | "
+            f"{r['sim_step_us']['median']:8.1f} {r['closed_loop_rtf']:5.2f} {r['fallbacks']:3d}"
+        )
+    c = results["consistent"]
+    ratio = c["tick_us_median"] / c["sim_step_us"]["median"]
+    print(
+        f"consistent tick: {c['tick_us_median']:.0f} us median / {c['tick_us_p99']:.0f} us p99 "
+        f"(goal {GOAL_MEDIAN_US:.0f} / {GOAL_P99_US:.0f}); {ratio:.2f}x the physics step; "
+        f"closed-loop RTF {c['closed_loop_rtf']:.2f}"
+    )
+    print(f"wrote {OUT}")
+
+
+if __name__ == "__main__":
+    main()

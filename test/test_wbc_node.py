@@ -1,0 +1,160 @@
+"""Node test of torque_controller on a real rclpy graph: the lock-step sim bridge and the
+controller each run in their own process; this test process listens and sets parameters."""
+
+from __future__ import annotations
+
+import signal
+import subprocess
+import sys
+import time
+
+import numpy as np
+import pytest
+import rclpy
+import rclpy.executors
+from rcl_interfaces.msg import Parameter, ParameterType, ParameterValue
+from rcl_interfaces.srv import SetParameters
+from rclpy.node import Node
+from rclpy.qos import QoSProfile, ReliabilityPolicy
+from sensor_msgs.msg import JointState
+
+from primitive_wbc import topics
+from primitive_wbc.ros_env import isolated_ros_env
+from primitive_wbc_interfaces.msg import ControllerDiagnostics
+
+SIM_TIME = 1.5  # s of sim time to run
+WALL_LIMIT = 90.0  # s
+
+
+def start(module: str, log, *params: str) -> subprocess.Popen:
+    args = [sys.executable, "-m", module, "--ros-args"]
+    for p in params:
+        args += ["-p", p]
+    return subprocess.Popen(args, env=isolated_ros_env(), stdout=log, stderr=subprocess.STDOUT)
+
+
+def stop(proc: subprocess.Popen) -> None:
+    if proc.poll() is None:
+        proc.send_signal(signal.SIGINT)
+        try:
+            proc.wait(timeout=10)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            proc.wait()
+
+
+class Listener(Node):
+    def __init__(self):
+        super().__init__("wbc_node_test")
+        qos = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE)
+        self.stamps: list[int] = []
+        self.last_state: JointState | None = None
+        self.diags: list[ControllerDiagnostics] = []
+        self.commands: list[JointState] = []
+        self.create_subscription(JointState, topics.JOINT_STATES, self.js_callback, qos)
+        self.create_subscription(JointState, topics.JOINT_COMMAND, self.cmd_callback, qos)
+        self.create_subscription(
+            ControllerDiagnostics, topics.CONTROLLER_DIAGNOSTICS, self.diag_callback, 10
+        )
+        self.set_params = self.create_client(SetParameters, "/torque_controller/set_parameters")
+
+    def js_callback(self, msg: JointState) -> None:
+        self.stamps.append(msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec)
+        self.last_state = msg
+
+    def cmd_callback(self, msg: JointState) -> None:
+        self.commands.append(msg)
+
+    def diag_callback(self, msg: ControllerDiagnostics) -> None:
+        self.diags.append(msg)
+
+
+@pytest.fixture(scope="module")
+def graph(tmp_path_factory):
+    logdir = tmp_path_factory.mktemp("wbc_node")
+    with open(logdir / "bridge.log", "w") as lb, open(logdir / "ctrl.log", "w") as lc:
+        bridge = start("sim_bridge_pkg.sim_bridge_node", lb)
+        ctrl = start("wbc_controller_pkg.torque_controller_node", lc, "mode:=consistent")
+        rclpy.init()
+        node = Listener()
+        ex = rclpy.executors.SingleThreadedExecutor()
+        ex.add_node(node)
+        try:
+            yield node, ex, logdir
+        finally:
+            ex.shutdown()
+            node.destroy_node()
+            rclpy.try_shutdown()
+            stop(ctrl)
+            stop(bridge)
+
+
+def spin_until(ex, cond, limit: float) -> bool:
+    t0 = time.monotonic()
+    while time.monotonic() - t0 < limit:
+        ex.spin_once(timeout_sec=0.05)
+        if cond():
+            return True
+    return False
+
+
+def test_lockstep_control_holds_the_seated_posture(graph):
+    node, ex, logdir = graph
+    ok = spin_until(
+        ex, lambda: node.stamps and node.stamps[-1] >= SIM_TIME * 1e9 and node.diags, WALL_LIMIT
+    )
+    assert ok, f"sim time did not reach {SIM_TIME} s; logs in {logdir}"
+    # lock-step: consecutive 1 ms stamps, one controller tick per state
+    steps = np.diff(np.unique(node.stamps))
+    assert np.all(steps == 1_000_000)
+    d = node.diags[-1]
+    assert d.mode == "consistent"
+    assert d.fallbacks == 0
+    assert d.qp_status == 0
+    assert d.ticks >= 0.9 * SIM_TIME * 1000
+    assert d.tracking_error_max_rad < 0.35
+    assert d.trajectory_time_s < 0.0  # no trajectory: holding
+    names = [c.name for c in d.contacts]
+    assert "right_hand_contact" in names and "left_ankle_roll_link" in names
+    # commands carry every joint by name, with the state's stamp
+    cmd = node.commands[-1]
+    assert len(cmd.name) == 29 and len(cmd.effort) == 29
+    assert np.all(np.isfinite(cmd.effort))
+    # the measured wrenches reach the controller (the seat carries the weight)
+    fz = sum(c.measured.force.z for c in d.contacts)
+    assert 250.0 < fz < 400.0
+
+
+def test_desired_wrench_changes_at_run_time(graph):
+    node, ex, _ = graph
+    assert node.set_params.wait_for_service(timeout_sec=10.0)
+    value = ParameterValue(
+        type=ParameterType.PARAMETER_DOUBLE_ARRAY, double_array_value=[0.0, 0.0, 50.0]
+    )
+    req = SetParameters.Request(
+        parameters=[Parameter(name="contacts.left_ankle_roll_link.force", value=value)]
+    )
+    fut = node.set_params.call_async(req)
+    assert spin_until(ex, fut.done, 10.0)
+    assert fut.result().results[0].successful
+    n0 = len(node.diags)
+
+    def updated():
+        if len(node.diags) <= n0:
+            return False
+        c = {c.name: c for c in node.diags[-1].contacts}["left_ankle_roll_link"]
+        return abs(c.desired.force.z - 50.0) < 1e-9
+
+    assert spin_until(ex, updated, 20.0)
+    # a start-up-only parameter is refused
+    bad = SetParameters.Request(
+        parameters=[
+            Parameter(
+                name="gains.joint_kp",
+                value=ParameterValue(type=ParameterType.PARAMETER_DOUBLE, double_value=1.0),
+            )
+        ]
+    )
+    fut = node.set_params.call_async(bad)
+    assert spin_until(ex, fut.done, 10.0)
+    assert not fut.result().results[0].successful

@@ -1,0 +1,301 @@
+"""Node ``torque_controller``: the whole-body torque controller, one step per joint state.
+
+Lock-step with ``sim_bridge``: every ``/joint_states`` with a new stamp runs one control
+step (:meth:`WholeBodyController.update`) on that state, the ``/base_state`` of the same
+stamp (the bridge publishes it first; a mismatch is counted and the latest is used) and the
+latest ``/contact_wrench/<link>`` of each contact, then publishes ``/joint_commands`` (effort
+by name) with the state's stamp. A state the bridge re-publishes while it waits (same stamp)
+is answered with the same command again if ours is more than 50 ms overdue (a command lost
+at discovery would otherwise deadlock the ping-pong). ``/reference_trajectory``
+(JointTrajectory, transient local) is tracked from its header stamp (zero: from the next
+tick); before one arrives the controller holds the posture of its first state.
+``/torque_controller/diagnostics`` (ControllerDiagnostics) goes out every
+``diagnostics_period`` s of sim time.
+
+Parameters: those of ``config/torque_controller.yaml`` (mode, gains, weights, contacts, ...),
+read at start-up; at run time ``mode`` and each contact's desired ``force`` / ``torque``
+(``contacts.<link>.force``, N, world axes) can be changed.
+"""
+
+from __future__ import annotations
+
+import array
+import time
+
+import numpy as np
+import rclpy
+from geometry_msgs.msg import WrenchStamped
+from nav_msgs.msg import Odometry
+from rcl_interfaces.msg import SetParametersResult
+from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+from rclpy.node import Node
+from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
+from sensor_msgs.msg import JointState
+from trajectory_msgs.msg import JointTrajectory
+
+from primitive_wbc import topics
+from primitive_wbc.params import flatten, load_params, unflatten
+from primitive_wbc_interfaces.msg import ContactDiagnostics, ControllerDiagnostics
+from wbc_controller_pkg.config import MODES, ControllerConfig
+from wbc_controller_pkg.controller import WholeBodyController
+from wbc_controller_pkg.reference import QuinticTrajectory
+
+#: Seconds (wall) after which a re-published state is answered again.
+RESEND_AFTER_S = 0.05
+
+
+def _stamp_s(stamp) -> float:
+    return stamp.sec + 1e-9 * stamp.nanosec
+
+
+def _as_array(values) -> np.ndarray:
+    if isinstance(values, array.array):
+        return np.frombuffer(values, dtype=np.float64)
+    return np.asarray(values, dtype=np.float64)
+
+
+def trajectory_from_msg(msg: JointTrajectory) -> QuinticTrajectory:
+    """JointTrajectory -> QuinticTrajectory (velocities/accelerations used when every point
+    has them, else estimated; see :mod:`wbc_controller_pkg.reference`)."""
+    pts = msg.points
+    if not pts:
+        raise ValueError("empty trajectory")
+    n = len(msg.joint_names)
+    t = np.array([p.time_from_start.sec + 1e-9 * p.time_from_start.nanosec for p in pts])
+    pos = np.array([list(p.positions) for p in pts], dtype=float)
+    if pos.shape != (len(pts), n):
+        raise ValueError("every point needs one position per joint name")
+    vel = acc = None
+    if all(len(p.velocities) == n for p in pts):
+        vel = np.array([list(p.velocities) for p in pts], dtype=float)
+        if all(len(p.accelerations) == n for p in pts):
+            acc = np.array([list(p.accelerations) for p in pts], dtype=float)
+    return QuinticTrajectory(t, pos, vel, acc, names=list(msg.joint_names))
+
+
+class TorqueControllerNode(Node):
+    """ROS 2 wrapper of :class:`WholeBodyController` (see the module docstring)."""
+
+    def __init__(self) -> None:
+        super().__init__("torque_controller")
+        defaults = flatten(load_params("torque_controller"))
+        defaults.setdefault("diagnostics_period", 0.02)
+        for name, value in defaults.items():
+            self.declare_parameter(name, value)
+        params = unflatten({n: self.get_parameter(n).value for n in defaults})
+        self.cfg = ControllerConfig.from_params(params)
+        self.ctrl = WholeBodyController(self.cfg)
+        self.diagnostics_period = float(params.get("diagnostics_period", 0.02))
+        self.joint_names = list(self.ctrl.joint_names)
+        nq, nv = self.ctrl.dyn.nq, self.ctrl.dyn.nv
+        self.q = np.zeros(nq)
+        self.q[6] = 1.0
+        self.v = np.zeros(nv)
+        self._perm: np.ndarray | None = None
+        self._cached_names: list[str] = []
+        self._base_stamp = None
+        self._have_base = False
+        self._wrench = {c.link: np.zeros(6) for c in self.cfg.contacts}
+        self._last_key = None
+        self._last_sent_wall = 0.0
+        self._next_diag = 0.0
+        self.n_stale_base = 0
+        self.n_ticks = 0
+
+        reliable = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE)
+        latched = QoSProfile(
+            depth=1,
+            reliability=ReliabilityPolicy.RELIABLE,
+            durability=DurabilityPolicy.TRANSIENT_LOCAL,
+        )
+        self.pub_cmd = self.create_publisher(JointState, topics.JOINT_COMMAND, reliable)
+        self.pub_diag = self.create_publisher(
+            ControllerDiagnostics, topics.CONTROLLER_DIAGNOSTICS, 10
+        )
+        self.create_subscription(Odometry, topics.BASE_STATE, self.base_state_callback, reliable)
+        for c in self.cfg.contacts:
+            self.create_subscription(
+                WrenchStamped,
+                topics.contact_wrench_topic(c.link),
+                lambda msg, link=c.link: self.wrench_callback(link, msg),
+                reliable,
+            )
+        self.create_subscription(
+            JointTrajectory, topics.REFERENCE_TRAJECTORY, self.trajectory_callback, latched
+        )
+        self.create_subscription(
+            JointState, topics.JOINT_STATES, self.joint_states_callback, reliable
+        )
+        self.add_on_set_parameters_callback(self.parameters_callback)
+        self.cmd = JointState()
+        self.cmd.name = list(self.joint_names)
+        self.get_logger().info(
+            f"torque_controller: mode {self.ctrl.mode}, {len(self.cfg.contacts)} contacts "
+            f"({', '.join(c.link for c in self.cfg.contacts)}), hand {self.cfg.hand}"
+        )
+
+    # ---- inputs -------------------------------------------------------------------------
+    def base_state_callback(self, msg: Odometry) -> None:
+        p, o = msg.pose.pose.position, msg.pose.pose.orientation
+        lin, ang = msg.twist.twist.linear, msg.twist.twist.angular
+        self.q[:7] = (p.x, p.y, p.z, o.x, o.y, o.z, o.w)
+        self.v[:6] = (lin.x, lin.y, lin.z, ang.x, ang.y, ang.z)
+        self._base_stamp = (msg.header.stamp.sec, msg.header.stamp.nanosec)
+        self._have_base = True
+
+    def wrench_callback(self, link: str, msg: WrenchStamped) -> None:
+        f, t = msg.wrench.force, msg.wrench.torque
+        self._wrench[link][:] = (f.x, f.y, f.z, t.x, t.y, t.z)
+
+    def trajectory_callback(self, msg: JointTrajectory) -> None:
+        try:
+            traj = trajectory_from_msg(msg)
+        except ValueError as e:
+            self.get_logger().error(f"rejected /reference_trajectory: {e}")
+            return
+        start = _stamp_s(msg.header.stamp)
+        try:
+            self.ctrl.set_trajectory(traj, start if start > 0.0 else None)
+        except ValueError as e:
+            self.get_logger().error(f"rejected /reference_trajectory: {e}")
+            return
+        self.get_logger().info(
+            f"reference trajectory: {len(msg.points)} points, {traj.duration:.2f} s, "
+            f"{len(traj.names)} joints"
+        )
+
+    def joint_states_callback(self, msg: JointState) -> None:
+        key = (msg.header.stamp.sec, msg.header.stamp.nanosec)
+        if key == self._last_key:
+            if time.monotonic() - self._last_sent_wall > RESEND_AFTER_S:
+                self._publish(self.cmd)
+            return
+        if not self._have_base:
+            return
+        if list(msg.name) != self._cached_names:
+            try:
+                perm = self.ctrl.dyn.joint_index(list(msg.name))
+            except ValueError as e:
+                self.get_logger().error(f"/joint_states: {e}", throttle_duration_sec=1.0)
+                return
+            if len(set(perm.tolist())) != len(self.joint_names):
+                self.get_logger().error(
+                    "/joint_states must name every joint once", throttle_duration_sec=1.0
+                )
+                return
+            self._perm = perm
+            self._cached_names = list(msg.name)
+        self.q[7:][self._perm] = _as_array(msg.position)
+        self.v[6:][self._perm] = _as_array(msg.velocity)
+        if self._base_stamp != key:
+            self.n_stale_base += 1
+            self.get_logger().warning(
+                f"/base_state stamp {self._base_stamp} differs from /joint_states {key} "
+                f"({self.n_stale_base} so far): using the latest",
+                throttle_duration_sec=1.0,
+            )
+        t = _stamp_s(msg.header.stamp)
+        tau = self.ctrl.update(t, self.q, self.v, self._wrench, wrench_frame="local")
+        self.cmd.header.stamp = msg.header.stamp
+        self.cmd.effort = tau.tolist()
+        self._last_key = key
+        self._publish(self.cmd)
+        self.n_ticks += 1
+        if t >= self._next_diag:
+            self._next_diag = t + self.diagnostics_period
+            self.publish_diagnostics(msg.header.stamp)
+
+    def _publish(self, msg: JointState) -> None:
+        self.pub_cmd.publish(msg)
+        self._last_sent_wall = time.monotonic()
+
+    # ---- diagnostics --------------------------------------------------------------------
+    def publish_diagnostics(self, stamp) -> None:
+        st = self.ctrl.stats
+        d = ControllerDiagnostics()
+        d.header.stamp = stamp
+        d.header.frame_id = "world"
+        d.mode = self.ctrl.mode
+        d.ticks = int(st.ticks)
+        d.fallbacks = int(st.fallbacks)
+        d.qp_status = int(st.qp_status)
+        d.tick_us = float(st.tick_us)
+        d.tick_us_median, d.tick_us_p99 = st.tick_percentiles()
+        d.solve_us = float(st.solve_us)
+        d.tracking_error_rms_rad = float(st.tracking_error_rms_rad)
+        d.tracking_error_max_rad = float(st.tracking_error_max_rad)
+        d.trajectory_time_s = float(st.trajectory_time_s)
+        for c in self.ctrl.contact_report():
+            cd = ContactDiagnostics()
+            cd.name = c["name"]
+            cd.active = bool(c["active"])
+            for field, w in (("desired", c["desired"]), ("measured", c["measured"])):
+                self._fill_wrench(getattr(cd, field), w)
+            self._fill_wrench(cd.commanded, np.nan_to_num(c["commanded"]))
+            d.contacts.append(cd)
+        self.pub_diag.publish(d)
+
+    @staticmethod
+    def _fill_wrench(msg, w: np.ndarray) -> None:
+        msg.force.x, msg.force.y, msg.force.z = (float(x) for x in w[:3])
+        msg.torque.x, msg.torque.y, msg.torque.z = (float(x) for x in w[3:])
+
+    # ---- parameters ---------------------------------------------------------------------
+    def parameters_callback(self, params) -> SetParametersResult:
+        """Run-time changes: ``mode``, ``contacts.<link>.force`` / ``.torque``; nothing else."""
+        links = {c.link for c in self.cfg.contacts}
+        changes = []
+        for p in params:
+            name = p.name
+            if name == "mode":
+                if p.value not in MODES:
+                    return SetParametersResult(successful=False, reason=f"mode in {MODES}")
+                changes.append(lambda v=p.value: self.ctrl.set_mode(v))
+                continue
+            parts = name.split(".")
+            if len(parts) == 3 and parts[0] == "contacts" and parts[1] in links:
+                if parts[2] in ("force", "torque"):
+                    vec = np.asarray(p.value, dtype=float).reshape(-1)
+                    if vec.shape != (3,) or not np.all(np.isfinite(vec)):
+                        return SetParametersResult(
+                            successful=False, reason=f"{name}: three finite numbers"
+                        )
+                    link, kind = parts[1], parts[2]
+                    changes.append(lambda lk=link, kd=kind, x=vec: self._set(lk, kd, x))
+                    continue
+            if name in ("use_sim_time", "diagnostics_period"):
+                continue
+            return SetParametersResult(successful=False, reason=f"{name} is read at start-up only")
+        for apply in changes:
+            apply()
+        return SetParametersResult(successful=True)
+
+    def _set(self, link: str, kind: str, x: np.ndarray) -> None:
+        w = self.ctrl.desired_wrench(link)
+        if kind == "force":
+            w[:3] = x
+        else:
+            w[3:] = x
+        self.ctrl.set_desired_wrench(link, w[:3], w[3:])
+        self.get_logger().info(f"desired wrench of {link}: {np.round(w, 3).tolist()}")
+
+
+def main(args=None) -> None:
+    rclpy.init(args=args)
+    node = None
+    try:
+        node = TorqueControllerNode()
+        executor = SingleThreadedExecutor()
+        executor.add_node(node)
+        while rclpy.ok():
+            executor.spin_once(timeout_sec=0.1)
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    finally:
+        if node is not None:
+            node.destroy_node()
+        rclpy.try_shutdown()
+
+
+if __name__ == "__main__":
+    main()
