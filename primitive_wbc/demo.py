@@ -21,7 +21,7 @@ import math
 import os
 import sys
 import time
-from dataclasses import dataclass, replace
+from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 
 from primitive_wbc import report, topics
@@ -176,7 +176,7 @@ def write_markdown(results: dict, path: Path) -> Path:
         "| target | controller | F̄n | F̄t1 | F̄t2 | σn | σt1 | σt2 | err % | σ % | peak |",
         "|---|---|---|---|---|---|---|---|---|---|---|",
     ]
-    for target in ("low", "high"):
+    for target in results["runs"]:
         for label in ("PD position", "force (QP)"):
             mean, std = report.PAPER_TABLE_1[(target, label)]
             lines.append(
@@ -184,8 +184,7 @@ def write_markdown(results: dict, path: Path) -> Path:
                 + " | ".join(_fmt(v) for v in mean + std)
                 + " | | | |"
             )
-        for mode in MODES:
-            r = results["runs"][target][mode]
+        for mode, r in results["runs"][target].items():
             lines.append(
                 f"| {target} | ours: {MODE_LABELS[mode]} | "
                 + " | ".join(_fmt(v) for v in r["mean"] + r["std"])
@@ -211,9 +210,9 @@ def write_markdown(results: dict, path: Path) -> Path:
         "## Bags",
         "",
     ]
-    for target in ("low", "high"):
-        for mode in MODES:
-            lines.append(f"- {target} / {mode}: `{results['runs'][target][mode]['bag']}`")
+    for target, runs in results["runs"].items():
+        for mode, r in runs.items():
+            lines.append(f"- {target} / {mode}: `{r['bag']}`")
     path.write_text("\n".join(lines) + "\n")
     return path
 
@@ -231,7 +230,7 @@ def main(args=None) -> int:
     ns.results.mkdir(parents=True, exist_ok=True)
     window = report.ContactWindow()
     results: dict = {
-        "window": {"threshold_n": window.threshold_n, "settle_s": window.settle_s},
+        "window": asdict(window),
         "runs": {},
         "figures": {},
     }

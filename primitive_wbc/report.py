@@ -33,13 +33,18 @@ R_WALL_WORLD = np.array([[-1.0, 0.0, 0.0], [0.0, -1.0, 0.0], [0.0, 0.0, 1.0]])
 class ContactWindow:
     """How contact statistics are taken from a force trace.
 
-    Contact starts when the normal force first exceeds ``threshold_n``. The first
-    ``settle_s`` after that is the transition (its maximum is the first-contact peak);
-    mean and standard deviation are taken over the rest of the run (the hold).
+    The touch starts at the first sample of the first contact that lasts: the normal force
+    above ``threshold_n`` for at least ``min_contact_s``, gaps shorter than ``gap_s``
+    bridged (so a bouncing hand still counts as one contact, and a brush of the hand
+    against something on its way does not). The first ``settle_s`` after the onset is the
+    transition (its maximum is the first-contact peak); mean and standard deviation are
+    taken over the rest of the run (the hold), every sample, in contact or not.
     """
 
     threshold_n: float = 1.0  # N
     settle_s: float = 0.5  # s
+    min_contact_s: float = 0.2  # s
+    gap_s: float = 0.05  # s
 
 
 @dataclass(frozen=True)
@@ -81,9 +86,9 @@ def contact_statistics(
         raise ValueError(f"expected t (K,) and force (K, 3), got {t.shape} and {f.shape}")
     if desired_normal_n <= 0:
         raise ValueError(f"desired normal force must be > 0 N, got {desired_normal_n}")
-    touching = np.flatnonzero(f[:, 0] > window.threshold_n)
+    onset = touch_onset(t, f[:, 0], window)
     nan3 = [float("nan")] * 3
-    if touching.size == 0:
+    if onset is None:
         return {
             "contact": False,
             "mean": nan3,
@@ -94,7 +99,7 @@ def contact_statistics(
             "contact_time_s": float("nan"),
             "hold_samples": 0,
         }
-    t_c = t[touching[0]]
+    t_c = t[onset]
     transition = (t >= t_c) & (t < t_c + window.settle_s)
     hold = t >= t_c + window.settle_s
     if not hold.any():
@@ -111,6 +116,22 @@ def contact_statistics(
         "contact_time_s": float(t_c),
         "hold_samples": int(hold.sum()),
     }
+
+
+def touch_onset(t: np.ndarray, f_normal: np.ndarray, window: ContactWindow) -> int | None:
+    """Index of the onset of the first lasting contact (see :class:`ContactWindow`), or None."""
+    touching = f_normal > window.threshold_n
+    idx = np.flatnonzero(touching)
+    if idx.size == 0:
+        return None
+    # runs of contact, with gaps shorter than gap_s bridged
+    breaks = np.flatnonzero(np.diff(t[idx]) > window.gap_s)
+    starts = np.concatenate([[idx[0]], idx[breaks + 1]])
+    ends = np.concatenate([idx[breaks], [idx[-1]]])
+    for a, b in zip(starts, ends, strict=True):
+        if t[b] - t[a] >= window.min_contact_s:
+            return int(a)
+    return None
 
 
 def _stamp_s(header) -> float:

@@ -42,3 +42,13 @@ def test_no_contact_and_bad_input():
         contact_statistics(t, np.zeros((t.size, 2)), 10.0)
     with pytest.raises(ValueError, match="desired"):
         contact_statistics(t, np.zeros((t.size, 3)), 0.0)
+
+
+def test_a_brush_before_the_touch_and_a_bounce_do_not_move_the_onset():
+    t, f = _trace()
+    f[(t >= 0.3) & (t < 0.33), 0] = 5.0  # 30 ms brush: not the touch
+    f[(t >= 1.5) & (t < 1.52), 0] = 0.0  # 20 ms bounce: bridged
+    s = contact_statistics(t, f, 10.0)
+    assert s["contact_time_s"] == pytest.approx(1.0)
+    # the bounce is inside the hold and counts against the mean
+    assert s["force_mean_error_pct"] == pytest.approx(100 * 0.02 / 2.5, rel=0.05)
