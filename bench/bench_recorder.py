@@ -4,10 +4,11 @@ A publisher process (reliable, depth 10, as sim_bridge) sends the graph's high-r
 at 1 kHz wall time for ``DURATION`` s:
 ``/clock``, ``/joint_states`` and ``/joint_commands`` (29 joints), ``/base_state`` (Odometry)
 and 5 ``/contact_wrench/*`` topics = 9 topics, 9000 messages/s. The recorder
-(``primitive_wbc_record``) records them in its own process; afterwards the bag's counts are
-compared with what was sent, and the recorder's CPU time (from /proc) is divided by the
-messages it wrote. Both executors are measured in the same run (ratios are what carries over:
-the 2 cores are shared).
+(``primitive_wbc_record``) records them in its own process (env ``BENCH_RECORDER_SECONDS``,
+``BENCH_RECORDER_PUB_DEPTH``, ``BENCH_RECORDER_EXECUTORS`` change the set-up); afterwards
+the bag's counts are compared with what was sent, and the recorder's CPU time (from /proc) is
+divided by the messages it wrote. Both executors are measured in the same run (ratios are
+what carries over: the 2 cores are shared).
 
 Writes ``results/bench/recorder.json``. Run: ``.venv/bin/python bench/bench_recorder.py``.
 """
@@ -31,6 +32,10 @@ from primitive_wbc.recording import read_summary  # noqa: E402
 from primitive_wbc.ros_env import isolated_ros_env  # noqa: E402
 
 DURATION = float(os.environ.get("BENCH_RECORDER_SECONDS", "10"))
+#: history depth of the publishers (sim_bridge: 10); a reliable keep-last writer drops what a
+#: slow reader has not acknowledged once its history is full
+PUB_DEPTH = int(os.environ.get("BENCH_RECORDER_PUB_DEPTH", "10"))
+EXECUTORS = os.environ.get("BENCH_RECORDER_EXECUTORS", "events,single").split(",")
 PY = sys.executable
 
 PUBLISHER = textwrap.dedent(
@@ -41,23 +46,23 @@ PUBLISHER = textwrap.dedent(
     from sensor_msgs.msg import JointState
     from nav_msgs.msg import Odometry
     from geometry_msgs.msg import WrenchStamped
-    duration = float(sys.argv[1])
+    duration, DEPTH = float(sys.argv[1]), int(sys.argv[2])
     rclpy.init()
     node = rclpy.create_node("bench_pub")
     names = [f"joint_{i}" for i in range(29)]
     links = ["left_ankle_roll_link", "right_ankle_roll_link", "pelvis_contour_link",
              "left_hip_yaw_link", "right_hip_yaw_link"]
-    pubs = {"/clock": (node.create_publisher(Clock, "/clock", 10), Clock()),
-            "/joint_states": (node.create_publisher(JointState, "/joint_states", 10),
+    pubs = {"/clock": (node.create_publisher(Clock, "/clock", DEPTH), Clock()),
+            "/joint_states": (node.create_publisher(JointState, "/joint_states", DEPTH),
                 JointState(name=names, position=[0.1] * 29, velocity=[0.2] * 29,
                            effort=[0.3] * 29)),
-            "/joint_commands": (node.create_publisher(JointState, "/joint_commands", 10),
+            "/joint_commands": (node.create_publisher(JointState, "/joint_commands", DEPTH),
                 JointState(name=names, effort=[0.3] * 29)),
-            "/base_state": (node.create_publisher(Odometry, "/base_state", 10), Odometry())}
+            "/base_state": (node.create_publisher(Odometry, "/base_state", DEPTH), Odometry())}
     for link in links:
         w = WrenchStamped(); w.header.frame_id = link
         pubs["/contact_wrench/" + link] = (
-            node.create_publisher(WrenchStamped, "/contact_wrench/" + link, 10), w)
+            node.create_publisher(WrenchStamped, "/contact_wrench/" + link, DEPTH), w)
     deadline = time.monotonic() + 30
     while not all(p.get_subscription_count() for p, _ in pubs.values()):
         rclpy.spin_once(node, timeout_sec=0.05)
@@ -112,7 +117,11 @@ def run(executor: str, tmp: Path, domain: int) -> dict:
     time.sleep(1.0)
     cpu0 = cpu_seconds(recorder.pid)
     pub = subprocess.run(
-        [PY, str(script), str(DURATION)], env=env, capture_output=True, text=True, timeout=300
+        [PY, str(script), str(DURATION), str(PUB_DEPTH)],
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=300,
     )
     cpu1 = cpu_seconds(recorder.pid)
     recorder.send_signal(signal.SIGINT)
@@ -140,9 +149,12 @@ def run(executor: str, tmp: Path, domain: int) -> dict:
 def main() -> None:
     rows = []
     with tempfile.TemporaryDirectory() as tmp:
-        for k, executor in enumerate(("events", "single")):
+        for k, executor in enumerate(EXECUTORS):
             rows.append(run(executor, Path(tmp), (os.getpid() + k) % 100 + 1))
-    print(f"recorder, 9 topics at 1 kHz for {DURATION:.0f} s (2 shared cores)")
+    print(
+        f"recorder, 9 topics at 1 kHz for {DURATION:.0f} s, publisher depth {PUB_DEPTH} "
+        "(2 shared cores)"
+    )
     print(
         f"{'executor':>8} {'sent':>7} {'lost':>5} {'msg/s':>7} {'cpu %':>6} {'us/msg':>7} {'MB':>6}"
     )
@@ -154,7 +166,8 @@ def main() -> None:
         )
     out = ROOT / "results" / "bench" / "recorder.json"
     out.parent.mkdir(parents=True, exist_ok=True)
-    out.write_text(json.dumps({"duration_s": DURATION, "runs": rows}, indent=2))
+    doc = {"duration_s": DURATION, "publisher_depth": PUB_DEPTH, "runs": rows}
+    out.write_text(json.dumps(doc, indent=2))
 
 
 if __name__ == "__main__":

@@ -50,6 +50,10 @@ def format_info(summary: BagSummary, metadata: dict | None) -> str:
 
     block("Topic information:", plain)
     block("Services:", service)
+    if not summary.complete:
+        lines.append(
+            "WARNING: unfinished MCAP file (recorder killed?): counts are what could be read"
+        )
     if metadata is not None:
         meta_counts = {
             t["topic_metadata"]["name"]: t["message_count"]

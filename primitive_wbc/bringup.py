@@ -8,12 +8,17 @@ domain, localhost discovery). After each start it waits until the node is ready 
 have publishers, its services exist, and the recorder has recorded a message of each of its
 topics (so its subscriptions are matched) — so nothing a node publishes is missed by the
 recorder once the next node (ultimately the controller, which drives the lock-step world)
-starts. Only what sim_bridge publishes while idle before it is recorded (its re-publication
-of the initial state every ``idle_publish_period``) can be missing.
+starts. The lock-step world is held paused (``/sim_bridge/pause``) from sim_bridge's
+readiness until the last node is ready, so it starts moving only when every node runs and
+the recorder hears all of them (the controller's answers to the idle re-publications while
+held are recorded, though they step nothing). The recorder also subscribes up front to the
+topics of nodes started later (:data:`GRAPH_PRESET`). Only sim_bridge's idle
+re-publications of its initial state before the recorder matched it can be missing.
 
-Stopping (Ctrl-C / SIGTERM, or :meth:`Graph.stop`): SIGINT to every node but the recorder,
-wait, SIGTERM, wait, SIGKILL; then the same for the recorder, so it drains its queues and
-closes the bag (valid MCAP + ``metadata.yaml``) after every publisher is gone. Children run
+Stopping (Ctrl-C / SIGTERM, or :meth:`Graph.stop`): one node at a time in reverse start
+order (the controller first, so the world stops stepping), SIGINT, wait, SIGTERM, wait,
+SIGKILL; the recorder last, so it drains its queues and closes the bag (valid MCAP +
+``metadata.yaml``) after every publisher is gone. Children run
 in their own session (a terminal Ctrl-C reaches only the bring-up, which orders the stop)
 and get SIGTERM if the bring-up dies (``PR_SET_PDEATHSIG``, through util-linux ``setpriv``
 when installed; note that it fires when the *thread* that started the graph ends).
@@ -40,7 +45,7 @@ import signal
 import subprocess
 import sys
 import time
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import IO
@@ -165,7 +170,7 @@ def default_specs(
             "sim_bridge",
             (executable("sim_bridge"), *ros_args("sim_bridge", config, False)),
             publishers=sim_topics,
-            services=(topics.SIM_RESET,),
+            services=(topics.SIM_RESET, topics.SIM_PAUSE),
             recorded=sim_topics if rec else (),
         ),
         NodeSpec(
@@ -224,6 +229,8 @@ class Graph:
         s each process may take to become ready.
     stop_timeout
         s between SIGINT and SIGTERM for each node (3x for the recorder).
+    hold
+        Pause the lock-step world during the start-up (see :meth:`start`).
 
     Attributes
     ----------
@@ -241,6 +248,7 @@ class Graph:
     log_dir: Path | str | None = None
     ready_timeout: float = 60.0
     stop_timeout: float = 10.0
+    hold: bool = True
     env: dict = field(default_factory=dict, init=False)
     procs: list[_Proc] = field(default_factory=list, init=False)
 
@@ -271,15 +279,44 @@ class Graph:
     def __exit__(self, *exc: object) -> None:
         self.stop()
 
-    def start(self, wait: bool = True) -> Graph:
-        """Start every process in order; with ``wait``, each must be ready before the next."""
+    def start(self, wait: bool = True, stop_requested: Callable[[], bool] | None = None) -> Graph:
+        """Start every process in order; with ``wait``, each must be ready before the next.
+
+        With ``hold``, the lock-step world is paused (``/sim_bridge/pause``) from the moment
+        the process serving it is ready until the last one is, so that the world starts
+        moving only once every node runs and the recorder receives all their topics.
+        ``stop_requested`` is polled between processes (a Ctrl-C during the start-up).
+        """
         if self.procs:
             raise RuntimeError("graph started already")
-        for spec in self.specs:
+        held = False
+        for i, spec in enumerate(self.specs):
+            if stop_requested is not None and stop_requested():
+                break
             self._launch(spec)
-            if wait:
-                self._wait(self.procs[-1:], self.ready_timeout)
+            if not wait:
+                continue
+            self._wait(self.procs[-1:], self.ready_timeout)
+            _log.info("%s ready", spec.name)
+            if self.hold and topics.SIM_PAUSE in spec.services and i < len(self.specs) - 1:
+                self._set_pause(True)
+                held = True
+        if held and not (stop_requested is not None and stop_requested()):
+            self._set_pause(False)
         return self
+
+    def _set_pause(self, pause: bool) -> None:
+        """Call ``/sim_bridge/pause`` (std_srvs/SetBool) from a probe process."""
+        res = subprocess.run(
+            [sys.executable, "-m", "primitive_wbc.bringup", "--pause", str(pause).lower()],
+            env=self.env,
+            capture_output=True,
+            text=True,
+            timeout=60,
+        )
+        if res.returncode != 0:
+            raise RuntimeError(f"{topics.SIM_PAUSE} {pause} failed: {res.stderr[-2000:]}")
+        _log.info("world %s", "held (paused)" if pause else "released")
 
     def _launch(self, spec: NodeSpec) -> None:
         log, log_path = None, None
@@ -450,6 +487,30 @@ def probe(want: dict, timeout: float) -> dict:
         rclpy.try_shutdown()
 
 
+def call_pause(pause: bool, timeout: float) -> int:
+    """Call ``/sim_bridge/pause`` with ``pause`` (this process); 0 on success."""
+    import rclpy
+    from std_srvs.srv import SetBool
+
+    rclpy.init()
+    node = rclpy.create_node("bringup_pause")
+    try:
+        client = node.create_client(SetBool, topics.SIM_PAUSE)
+        if not client.wait_for_service(timeout_sec=timeout):
+            print(f"{topics.SIM_PAUSE} not available", file=sys.stderr)
+            return 1
+        future = client.call_async(SetBool.Request(data=pause))
+        rclpy.spin_until_future_complete(node, future, timeout_sec=timeout)
+        result = future.result()
+        if result is None or not result.success:
+            print(f"{topics.SIM_PAUSE} failed: {result}", file=sys.stderr)
+            return 1
+        return 0
+    finally:
+        node.destroy_node()
+        rclpy.try_shutdown()
+
+
 def _recorder_counts(node, client) -> dict[str, int]:
     """The recorder's counts per topic ({} if it does not answer within 1 s)."""
     import rclpy
@@ -481,10 +542,13 @@ def main(args: list[str] | None = None) -> int:
         "nodes, recorded) to start instead of the default graph",
     )
     parser.add_argument("--probe", default=None, help=argparse.SUPPRESS)
+    parser.add_argument("--pause", choices=("true", "false"), default=None, help=argparse.SUPPRESS)
     opts = parser.parse_args(args)
     if opts.probe is not None:
         print(json.dumps(probe(json.loads(opts.probe), opts.timeout)), flush=True)
         return 0
+    if opts.pause is not None:
+        return call_pause(opts.pause == "true", opts.timeout)
     logging.basicConfig(level=logging.INFO, format="[bringup] %(message)s")
     stop: list[int] = []
     signal.signal(signal.SIGINT, lambda s, f: stop.append(s))
@@ -504,12 +568,7 @@ def main(args: list[str] | None = None) -> int:
     )
     status = 0
     try:
-        for spec in graph.specs:
-            if stop:
-                break
-            graph._launch(spec)
-            graph._wait(graph.procs[-1:], graph.ready_timeout)
-            _log.info("%s ready", spec.name)
+        graph.start(stop_requested=lambda: bool(stop))
         if not stop:
             recording = any(s.name == RECORDER for s in specs)
             where = f", recording to {graph.bag_path}" if recording else ""

@@ -54,6 +54,7 @@ import rclpy
 from rcl_interfaces.msg import ParameterDescriptor
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.experimental import EventsExecutor
+from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rclpy.signals import SignalHandlerOptions
@@ -177,17 +178,20 @@ class RecorderNode(Node):
 
     def discovery_callback(self) -> None:
         """Subscribe to each new topic that has a publisher; adapt preset subscriptions."""
-        for topic, types in self.get_topic_names_and_types():
+        for topic, _ in self.get_topic_names_and_types():
             if topic in self._skipped or not self._wanted(topic):
                 continue
             if topic in self._subs and topic not in self._unverified:
                 continue
-            if len(types) != 1:
-                self.get_logger().warn(f"{topic} has several types {types}: not recorded")
-                self._skipped.add(topic)
-                continue
             publishers = self.get_publishers_info_by_topic(topic)
             if not publishers:
+                continue
+            types = sorted({e.topic_type for e in publishers})  # the publishers' types only
+            if len(types) != 1:
+                self.get_logger().warn(f"{topic} is published as {types}: not recorded")
+                if topic in self._subs:
+                    self.destroy_subscription(self._subs.pop(topic))
+                self._skipped.add(topic)
                 continue
             offered = [e.qos_profile for e in publishers]
             reliable = all(q.reliability == ReliabilityPolicy.RELIABLE for q in offered)
@@ -208,12 +212,19 @@ class RecorderNode(Node):
             self._subscribe(topic, types[0], reliable, latched)
         if topics.CLOCK not in self._subs and self._clock_only is None:
             # Sim time is needed for the stamps even when /clock itself is not recorded.
-            if self.count_publishers(topics.CLOCK) and not self._wanted(topics.CLOCK):
+            unrecorded = not self._wanted(topics.CLOCK) or topics.CLOCK in self._skipped
+            if unrecorded and self.count_publishers(topics.CLOCK):
                 from rosgraph_msgs.msg import Clock
 
-                self._clock_only = self.create_subscription(
-                    Clock, topics.CLOCK, self.clock_callback, 100, raw=True
-                )
+                try:
+                    self._clock_only = self.create_subscription(
+                        Clock, topics.CLOCK, self.clock_callback, 100, raw=True
+                    )
+                except (
+                    _rclpy.RCLError
+                ) as err:  # e.g. this participant used /clock with another type
+                    self.get_logger().error(f"no sim time for the stamps: {err}")
+                    self._clock_only = False
 
     def _subscribe(self, topic: str, type_name: str, reliable: bool, latched: bool) -> bool:
         """Subscribe raw; the bag's channel is registered at the first message (or at close)."""

@@ -30,6 +30,9 @@ from typing import Any
 import yaml
 from mcap.exceptions import McapError
 from mcap.reader import make_reader
+from mcap.records import Channel, Schema
+from mcap.records import Message as McapMessage
+from mcap.stream_reader import StreamReader
 from mcap.writer import CompressionType, Writer
 
 from primitive_wbc.msg_defs import complete_definition, type_hash
@@ -144,6 +147,8 @@ class BagSummary:
     end_ns: int
     files: list[str] = field(default_factory=list)
     size_bytes: int = 0
+    #: False for an unfinished file (no summary section): counts are what could be read.
+    complete: bool = True
 
     @property
     def duration_ns(self) -> int:
@@ -415,7 +420,13 @@ def read_summary(path: Path | str) -> BagSummary:
     try:
         return _read_summary(directory, mcap_path)
     except McapError as err:
-        raise ValueError(f"{mcap_path} is not a readable MCAP file: {err!r}") from err
+        summary = _scan_summary(directory, mcap_path)  # an unfinished file: what it holds
+        if not summary.topics:
+            raise ValueError(f"{mcap_path} is not a readable MCAP file: {err!r}") from err
+        _log.warning(
+            "%s is unfinished (%r): scanned %d messages", mcap_path, err, summary.message_count
+        )
+        return summary
 
 
 def _read_summary(directory: Path, mcap_path: Path) -> BagSummary:
@@ -445,29 +456,75 @@ def _read_summary(directory: Path, mcap_path: Path) -> BagSummary:
         )
 
 
+def _stream_messages(mcap_path: Path) -> Iterable[tuple[Any, Any, Any]]:
+    """``(schema, channel, message)`` records in file order, up to where the file breaks off.
+
+    For a recording that was not closed (recorder killed): its complete chunks are readable,
+    the chunk being filled when it died is lost.
+    """
+    schemas: dict[int, Schema] = {}
+    channels: dict[int, Channel] = {}
+    with open(mcap_path, "rb") as f:
+        records = StreamReader(f, validate_crcs=True).records
+        while True:
+            try:
+                record = next(records)
+            except StopIteration:
+                return
+            except (McapError, EOFError, struct.error) as err:
+                _log.warning("%s: stopped reading at %r", mcap_path, err)
+                return
+            if isinstance(record, Schema):
+                schemas[record.id] = record
+            elif isinstance(record, Channel):
+                channels[record.id] = record
+            elif isinstance(record, McapMessage) and record.channel_id in channels:
+                channel = channels[record.channel_id]
+                yield schemas.get(channel.schema_id), channel, record
+
+
 def _scan_summary(directory: Path, mcap_path: Path) -> BagSummary:
     topics: dict[str, TopicInfo] = {}
     start, end = None, 0
-    with open(mcap_path, "rb") as f:
-        for schema, channel, message in make_reader(f).iter_messages():
-            info = topics.setdefault(
-                channel.topic, TopicInfo(channel.topic, schema.name if schema else "")
-            )
-            info.message_count += 1
-            start = message.log_time if start is None else min(start, message.log_time)
-            end = max(end, message.log_time)
+    for schema, channel, message in _stream_messages(mcap_path):
+        info = topics.setdefault(
+            channel.topic, TopicInfo(channel.topic, schema.name if schema else "")
+        )
+        info.message_count += 1
+        start = message.log_time if start is None else min(start, message.log_time)
+        end = max(end, message.log_time)
     return BagSummary(
-        directory, topics, start or 0, end, [mcap_path.name], mcap_path.stat().st_size
+        directory,
+        topics,
+        start or 0,
+        end,
+        [mcap_path.name],
+        mcap_path.stat().st_size,
+        complete=False,
     )
 
 
 def iter_raw_messages(
     path: Path | str, topics: Iterable[str] | None = None
 ) -> Iterable[tuple[str, str, int, bytes]]:
-    """``(topic, type, log_time_ns, cdr bytes)`` of a bag in log-time order."""
+    """``(topic, type, log_time_ns, cdr bytes)`` of a bag in log-time order.
+
+    An unfinished file (no summary) is read up to where it breaks off and sorted in memory.
+    """
     _, mcap_path = resolve_bag(path)
     wanted = None if topics is None else list(topics)
-    with open(mcap_path, "rb") as f:
-        reader = make_reader(f)
-        for schema, channel, message in reader.iter_messages(topics=wanted, log_time_order=True):
-            yield channel.topic, schema.name if schema else "", message.log_time, message.data
+    if read_summary(path).complete:
+        with open(mcap_path, "rb") as f:
+            reader = make_reader(f)
+            for schema, channel, message in reader.iter_messages(
+                topics=wanted, log_time_order=True
+            ):
+                yield channel.topic, schema.name if schema else "", message.log_time, message.data
+        return
+    rows = [
+        (message.log_time, i, channel.topic, schema.name if schema else "", message.data)
+        for i, (schema, channel, message) in enumerate(_stream_messages(mcap_path))
+        if wanted is None or channel.topic in wanted
+    ]
+    for log_time, _, topic, type_name, data in sorted(rows):
+        yield topic, type_name, log_time, data

@@ -255,3 +255,35 @@ def test_recorder_stops_while_publishers_keep_going(tmp_path):
     assert recorder.returncode == 0, err
     assert b"still receiving" in err
     assert read_summary(tmp_path / "bags" / "graph").counts()["/talker/count"] > 0
+
+
+def test_preset_subscriptions_adapt_to_the_publishers(tmp_path):
+    """Preset before the publisher exists: a wrong durability is corrected (all recorded), a
+    wrong type is dropped with a warning."""
+    import signal
+    import subprocess
+
+    talker = tmp_path / "talker.py"
+    talker.write_text(TALKER)
+    rec = _recorder_spec(tmp_path)
+    preset = "/talker/count=std_msgs/msg/Int64@transient_local,/clock=std_msgs/msg/String"
+    recorder = subprocess.Popen(
+        [*rec.command, "-p", f"preset:={preset}"], stdout=subprocess.PIPE, stderr=subprocess.PIPE
+    )
+    result = tmp_path / "t.json"
+    try:
+        time.sleep(1.0)  # subscribed before the talker exists
+        pub = subprocess.Popen([PY, str(talker), str(result)])
+        time.sleep(3.0)
+        pub.send_signal(signal.SIGINT)
+        pub.wait(20)
+        recorder.send_signal(signal.SIGINT)
+        _, err = recorder.communicate(timeout=30)
+    finally:
+        recorder.kill()
+    assert recorder.returncode == 0, err
+    assert b"/talker/count: QoS differs from the preset, resubscribing" in err
+    assert b"/clock is rosgraph_msgs/msg/Clock, not std_msgs/msg/String" in err
+    counts = read_summary(tmp_path / "bags" / "graph").counts()
+    assert counts["/talker/count"] == json.loads(result.read_text())["sent"]
+    assert "/clock" not in counts

@@ -200,6 +200,33 @@ def test_unreadable_bag_is_a_clear_error(tmp_path):
         read_summary(bag)
 
 
+def test_unfinished_recording_is_still_readable(tmp_path):
+    """A recorder killed before close: the complete chunks can be summarized and replayed."""
+    import shutil
+
+    from std_msgs.msg import String
+
+    from primitive_wbc.recording import iter_raw_messages
+
+    bag = BagWriter(tmp_path / "live", chunk_size=2000)
+    bag.add_topic("/s", "std_msgs/msg/String")
+    for i in range(300):
+        bag.write("/s", serialize_message(String(data=f"m{i:04d}" + "x" * 40)), 1000 * (300 - i))
+    bag._stream.flush()  # what is on disk when the process dies now
+    crashed = tmp_path / "crashed"
+    crashed.mkdir()
+    shutil.copy(tmp_path / "live" / "live_0.mcap", crashed / "crashed_0.mcap")
+    bag.close()
+    summary = read_summary(crashed)
+    assert not summary.complete
+    n = summary.counts()["/s"]
+    assert 200 < n < 300  # the chunk in memory is lost
+    rows = list(iter_raw_messages(crashed))
+    assert len(rows) == n
+    assert [t for _, _, t, _ in rows] == sorted(t for _, _, t, _ in rows)  # log-time order
+    assert read_summary(tmp_path / "live").complete
+
+
 class FakeClock:
     """Wall time that advances 50 us per reading (a busy-wait) and by the slept time."""
 
@@ -234,3 +261,20 @@ def test_play_keeps_the_recorded_spacing(rate):
     assert result["count"] == len(stamps) and result["bag_s"] == pytest.approx(1.0)
     with pytest.raises(ValueError):
         play([], lambda *a: None, rate=0)
+
+
+def test_parse_preset():
+    from primitive_wbc.bringup import GRAPH_PRESET
+    from primitive_wbc.recorder_node import parse_preset
+
+    assert parse_preset("") == {}
+    assert parse_preset(" /a=pkg/msg/A , /b=pkg/msg/B@transient_local") == {
+        "/a": ("pkg/msg/A", False),
+        "/b": ("pkg/msg/B", True),
+    }
+    graph = parse_preset(GRAPH_PRESET)
+    assert graph["/joint_commands"] == ("sensor_msgs/msg/JointState", False)
+    assert graph["/reference_trajectory"][1] is True  # latched
+    for bad in ("/a", "/a=", "=pkg/msg/A", "/a=pkg/msg/A@durable"):
+        with pytest.raises(ValueError):
+            parse_preset(bad)

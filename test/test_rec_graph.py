@@ -2,8 +2,8 @@
 bridge's echo PD controller (standing in for torque_controller), a few seconds, clean stop.
 
 The bag must be consistent with lock-step physics: every topic sim_bridge publishes per step
-has the same count, each recorded ``/joint_commands`` advanced the world by exactly 1 ms, and
-the latched ``/robot_description`` is there once.
+holds every step, every step of the world has its recorded ``/joint_commands``, ``/clock``
+advances by exactly 1 ms per step, and the latched ``/robot_description`` is there once.
 """
 
 from __future__ import annotations
@@ -43,10 +43,19 @@ def test_lockstep_graph_recording(tmp_path):
         "echo_controller": 0,
     }, (tmp_path / "logs" / "sim_bridge.log").read_text()[-2000:]
     counts = read_summary(graph.bag_path).counts()
-    per_step = {t: counts[t] for t in sim_topics}
-    assert len(set(per_step.values())) == 1, per_step  # nothing lost on any topic
     assert counts[topics.ROBOT_DESCRIPTION] == 1
     _, mcap_path = resolve_bag(graph.bag_path)
+    # Nothing lost on any topic: each topic sim_bridge publishes per step holds every step
+    # (distinct sim stamps > 0; idle re-publications repeat a stamp, and how many of those
+    # before the recorder matched each topic varies).
+    stamps: dict[str, set[int]] = {t: set() for t in sim_topics}
+    for m in read_ros2_messages(str(mcap_path), topics=list(sim_topics)):
+        s = m.ros_msg.clock if m.channel.topic == topics.CLOCK else m.ros_msg.header.stamp
+        if s.sec or s.nanosec:
+            stamps[m.channel.topic].add(s.sec * 10**9 + s.nanosec)
+    per_step = {t: len(v) for t, v in stamps.items()}
+    assert len(set(per_step.values())) == 1, per_step
+    assert all(counts[t] >= per_step[t] for t in sim_topics)
     clock = [
         m.ros_msg.clock.sec * 10**9 + m.ros_msg.clock.nanosec
         for m in read_ros2_messages(str(mcap_path), topics=[topics.CLOCK])
@@ -54,6 +63,9 @@ def test_lockstep_graph_recording(tmp_path):
     steps = np.diff(clock)
     assert set(np.unique(steps)) <= {0, 1_000_000}  # 1 ms per step; 0 = idle re-publication
     n_commands = counts[topics.JOINT_COMMAND]
-    assert n_commands > 300  # the ping-pong ran
-    # each command recorded stepped the world once (one may be in flight at the stop)
-    assert clock[-1] // 1_000_000 in (n_commands, n_commands + 1)
+    steps = clock[-1] // 1_000_000
+    assert steps > 300  # the ping-pong ran
+    # Every command that stepped the world is in the bag. The bring-up holds the world
+    # paused until the controller's commands reach the recorder: those (~10 per s, answers to
+    # sim_bridge's idle re-publications) did not step it, hence the small excess.
+    assert steps <= n_commands <= steps + 50, (steps, n_commands)
