@@ -15,5 +15,9 @@ primitive_server:
       tolerance: 0.02          # m, largest residual of a task-space ("touch here") goal
       base_position: [0.0, 0.0, 0.4708]   # pelvis in the world (seated scene), m
       base_quaternion: [0.0, 0.0, 0.0, 1.0]  # x, y, z, w
+    approach:                  # guarded approach of a touch goal with a surface normal
+      distance: 0.03           # m, pre-contact stand-off along the normal
+      speed: 0.003             # m/s, creep speed into the surface (peak ~ +3 N per mm/s)
+      ramp: 0.3                # s, smooth start and stop of the creep
     start_from_current: true   # motions start at rest at the current posture (/joint_states)
     introspection: true        # service events (CONTENTS) for the recorder

@@ -47,7 +47,7 @@ logger = logging.getLogger(__name__)
 #: (0.4-1.5 s) 40-150 frames, enough for a 30-node left-to-right HMM.
 FPS = 100.0
 #: Version of the demonstration pipeline (part of the cache key).
-DATA_VERSION = 7
+DATA_VERSION = 8
 
 #: Reach demonstrations whose hand comes closer than this to the robot's own thighs or
 #: pelvis (m; negative = through them) are dropped (:class:`~.retarget.ArmClearance`).

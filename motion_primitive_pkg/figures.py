@@ -28,14 +28,17 @@ from motion_primitive_pkg import synthesis
 from motion_primitive_pkg.goals import ReachIK
 from motion_primitive_pkg.hmm import LeftToRightHMM
 from motion_primitive_pkg.recognition import rank_primitives
+from motion_primitive_pkg.retarget import WALL_PRESS_DEPTH
 from primitive_wbc.robot import HAND_CONTACT_RADIUS
 
 logger = logging.getLogger(__name__)
 
 #: Wall face of the default scene (config/sim_bridge.yaml scene.wall.x), m.
 WALL_X = 0.63
-#: Fingertip-sphere centre on the wall: x = wall - sphere radius, m.
-TARGET_X = WALL_X - HAND_CONTACT_RADIUS
+#: Fingertip-sphere centre where the touch primitive's motions end: on the plane the
+#: demonstrations end on, 2 cm before the wall (retarget.WALL_PRESS_DEPTH); a touch then
+#: finishes with primitive_server's guarded approach along the wall normal, m.
+TARGET_X = WALL_X - HAND_CONTACT_RADIUS + WALL_PRESS_DEPTH
 #: Heights (world z, m) of the low and high touch targets. The seated G1's right arm
 #: alone reaches the wall for z in about [0.63, 0.88] m; the demonstrations end at ~0.67 m.
 LOW_Z = 0.64

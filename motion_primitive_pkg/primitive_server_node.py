@@ -36,11 +36,18 @@ from sensor_msgs.msg import JointState
 from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
 
 from motion_primitive_pkg import recognition, synthesis
-from motion_primitive_pkg.goals import GoalResolver, GoalSpec, ReachIK
+from motion_primitive_pkg.approach import ApproachConfig, creep_frames, unit_normal
+from motion_primitive_pkg.goals import GoalResolver, GoalSpec, ReachIK, arm_joints_for
 from motion_primitive_pkg.hmm import LeftToRightHMM
 from primitive_wbc import params as wbc_params
 from primitive_wbc import topics
-from primitive_wbc.robot import joint_limits, joint_names, load_pinocchio_model
+from primitive_wbc.robot import (
+    SEATED_POSTURE,
+    joint_limits,
+    joint_names,
+    load_pinocchio_model,
+    posture_vector,
+)
 from primitive_wbc_interfaces.srv import ListPrimitives, Recognize, Synthesize
 
 NODE_NAME = "primitive_server"
@@ -57,6 +64,9 @@ _DESCRIPTIONS = {
     "ik.base_position": "pelvis position in the world for task-space goals, m",
     "ik.base_quaternion": "pelvis orientation (x, y, z, w) for task-space goals",
     "introspection": "publish service events (CONTENTS) for the recorder",
+    "approach.distance": "guarded approach: pre-contact stand-off along the normal, m",
+    "approach.speed": "guarded approach: creep speed of the link, m/s",
+    "approach.ramp": "guarded approach: smooth start and stop of the creep, s",
     "start_from_current": "start every synthesized motion at rest at the robot's current "
     "posture (from /joint_states): goals at frames 0-2, unless the request sets frame 0",
 }
@@ -64,6 +74,8 @@ _DESCRIPTIONS = {
 #: Frames pinned to the current posture when a motion starts from it (zero velocity and
 #: acceleration at the start under the third-difference jerk term).
 START_FRAMES = (0, 1, 2)
+#: Last frames pinned to the pre-contact posture of a guarded touch (from the end).
+END_FRAMES = (-3, -2, -1)
 
 #: Most EM iterations a request may ask for.
 MAX_ITERATIONS_LIMIT = 10000
@@ -170,6 +182,12 @@ class PrimitiveServer(Node):
         self.rng = np.random.default_rng(int(s["random_seed"]))
         self.ik_tolerance = float(p["ik"]["tolerance"])
         self.start_from_current = bool(p.get("start_from_current", True))
+        a = p.get("approach", {})
+        self.approach = ApproachConfig(
+            distance=float(a.get("distance", 0.03)),
+            speed=float(a.get("speed", 0.005)),
+            ramp_s=float(a.get("ramp", 0.3)),
+        )
         self._current: dict[str, float] = {}
 
         t0 = time.monotonic()
@@ -248,16 +266,31 @@ class PrimitiveServer(Node):
         if max_it > MAX_ITERATIONS_LIMIT:
             raise ValueError(f"max_iterations {max_it} exceeds {MAX_ITERATIONS_LIMIT}")
         layout = synthesis.mean_layout(prim.hmm, n_frames)
-        specs = [
-            GoalSpec(
-                frame=g.frame,
-                joint_names=tuple(g.joint_names),
-                positions=tuple(g.positions),
-                link=g.link,
-                point=(g.point.x, g.point.y, g.point.z) if g.link else None,
+        specs, touch = [], None
+        for g in request.goals:
+            point = (g.point.x, g.point.y, g.point.z) if g.link else None
+            normal = unit_normal((g.normal.x, g.normal.y, g.normal.z))
+            if normal is not None:
+                if not g.link:
+                    raise ValueError("a goal with a normal needs a link and a point")
+                if g.frame not in (-1, n_frames - 1):
+                    raise ValueError(
+                        f"a guarded touch (normal) must be at the last frame, got frame {g.frame}"
+                    )
+                if touch is not None:
+                    raise ValueError("at most one goal may have a normal")
+                touch = (g.link, np.array(point), normal)
+                # the primitive's motion ends at the pre-contact point
+                point = tuple(np.array(point) + self.approach.distance * normal)
+            specs.append(
+                GoalSpec(
+                    frame=g.frame,
+                    joint_names=tuple(g.joint_names),
+                    positions=tuple(g.positions),
+                    link=g.link,
+                    point=point,
+                )
             )
-            for g in request.goals
-        ]
         goals = self.resolvers[prim.name].resolve(specs, n_frames, layout)
         goals += self._start_goals(prim, goals)
         res = synthesis.synthesize(
@@ -271,9 +304,36 @@ class PrimitiveServer(Node):
             rtol=self.rtol,
             random_state=self.rng,
         )
+        if touch is not None and np.all(np.isfinite(res.z)):
+            # A guarded touch arrives at its pre-contact posture at rest: the creep starts
+            # from zero velocity. Pin every joint's last frames to where the first pass
+            # ended (zero velocity and acceleration under the jerk term) and synthesize
+            # again from that result.
+            idx = tuple(range(len(prim.joint_names)))
+            rest = tuple(float(x) for x in res.z[-1])
+            pinned = {f % n_frames for f in END_FRAMES}
+            goals = [g for g in goals if g.frame % n_frames not in pinned] + [
+                synthesis.PostureGoal(frame=f, joints=idx, positions=rest) for f in END_FRAMES
+            ]
+            res = synthesis.synthesize(
+                prim.hmm,
+                n_frames,
+                goals,
+                w_g=w_g,
+                w_d=w_d,
+                init=res.z,
+                max_iterations=max_it,
+                rtol=self.rtol,
+                random_state=self.rng,
+            )
         if not np.all(np.isfinite(res.z)):
             raise ValueError("synthesis diverged (non-finite trajectory)")
-        response.trajectory = trajectory_message(prim.joint_names, res.z, prim.frame_rate)
+        z = (
+            res.z
+            if touch is None
+            else np.vstack([res.z, self._guarded_approach(prim, res.z[-1], touch)])
+        )
+        response.trajectory = trajectory_message(prim.joint_names, z, prim.frame_rate)
         response.log_likelihood = float(res.log_likelihood)
         response.log_likelihood_per_frame = float(res.log_likelihood / n_frames)
         response.psi = float(res.psi[-1])
@@ -283,7 +343,32 @@ class PrimitiveServer(Node):
         response.message = (
             f"{prim.name}: {n_frames} frames ({duration:.3g} s), {len(goals)} goals, "
             f"{res.iterations} iterations, max goal error {res.goal_error_max:.2e} rad"
+            + (
+                ""
+                if touch is None
+                else f", then a guarded approach of {len(z) - n_frames} "
+                f"frames ({self.approach.distance * 1e3:.0f} mm at "
+                f"{self.approach.speed * 1e3:.1f} mm/s)"
+            )
         )
+
+    def _guarded_approach(self, prim: Primitive, q_pre: np.ndarray, touch) -> np.ndarray:
+        """Creep frames (k, d) from the pre-contact posture ``q_pre`` to the touch point."""
+        link, point, _ = touch
+        names = self.ik.joint_names
+        order = [names.index(n) for n in prim.joint_names]
+        posture = posture_vector(names, SEATED_POSTURE)  # joints the primitive lacks
+        posture[order] = q_pre
+        # the arm alone runs out of reach within centimetres of the primitive's end
+        # posture: the creep may lean the waist too
+        joints = (*arm_joints_for(link), "waist_pitch_joint")
+        sol = self.ik.solve(point, posture, frame_name=link, joints=joints)
+        if sol.error_m > self.ik_tolerance:
+            raise ValueError(
+                f"touch point {point.round(3).tolist()} out of reach of {link} "
+                f"({sol.error_m * 1e3:.0f} mm)"
+            )
+        return creep_frames(q_pre, sol.posture[order], self.approach, prim.frame_rate)
 
     def joint_state_callback(self, msg: JointState) -> None:
         """Keep the robot's latest joint angles (rad) for motions that start from them."""

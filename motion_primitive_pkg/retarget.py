@@ -96,8 +96,11 @@ SEATED_BASE_POSITION = (0.0, 0.0, 0.4708)
 ROBOT_ANKLE_HEIGHT = 0.035
 #: Front face of the scene's wall, x in the world (m), FACTS.md.
 WALL_X = 0.63
-#: Seated reaches end with the fingertip sphere this far into the wall (m): a light press.
-WALL_PRESS_DEPTH = 0.01
+#: Seated reaches end with the fingertip sphere this far into the wall (m); negative: short
+#: of it. The touch primitive is the reach to a pre-contact posture 2 cm before the wall:
+#: the contact itself is made by the guarded approach that primitive_server appends to a
+#: touch goal with a surface normal (motion_primitive_pkg.approach), at a controlled speed.
+WALL_PRESS_DEPTH = -0.02
 
 
 @dataclass(frozen=True)
@@ -442,7 +445,7 @@ class Retargeter:
 
     # ---------------------------------------------------------------- seated reach
     def wall_posture(self, side: str = "right") -> np.ndarray:
-        """Seated q (nq,) with the fingertip sphere pressing the wall (IK, cached).
+        """Seated q (nq,) with the fingertip sphere at the wall (IK, cached; see WALL_PRESS_DEPTH).
 
         Starts from ``REACH_POSTURE`` (mirrored for the left arm) and moves that arm and
         the waist until ``right_hand_contact`` (or, for the left arm, the mirrored point

@@ -31,6 +31,8 @@ from primitive_wbc.params import load_params
 log = logging.getLogger("primitive_wbc.demo")
 
 MODES = ("paper", "consistent", "pd")
+#: Outward normal of the wall (towards the robot), world: touches end in a guarded approach.
+WALL_NORMAL = (-1.0, 0.0, 0.0)
 MODE_LABELS = {"paper": "force (QP, paper)", "consistent": "force (QP, consistent)", "pd": "PD"}
 
 
@@ -47,8 +49,9 @@ def wall_targets(press_depth: float = 0.01) -> list[Target]:
 
     Heights are those of our Fig. 4 (``motion_primitive_pkg.figures``), at the lateral
     position where the touch primitive's demonstrations end. The sphere centre is sent
-    ``press_depth`` m into the wall, the same reference for every controller, so that the
-    position controller presses as the paper's does.
+    ``press_depth`` m into the wall, the same reference for every controller (so that the
+    position controller presses as the paper's does); the server's guarded approach brings
+    it there along the wall normal.
     """
     from motion_primitive_pkg import figures
     from motion_primitive_pkg.goals import ReachIK
@@ -118,7 +121,13 @@ def run_touch(
                 {
                     "primitive": "touch_right_hand",
                     "duration": duration_s,
-                    "goals": [{"link": "right_hand_contact", "point": {"x": x, "y": y, "z": z}}],
+                    "goals": [
+                        {
+                            "link": "right_hand_contact",
+                            "point": {"x": x, "y": y, "z": z},
+                            "normal": dict(zip("xyz", WALL_NORMAL, strict=True)),
+                        }
+                    ],
                     "execute": True,
                 },
             )

@@ -239,3 +239,38 @@ def test_motion_starts_at_rest_at_the_current_posture(graph):
         node.destroy_publisher(pub)
         # later tests must not inherit the anchor: publish nothing more; the server keeps
         # the last state, which is the seated posture these tests assume anyway
+
+
+def test_touch_with_a_normal_ends_in_a_slow_guarded_approach(graph):
+    """With a surface normal, the hand arrives 3 cm out and creeps in at <= 5 mm/s."""
+    import numpy as np
+
+    from motion_primitive_pkg.goals import ReachIK
+    from primitive_wbc.params import load_params
+
+    node, clients, _ = graph
+    approach = load_params("primitive_server")["approach"]
+    point = np.array([0.62, -0.16, 0.70])  # sphere centre 1 cm into the wall at x = 0.63 - r
+    req = Synthesize.Request(primitive="touch_right_hand", duration=1.0, execute=False)
+    g = Goal(frame=-1, link="right_hand_contact")
+    g.point.x, g.point.y, g.point.z = point.tolist()
+    g.normal.x = -1.0
+    req.goals = [g]
+    res = call(node, clients["synthesize"], req)
+    assert res.success, res.message
+    pts = res.trajectory.points
+    assert len(pts) > 101 + 100 * approach["distance"] / approach["speed"] * 0.9
+    ik = ReachIK()
+    hand = np.array([ik.frame_position(np.array(p.positions)) for p in pts])
+    np.testing.assert_allclose(hand[-1], point, atol=3e-3)
+    np.testing.assert_allclose(hand[100], point + [-approach["distance"], 0, 0], atol=3e-3)
+    creep_speed = np.linalg.norm(np.diff(hand[100:], axis=0), axis=1) * 100.0
+    assert creep_speed.max() < 1.1 * approach["speed"]
+    # it arrives at the pre-contact posture at rest: no velocity jump into the creep
+    v_end = np.abs(np.array(pts[100].velocities)).max()
+    assert v_end < 0.05, v_end
+    bad = Synthesize.Request(primitive="touch_right_hand", duration=1.0, execute=False)
+    g.frame = 10
+    bad.goals = [g]
+    res = call(node, clients["synthesize"], bad)
+    assert not res.success and "last frame" in res.message

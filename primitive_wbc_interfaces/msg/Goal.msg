@@ -13,3 +13,9 @@ float64[] positions
 # Task-space goal: a link (e.g. right_hand_contact) to place at point, world frame, m.
 string link
 geometry_msgs/Point point
+
+# Optional, with link/point at the last frame: the outward normal of the surface to touch
+# (world frame; zero = none). With it the motion is a guarded approach: the primitive's
+# motion ends the server's approach distance out along the normal, then the link creeps in
+# along -normal to point at the server's approach speed, so it meets the surface slowly.
+geometry_msgs/Vector3 normal
