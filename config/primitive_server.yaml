@@ -19,5 +19,6 @@ primitive_server:
       distance: 0.03           # m, pre-contact stand-off along the normal
       speed: 0.003             # m/s, creep speed into the surface (peak ~ +3 N per mm/s)
       ramp: 0.3                # s, smooth start and stop of the creep
+      settle: 1.0              # s at rest at the pre-contact posture before the creep
     start_from_current: true   # motions start at rest at the current posture (/joint_states)
     introspection: true        # service events (CONTENTS) for the recorder

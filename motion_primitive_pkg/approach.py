@@ -8,8 +8,9 @@ link creeps in along the normal at ``speed`` to the touch point (which may lie i
 surface: the force controller then holds the contact force there).
 
 The creep is a joint-space interpolation between the pre-contact posture and the contact
-posture (both from IK), timed so that the link moves at ``speed`` with smooth (C1, zero
-jerk at rest) ramps of ``ramp_s`` at both ends. Over the few centimetres of a creep the
+posture (both from IK), after a short rest at the pre-contact posture, timed so that the
+link moves at ``speed`` with smooth (C1, zero jerk at rest) ramps of ``ramp_s`` at both
+ends. Over the few centimetres of a creep the
 link's path differs from the straight line by far less than a millimetre.
 
 Pure numpy: no rclpy import.
@@ -29,9 +30,10 @@ class ApproachConfig:
     distance: float = 0.03  # m, pre-contact stand-off along the normal
     speed: float = 0.005  # m/s, creep speed
     ramp_s: float = 0.3  # s, smooth start and stop of the creep
+    settle_s: float = 1.0  # s at rest at the pre-contact posture before the creep
 
     def __post_init__(self) -> None:
-        if not (self.distance > 0 and self.speed > 0 and self.ramp_s >= 0):
+        if not (self.distance > 0 and self.speed > 0 and self.ramp_s >= 0 <= self.settle_s):
             raise ValueError(f"approach needs distance > 0, speed > 0, ramp >= 0: {self}")
 
 
@@ -78,10 +80,16 @@ def creep_fractions(cfg: ApproachConfig, frame_rate: float) -> np.ndarray:
 def creep_frames(
     q_pre: np.ndarray, q_contact: np.ndarray, cfg: ApproachConfig, frame_rate: float
 ) -> np.ndarray:
-    """Joint frames (k, d), rad, from just after ``q_pre`` (d,) to ``q_contact`` (d,)."""
+    """Joint frames (k, d), rad, from just after ``q_pre`` (d,) to ``q_contact`` (d,).
+
+    The first ``settle_s`` of frames stay at ``q_pre``: a robot that lags its reference
+    catches up at rest, away from the surface, instead of during the creep (where the
+    catching up would hit the surface faster than ``speed``).
+    """
     q_pre = np.asarray(q_pre, dtype=float)
     q_contact = np.asarray(q_contact, dtype=float)
     if q_pre.shape != q_contact.shape or q_pre.ndim != 1:
         raise ValueError(f"postures must be (d,) alike, got {q_pre.shape}, {q_contact.shape}")
     s = creep_fractions(cfg, frame_rate)
+    s = np.concatenate([np.zeros(int(round(cfg.settle_s * frame_rate))), s])
     return q_pre + s[:, None] * (q_contact - q_pre)

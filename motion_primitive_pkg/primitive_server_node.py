@@ -67,6 +67,7 @@ _DESCRIPTIONS = {
     "approach.distance": "guarded approach: pre-contact stand-off along the normal, m",
     "approach.speed": "guarded approach: creep speed of the link, m/s",
     "approach.ramp": "guarded approach: smooth start and stop of the creep, s",
+    "approach.settle": "guarded approach: rest at the pre-contact posture before the creep, s",
     "start_from_current": "start every synthesized motion at rest at the robot's current "
     "posture (from /joint_states): goals at frames 0-2, unless the request sets frame 0",
 }
@@ -187,6 +188,7 @@ class PrimitiveServer(Node):
             distance=float(a.get("distance", 0.03)),
             speed=float(a.get("speed", 0.005)),
             ramp_s=float(a.get("ramp", 0.3)),
+            settle_s=float(a.get("settle", 1.0)),
         )
         self._current: dict[str, float] = {}
 

@@ -19,9 +19,10 @@ def test_creep_covers_the_distance_at_the_speed_with_smooth_ends():
 
 
 def test_creep_frames_interpolate_postures_and_reject_bad_input():
-    cfg = ApproachConfig(distance=0.01, speed=0.01, ramp_s=0.1)
+    cfg = ApproachConfig(distance=0.01, speed=0.01, ramp_s=0.1, settle_s=0.5)
     q0, q1 = np.zeros(3), np.array([1.0, -2.0, 0.5])
     z = creep_frames(q0, q1, cfg, 100.0)
+    assert np.all(z[:50] == 0.0) and np.any(z[50] != 0.0)  # 0.5 s at rest, then the creep
     np.testing.assert_allclose(z[-1], q1)
     assert np.all(np.abs(z[:-1]) <= np.abs(q1) + 1e-12)
     with pytest.raises(ValueError):

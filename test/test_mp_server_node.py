@@ -264,6 +264,8 @@ def test_touch_with_a_normal_ends_in_a_slow_guarded_approach(graph):
     hand = np.array([ik.frame_position(np.array(p.positions)) for p in pts])
     np.testing.assert_allclose(hand[-1], point, atol=3e-3)
     np.testing.assert_allclose(hand[100], point + [-approach["distance"], 0, 0], atol=3e-3)
+    settle = int(round(100 * approach["settle"]))
+    np.testing.assert_allclose(hand[100 + settle], hand[100], atol=1e-9)  # at rest first
     creep_speed = np.linalg.norm(np.diff(hand[100:], axis=0), axis=1) * 100.0
     assert creep_speed.max() < 1.1 * approach["speed"]
     # it arrives at the pre-contact posture at rest: no velocity jump into the creep
