@@ -25,12 +25,11 @@ from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
-import rclpy
 from builtin_interfaces.msg import Duration
 from rcl_interfaces.msg import ParameterDescriptor
-from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
-from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+from rclpy.qos import QoSProfile
+from rclpy.serialization import deserialize_message
 from rclpy.service_introspection import ServiceIntrospectionState
 from sensor_msgs.msg import JointState
 from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
@@ -41,6 +40,7 @@ from motion_primitive_pkg.goals import GoalResolver, GoalSpec, ReachIK, arm_join
 from motion_primitive_pkg.hmm import LeftToRightHMM
 from primitive_wbc import params as wbc_params
 from primitive_wbc import topics
+from primitive_wbc.node_utils import LATCHED_QOS, spin_node
 from primitive_wbc.robot import (
     SEATED_POSTURE,
     joint_limits,
@@ -190,7 +190,7 @@ class PrimitiveServer(Node):
             ramp_s=float(a.get("ramp", 0.3)),
             settle_s=float(a.get("settle", 1.0)),
         )
-        self._current: dict[str, float] = {}
+        self._current_raw: bytes | None = None
 
         t0 = time.monotonic()
         self.primitives = primitives if primitives is not None else load_primitives(p["library"])
@@ -209,18 +209,13 @@ class PrimitiveServer(Node):
             f"loaded in {time.monotonic() - t0:.2f} s"
         )
 
-        latched = QoSProfile(
-            depth=1,
-            history=HistoryPolicy.KEEP_LAST,
-            reliability=ReliabilityPolicy.RELIABLE,
-            durability=DurabilityPolicy.TRANSIENT_LOCAL,
-        )
         self.trajectory_pub = self.create_publisher(
-            JointTrajectory, topics.REFERENCE_TRAJECTORY, latched
+            JointTrajectory, topics.REFERENCE_TRAJECTORY, LATCHED_QOS
         )
         if self.start_from_current:
+            # raw: the 1 kHz stream is kept as bytes, decoded only when a motion starts
             self.joint_state_sub = self.create_subscription(
-                JointState, topics.JOINT_STATES, self.joint_state_callback, 1
+                JointState, topics.JOINT_STATES, self.joint_state_callback, 1, raw=True
             )
         self._primitive_services = [
             self.create_service(Synthesize, topics.SYNTHESIZE, self.synthesize_callback),
@@ -372,10 +367,18 @@ class PrimitiveServer(Node):
             )
         return creep_frames(q_pre, sol.posture[order], self.approach, prim.frame_rate)
 
-    def joint_state_callback(self, msg: JointState) -> None:
-        """Keep the robot's latest joint angles (rad) for motions that start from them."""
-        if len(msg.name) == len(msg.position):
-            self._current = dict(zip(msg.name, msg.position, strict=True))
+    def joint_state_callback(self, raw: bytes) -> None:
+        """Keep the robot's latest joint state (serialized) for motions that start from it."""
+        self._current_raw = raw
+
+    def current_posture(self) -> dict[str, float]:
+        """The robot's latest joint angles by name, rad (empty before any joint state)."""
+        if self._current_raw is None:
+            return {}
+        msg = deserialize_message(self._current_raw, JointState)
+        if len(msg.name) != len(msg.position):
+            return {}
+        return dict(zip(msg.name, msg.position, strict=True))
 
     def _start_goals(self, prim: Primitive, goals: list) -> list:
         """Goals pinning the first frames to the current posture (see ``start_from_current``).
@@ -386,12 +389,13 @@ class PrimitiveServer(Node):
         """
         if not self.start_from_current or any(g.frame == 0 for g in goals):
             return []
-        if not all(n in self._current for n in prim.joint_names):
-            if self._current:
+        current = self.current_posture()
+        if not all(n in current for n in prim.joint_names):
+            if current:
                 self.get_logger().warning("joint states lack some joints: motion not anchored")
             return []
         idx = tuple(range(len(prim.joint_names)))
-        q0 = tuple(float(self._current[n]) for n in prim.joint_names)
+        q0 = tuple(float(current[n]) for n in prim.joint_names)
         return [synthesis.PostureGoal(frame=f, joints=idx, positions=q0) for f in START_FRAMES]
 
     def synthesize_callback(self, request, response):
@@ -486,20 +490,7 @@ class PrimitiveServer(Node):
 
 def main(args=None) -> None:
     """Console script ``primitive_server``."""
-    rclpy.init(args=args)
-    node = None
-    try:
-        node = PrimitiveServer()
-        executor = SingleThreadedExecutor()
-        executor.add_node(node)
-        while rclpy.ok():
-            executor.spin_once(timeout_sec=0.1)
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    finally:
-        if node is not None:
-            node.destroy_node()
-        rclpy.try_shutdown()
+    spin_node(PrimitiveServer, args)
 
 
 if __name__ == "__main__":

@@ -40,9 +40,7 @@ import rclpy
 from geometry_msgs.msg import WrenchStamped
 from nav_msgs.msg import Odometry
 from rcl_interfaces.msg import ParameterDescriptor
-from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
-from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
 from std_msgs.msg import String
@@ -50,6 +48,7 @@ from std_srvs.srv import SetBool, Trigger
 
 from primitive_wbc import params as wbc_params
 from primitive_wbc import robot, topics
+from primitive_wbc.node_utils import LATCHED_QOS, STREAM_QOS, spin_node
 from sim_bridge_pkg.raw_messages import RawMessage
 from sim_bridge_pkg.simulator import SceneConfig, SimWorld, safe_damping_gains
 
@@ -130,14 +129,7 @@ class SimBridge(Node):
         self._stats_physics = 0.0
         self._stats_steps = 0
 
-        # depth 1000: a recorder or a slow subscriber may lag 1 s (of steps) without losing
-        # a message (reliable KEEP_LAST drops the oldest unacknowledged sample when full)
-        reliable = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE)
-        latched = QoSProfile(
-            depth=1,
-            reliability=ReliabilityPolicy.RELIABLE,
-            durability=DurabilityPolicy.TRANSIENT_LOCAL,
-        )
+        reliable, latched = STREAM_QOS, LATCHED_QOS
         self._pub_clock = self.create_publisher(Clock, topics.CLOCK, reliable)
         self._pub_joints = self.create_publisher(JointState, topics.JOINT_STATES, reliable)
         self._pub_base = self.create_publisher(Odometry, topics.BASE_STATE, reliable)
@@ -434,25 +426,7 @@ def main(args=None) -> None:
     """Console script ``sim_bridge``."""
     from rclpy.experimental import EventsExecutor
 
-    rclpy.init(args=args)
-    node = None
-    try:
-        node = SimBridge()
-        executor = EventsExecutor()
-        executor.add_node(node)
-        node.run(executor)
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    except RuntimeError:
-        # EventsExecutor.spin_once can raise a RuntimeError when a signal shuts the context
-        # down mid-spin; a shutdown is a clean exit, anything else is a real error
-        if rclpy.ok():
-            raise
-    finally:
-        if node is not None:
-            node.close()
-            node.destroy_node()
-        rclpy.try_shutdown()
+    spin_node(SimBridge, args, executor_factory=EventsExecutor)
 
 
 if __name__ == "__main__":

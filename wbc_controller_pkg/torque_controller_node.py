@@ -23,17 +23,15 @@ import array
 import time
 
 import numpy as np
-import rclpy
 from geometry_msgs.msg import WrenchStamped
 from nav_msgs.msg import Odometry
 from rcl_interfaces.msg import SetParametersResult
-from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
-from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import JointState
 from trajectory_msgs.msg import JointTrajectory
 
 from primitive_wbc import topics
+from primitive_wbc.node_utils import LATCHED_QOS, STREAM_QOS, spin_node
 from primitive_wbc.params import flatten, load_params, unflatten
 from primitive_wbc_interfaces.msg import ContactDiagnostics, ControllerDiagnostics
 from wbc_controller_pkg.config import MODES, ControllerConfig
@@ -102,12 +100,7 @@ class TorqueControllerNode(Node):
         self.n_stale_base = 0
         self.n_ticks = 0
 
-        reliable = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE)
-        latched = QoSProfile(
-            depth=1,
-            reliability=ReliabilityPolicy.RELIABLE,
-            durability=DurabilityPolicy.TRANSIENT_LOCAL,
-        )
+        reliable, latched = STREAM_QOS, LATCHED_QOS
         self.pub_cmd = self.create_publisher(JointState, topics.JOINT_COMMAND, reliable)
         self.pub_diag = self.create_publisher(
             ControllerDiagnostics, topics.CONTROLLER_DIAGNOSTICS, 10
@@ -281,20 +274,8 @@ class TorqueControllerNode(Node):
 
 
 def main(args=None) -> None:
-    rclpy.init(args=args)
-    node = None
-    try:
-        node = TorqueControllerNode()
-        executor = SingleThreadedExecutor()
-        executor.add_node(node)
-        while rclpy.ok():
-            executor.spin_once(timeout_sec=0.1)
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    finally:
-        if node is not None:
-            node.destroy_node()
-        rclpy.try_shutdown()
+    """Console script ``torque_controller``."""
+    spin_node(TorqueControllerNode, args)
 
 
 if __name__ == "__main__":
