@@ -48,17 +48,32 @@ if [ "$(cat "$STAMP/interfaces" 2>/dev/null)" != "$ifc_hash" ]; then
   echo "$ifc_hash" > "$STAMP/interfaces"
 fi
 
-pkg_hash=$(hash_of setup.py setup.cfg package.xml)
+pkg_hash=$(hash_of setup.py setup.cfg package.xml scripts/setup.sh)
 if [ "$(cat "$STAMP/package" 2>/dev/null)" != "$pkg_hash" ]; then
   echo "[setup] installing primitive_wbc (editable)"
   "$VENV/bin/python" -m pip install -q --disable-pip-version-check --no-deps --no-build-isolation -e .
-  # Make the venv an ament prefix for this package too: ros2 run looks in lib/<pkg>/.
+  # Make the venv an ament prefix for this package too: `ros2 run primitive_wbc <exe>` looks
+  # in lib/primitive_wbc/ (where setup.cfg puts the scripts, as colcon does), and the venv's
+  # bin/ must have them on PATH. Whichever of the two pip filled, link the other to it.
   mkdir -p "$VENV/share/ament_index/resource_index/packages" "$VENV/share/primitive_wbc" \
     "$VENV/lib/primitive_wbc"
   touch "$VENV/share/ament_index/resource_index/packages/primitive_wbc"
   cp package.xml "$VENV/share/primitive_wbc/package.xml"
-  for exe in sim_bridge torque_controller primitive_server; do
-    ln -sf "$VENV/bin/$exe" "$VENV/lib/primitive_wbc/$exe"
+  exes=$("$VENV/bin/python" - <<'PY'
+import re
+text = open("setup.py").read()
+print(" ".join(re.findall(r'"(\w+) = [\w.]+:main"', text)))
+PY
+)
+  for exe in $exes; do
+    lib="$VENV/lib/primitive_wbc/$exe" bin="$VENV/bin/$exe"
+    if [ -f "$lib" ] && [ ! -L "$lib" ]; then
+      ln -sf "$lib" "$bin"
+    elif [ -f "$bin" ] && [ ! -L "$bin" ]; then
+      ln -sf "$bin" "$lib"
+    else
+      echo "[setup] console script $exe was not installed"; exit 1
+    fi
   done
   echo "$pkg_hash" > "$STAMP/package"
 fi
