@@ -56,7 +56,7 @@ from __future__ import annotations
 
 import logging
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, fields
 from pathlib import Path
 from typing import Any
 
@@ -77,6 +77,19 @@ MASSLESS_INERTIA = 1e-12
 # --------------------------------------------------------------------------------------
 # Configuration
 # --------------------------------------------------------------------------------------
+
+
+def scalar_fields(cls, p: dict[str, Any] | None) -> dict[str, Any]:
+    """The bool/int/float/str fields of dataclass ``cls`` from the mapping ``p``, converted to
+    the type of their default; fields absent from ``p`` keep their defaults."""
+    p = dict(p or {})
+    defaults = cls()
+    out = {}
+    for f in fields(cls):
+        default = getattr(defaults, f.name)
+        if f.name in p and isinstance(default, bool | int | float | str):
+            out[f.name] = type(default)(p[f.name])
+    return out
 
 
 @dataclass(frozen=True)
@@ -102,13 +115,7 @@ class SurfaceConfig:
 
     @classmethod
     def from_params(cls, p: dict[str, Any] | None) -> SurfaceConfig:
-        p = dict(p or {})
-        return cls(
-            friction=float(p.get("friction", cls.friction)),
-            restitution=float(p.get("restitution", cls.restitution)),
-            contact_stiffness=float(p.get("contact_stiffness", cls.contact_stiffness)),
-            contact_damping=float(p.get("contact_damping", cls.contact_damping)),
-        )
+        return cls(**scalar_fields(cls, p))
 
 
 @dataclass(frozen=True)
@@ -145,18 +152,7 @@ class SeatConfig:
 
     @classmethod
     def from_params(cls, p: dict[str, Any] | None) -> SeatConfig:
-        p = dict(p or {})
-        d = cls()
-        return cls(
-            enabled=bool(p.get("enabled", d.enabled)),
-            top=float(p.get("top", d.top)),
-            x_min=float(p.get("x_min", d.x_min)),
-            x_max=float(p.get("x_max", d.x_max)),
-            width=float(p.get("width", d.width)),
-            y=float(p.get("y", d.y)),
-            gap=float(p.get("gap", d.gap)),
-            surface=SurfaceConfig.from_params(p),
-        )
+        return cls(**scalar_fields(cls, p), surface=SurfaceConfig.from_params(p))
 
 
 @dataclass(frozen=True)
@@ -187,17 +183,7 @@ class WallConfig:
 
     @classmethod
     def from_params(cls, p: dict[str, Any] | None) -> WallConfig:
-        p = dict(p or {})
-        d = cls()
-        return cls(
-            enabled=bool(p.get("enabled", d.enabled)),
-            x=float(p.get("x", d.x)),
-            thickness=float(p.get("thickness", d.thickness)),
-            width=float(p.get("width", d.width)),
-            height=float(p.get("height", d.height)),
-            y=float(p.get("y", d.y)),
-            surface=SurfaceConfig.from_params(p),
-        )
+        return cls(**scalar_fields(cls, p), surface=SurfaceConfig.from_params(p))
 
 
 @dataclass(frozen=True)
