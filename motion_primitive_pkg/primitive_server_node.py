@@ -290,17 +290,21 @@ class PrimitiveServer(Node):
             )
         goals = self.resolvers[prim.name].resolve(specs, n_frames, layout)
         goals += self._start_goals(prim, goals)
-        res = synthesis.synthesize(
-            prim.hmm,
-            n_frames,
-            goals,
-            w_g=w_g,
-            w_d=w_d,
-            init=init,
-            max_iterations=max_it,
-            rtol=self.rtol,
-            random_state=self.rng,
-        )
+
+        def run(goals, init):
+            return synthesis.synthesize(
+                prim.hmm,
+                n_frames,
+                goals,
+                w_g=w_g,
+                w_d=w_d,
+                init=init,
+                max_iterations=max_it,
+                rtol=self.rtol,
+                random_state=self.rng,
+            )
+
+        res = run(goals, init)
         if touch is not None and np.all(np.isfinite(res.z)):
             # A guarded touch arrives at its pre-contact posture at rest: the creep starts
             # from zero velocity. Pin every joint's last frames to where the first pass
@@ -312,17 +316,7 @@ class PrimitiveServer(Node):
             goals = [g for g in goals if g.frame % n_frames not in pinned] + [
                 synthesis.PostureGoal(frame=f, joints=idx, positions=rest) for f in END_FRAMES
             ]
-            res = synthesis.synthesize(
-                prim.hmm,
-                n_frames,
-                goals,
-                w_g=w_g,
-                w_d=w_d,
-                init=res.z,
-                max_iterations=max_it,
-                rtol=self.rtol,
-                random_state=self.rng,
-            )
+            res = run(goals, res.z)
         if not np.all(np.isfinite(res.z)):
             raise ValueError("synthesis diverged (non-finite trajectory)")
         z = (
