@@ -23,7 +23,6 @@ import argparse
 import dataclasses
 import json
 import os
-import signal
 import subprocess
 import sys
 import textwrap
@@ -35,7 +34,7 @@ import numpy as np
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
-from primitive_wbc.ros_env import isolated_ros_env  # noqa: E402
+from primitive_wbc.ros_env import isolated_ros_env, stop_process  # noqa: E402
 from sim_bridge_pkg import simulator as sm  # noqa: E402
 
 # Publishes, per received command, what the bridge publishes per step (clock, odometry,
@@ -190,12 +189,7 @@ def run_pingpong(name: str, bridge_cmd: list[str], n: int, domain: int) -> dict:
             raise RuntimeError(f"echo controller failed: {echo.stdout[-500:]} {echo.stderr[-500:]}")
         return json.loads(lines[-1])
     finally:
-        bridge.send_signal(signal.SIGINT)
-        try:
-            bridge.wait(timeout=10)
-        except subprocess.TimeoutExpired:
-            bridge.kill()
-            bridge.wait()
+        stop_process(bridge)
         log.close()
 
 

@@ -6,6 +6,8 @@ Pure Python: no rclpy import.
 from __future__ import annotations
 
 import os
+import signal
+import subprocess
 
 
 def isolated_ros_env(domain_id: int | None = None, base: dict[str, str] | None = None) -> dict:
@@ -25,3 +27,18 @@ def isolated_ros_env(domain_id: int | None = None, base: dict[str, str] | None =
     env.setdefault("OMP_NUM_THREADS", "1")
     env.setdefault("PYTHONUNBUFFERED", "1")
     return env
+
+
+def stop_process(proc: subprocess.Popen, timeout: float = 10.0) -> int:
+    """Stop a node process as Ctrl-C would (SIGINT), killing it after ``timeout`` s.
+
+    Returns its exit status.
+    """
+    if proc.poll() is None:
+        proc.send_signal(signal.SIGINT)
+        try:
+            proc.wait(timeout=timeout)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            proc.wait()
+    return proc.returncode

@@ -12,7 +12,6 @@ from __future__ import annotations
 import math
 import os
 import random
-import signal
 import subprocess
 import sys
 import time
@@ -32,7 +31,7 @@ from std_msgs.msg import String
 from std_srvs.srv import SetBool, Trigger
 
 from primitive_wbc import robot, topics
-from primitive_wbc.ros_env import isolated_ros_env
+from primitive_wbc.ros_env import isolated_ros_env, stop_process
 from sim_bridge_pkg.simulator import load_scene_config
 
 TIMEOUT = 0.02  # s of sim time (lock-step bridge)
@@ -55,14 +54,7 @@ def start_bridge(log: Path, *params: str, domain_id: int | None = None) -> subpr
 
 
 def stop_bridge(proc: subprocess.Popen) -> int:
-    if proc.poll() is None:
-        proc.send_signal(signal.SIGINT)
-        try:
-            proc.wait(timeout=10)
-        except subprocess.TimeoutExpired:
-            proc.kill()
-            proc.wait()
-    return proc.returncode
+    return stop_process(proc)
 
 
 class Client(Node):

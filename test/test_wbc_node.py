@@ -3,7 +3,6 @@ controller each run in their own process; this test process listens and sets par
 
 from __future__ import annotations
 
-import signal
 import subprocess
 import sys
 import time
@@ -19,7 +18,7 @@ from rclpy.qos import QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import JointState
 
 from primitive_wbc import topics
-from primitive_wbc.ros_env import isolated_ros_env
+from primitive_wbc.ros_env import isolated_ros_env, stop_process
 from primitive_wbc_interfaces.msg import ControllerDiagnostics
 
 SIM_TIME = 1.5  # s of sim time to run
@@ -34,13 +33,7 @@ def start(module: str, log, *params: str) -> subprocess.Popen:
 
 
 def stop(proc: subprocess.Popen) -> None:
-    if proc.poll() is None:
-        proc.send_signal(signal.SIGINT)
-        try:
-            proc.wait(timeout=10)
-        except subprocess.TimeoutExpired:
-            proc.kill()
-            proc.wait()
+    stop_process(proc)
 
 
 class Listener(Node):
