@@ -7,7 +7,10 @@ the world by 1 ms) and, once every node is ready, watches it for ``WINDOW`` s of
 - ``rtf`` = sim time advanced / wall time, from the ``header.stamp`` of the controller's
   diagnostics (a low-rate topic, so watching costs the graph nothing) — goal >= 1.0;
 - ``tick_us_p99``: the controller's own per-tick p99 (``tick_us_p99`` of its diagnostics,
-  the median over the window's reports; and the max).
+  the median over the window's reports; and the max);
+- ``cpu_us_per_step``: per node, the CPU time (user + system, from ``/proc/<pid>/stat``) it
+  spent in the window divided by the 1 ms steps simulated: where the 2 cores go, and a
+  figure that holds when other load shares the machine (the RTF does not).
 
 The same is measured without the recorder in the same run (``rtf_no_recorder``): the ratio
 is the recorder's cost on these 2 shared cores. Writes ``results/bench/graph.json`` (and the
@@ -37,6 +40,12 @@ LOGS = ROOT / "results" / "bench" / "graph_logs"  # the nodes' logs of the last 
 from primitive_wbc import topics  # noqa: E402
 from primitive_wbc.bringup import Graph, NodeSpec, default_specs  # noqa: E402
 from primitive_wbc.recording import read_summary  # noqa: E402
+
+
+def _cpu_s(pid: int) -> float:
+    """User + system CPU time of a process, s."""
+    fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
 
 
 def watch(graph: Graph, window: float, use_clock: bool) -> dict:
@@ -75,9 +84,13 @@ def watch(graph: Graph, window: float, use_clock: bool) -> dict:
         executor = SingleThreadedExecutor(context=ctx)
         executor.add_node(node)
         t_end = time.perf_counter() + window
+        cpu0: dict[str, float] = {}
         while time.perf_counter() < t_end:
             executor.spin_once(timeout_sec=0.05)
+            if samples and not cpu0:
+                cpu0 = {p.spec.name: _cpu_s(p.popen.pid) for p in graph.procs}
             graph.check_alive()
+        cpu1 = {p.spec.name: _cpu_s(p.popen.pid) for p in graph.procs}
     finally:
         node.destroy_node()
         rclpy.try_shutdown(context=ctx)
@@ -85,6 +98,8 @@ def watch(graph: Graph, window: float, use_clock: bool) -> dict:
         raise RuntimeError(f"no progress seen in {window} s ({len(samples)} samples)")
     (w0, s0), (w1, s1) = samples[0], samples[-1]
     out = {"rtf": (s1 - s0) / (w1 - w0), "sim_s": s1 - s0, "wall_s": w1 - w0}
+    steps = (s1 - s0) / 1e-3
+    out["cpu_us_per_step"] = {n: 1e6 * (cpu1[n] - cpu0[n]) / steps for n in cpu0}
     if p99:
         out["tick_us_p99"] = statistics.median(p99)
         out["tick_us_p99_max"] = max(p99)
@@ -161,6 +176,11 @@ def main() -> None:
         tick_s = f"{tick:12.0f}" if tick is not None else f"{'-':>12}"
         print(f"{label:>18} {r['rtf']:6.2f} {tick_s} {r['startup_s']:8.1f}")
     print(f"recorder cost: rtf x {doc['recorder_rtf_ratio']:.2f}")
+    print("CPU per 1 ms step, us (user + system):")
+    for label, r in (("with recorder", with_rec), ("without recorder", without)):
+        per = "  ".join(f"{n} {us:.0f}" for n, us in r["cpu_us_per_step"].items())
+        total = sum(r["cpu_us_per_step"].values())
+        print(f"{label:>18}  {per}  | total {total:.0f}")
     out = ROOT / "results" / "bench" / "graph.json"
     out.parent.mkdir(parents=True, exist_ok=True)
     out.write_text(json.dumps(doc, indent=2))

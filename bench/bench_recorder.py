@@ -2,8 +2,8 @@
 
 A publisher process (reliable, depth 10, as sim_bridge) sends the graph's high-rate traffic
 at 1 kHz wall time for ``DURATION`` s:
-``/clock``, ``/joint_states`` and ``/joint_commands`` (29 joints), ``/base_state`` (Odometry)
-and 5 ``/contact_wrench/*`` topics = 9 topics, 9000 messages/s. The recorder
+``/clock``, ``/robot_state`` (29 joints, base, 6 contact wrenches) and ``/joint_commands``
+at 1 kHz, ``/joint_states`` and ``/base_state`` at 100 Hz = 3200 messages/s. The recorder
 (``primitive_wbc_record``) records them in its own process (env ``BENCH_RECORDER_SECONDS``,
 ``BENCH_RECORDER_PUB_DEPTH``, ``BENCH_RECORDER_EXECUTORS`` change the set-up); afterwards
 the bag's counts are compared with what was sent, and the recorder's CPU time (from /proc) is
@@ -45,13 +45,14 @@ PUBLISHER = textwrap.dedent(
     from rosgraph_msgs.msg import Clock
     from sensor_msgs.msg import JointState
     from nav_msgs.msg import Odometry
-    from geometry_msgs.msg import WrenchStamped
+    from geometry_msgs.msg import Wrench
+    from primitive_wbc_interfaces.msg import RobotState
     duration, DEPTH = float(sys.argv[1]), int(sys.argv[2])
     rclpy.init()
     node = rclpy.create_node("bench_pub")
     names = [f"joint_{i}" for i in range(29)]
     links = ["left_ankle_roll_link", "right_ankle_roll_link", "pelvis_contour_link",
-             "left_hip_yaw_link", "right_hip_yaw_link"]
+             "left_hip_yaw_link", "right_hip_yaw_link", "right_hand_contact"]
     pubs = {"/clock": (node.create_publisher(Clock, "/clock", DEPTH), Clock()),
             "/joint_states": (node.create_publisher(JointState, "/joint_states", DEPTH),
                 JointState(name=names, position=[0.1] * 29, velocity=[0.2] * 29,
@@ -59,10 +60,13 @@ PUBLISHER = textwrap.dedent(
             "/joint_commands": (node.create_publisher(JointState, "/joint_commands", DEPTH),
                 JointState(name=names, effort=[0.3] * 29)),
             "/base_state": (node.create_publisher(Odometry, "/base_state", DEPTH), Odometry())}
-    for link in links:
-        w = WrenchStamped(); w.header.frame_id = link
-        pubs["/contact_wrench/" + link] = (
-            node.create_publisher(WrenchStamped, "/contact_wrench/" + link, DEPTH), w)
+    state = RobotState()
+    state.joint_state = JointState(name=names, position=[0.1] * 29, velocity=[0.2] * 29,
+                                   effort=[0.3] * 29)
+    state.contacts.names = links
+    state.contacts.wrenches = [Wrench() for _ in links]
+    pubs["/robot_state"] = (node.create_publisher(RobotState, "/robot_state", DEPTH), state)
+    every = {"/joint_states": 10, "/base_state": 10}  # steps; the others every step
     deadline = time.monotonic() + 30
     while not all(p.get_subscription_count() for p, _ in pubs.values()):
         rclpy.spin_once(node, timeout_sec=0.05)
@@ -74,6 +78,8 @@ PUBLISHER = textwrap.dedent(
     for i in range(1, n + 1):
         sec, nsec = divmod(i * 1_000_000, 1_000_000_000)
         for topic, (pub, msg) in pubs.items():
+            if i % every.get(topic, 1):
+                continue
             if topic == "/clock":
                 msg.clock.sec, msg.clock.nanosec = sec, nsec
             else:
@@ -87,7 +93,8 @@ PUBLISHER = textwrap.dedent(
     elapsed = time.perf_counter() - t0
     for pub, _ in pubs.values():
         pub.wait_for_all_acked(rclpy.duration.Duration(seconds=20))
-    print(json.dumps({"sent": {t: n for t in pubs}, "elapsed_s": elapsed, "late": late}))
+    sent = {t: n // every.get(t, 1) for t in pubs}
+    print(json.dumps({"sent": sent, "elapsed_s": elapsed, "late": late}))
     node.destroy_node()
     rclpy.try_shutdown()
     """
@@ -152,7 +159,8 @@ def main() -> None:
         for k, executor in enumerate(EXECUTORS):
             rows.append(run(executor, Path(tmp), (os.getpid() + k) % 100 + 1))
     print(
-        f"recorder, 9 topics at 1 kHz for {DURATION:.0f} s, publisher depth {PUB_DEPTH} "
+        f"recorder, the graph's traffic (3200 msg/s) for {DURATION:.0f} s, "
+        f"publisher depth {PUB_DEPTH} "
         "(2 shared cores)"
     )
     print(

@@ -37,8 +37,8 @@ sys.path.insert(0, str(ROOT))
 from primitive_wbc.ros_env import isolated_ros_env, stop_process  # noqa: E402
 from sim_bridge_pkg import simulator as sm  # noqa: E402
 
-# Publishes, per received command, what the bridge publishes per step (clock, odometry,
-# 6 wrenches, joint states last) without any physics: the messaging floor of lock-step.
+# Publishes, per received command, what the bridge publishes per step (clock, robot state;
+# every 10th step joint states and odometry) without any physics: the messaging floor.
 NULL_BRIDGE = textwrap.dedent(
     """
     import array, time
@@ -47,9 +47,11 @@ NULL_BRIDGE = textwrap.dedent(
     from rclpy.qos import QoSProfile, ReliabilityPolicy
     from rosgraph_msgs.msg import Clock
     from nav_msgs.msg import Odometry
-    from geometry_msgs.msg import WrenchStamped
+    from geometry_msgs.msg import Wrench
+    from primitive_wbc_interfaces.msg import RobotState
     from sensor_msgs.msg import JointState
     from primitive_wbc import robot, topics
+    from primitive_wbc.params import load_params
     from sim_bridge_pkg.simulator import load_scene_config
 
     rclpy.init()
@@ -57,28 +59,31 @@ NULL_BRIDGE = textwrap.dedent(
     qos = QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE)
     names = robot.joint_names(robot.load_pinocchio_model())
     links = load_scene_config().contact_links
+    every = int(load_params("sim_bridge")["standard_topics_every"])
     pc = node.create_publisher(Clock, topics.CLOCK, qos)
+    ps = node.create_publisher(RobotState, topics.ROBOT_STATE, qos)
     pb_ = node.create_publisher(Odometry, topics.BASE_STATE, qos)
-    pw = [node.create_publisher(WrenchStamped, topics.contact_wrench_topic(n), qos)
-          for n in links]
     pj = node.create_publisher(JointState, topics.JOINT_STATES, qos)
-    js = JointState(name=names)
+    state = RobotState()
+    js = state.joint_state
+    js.name = names
     js.position = array.array("d", bytes(8 * len(names)))
     js.velocity = array.array("d", bytes(8 * len(names)))
     js.effort = array.array("d", bytes(8 * len(names)))
-    clock, odom, wr = Clock(), Odometry(), [WrenchStamped() for _ in links]
+    state.contacts.names = list(links)
+    state.contacts.wrenches = [Wrench() for _ in links]
+    clock = Clock()
     steps = [0]
     def publish():
         s, ns = divmod(steps[0] * 1_000_000, 1_000_000_000)
         clock.clock.sec, clock.clock.nanosec = s, ns
         pc.publish(clock)
-        odom.header.stamp = clock.clock
-        pb_.publish(odom)
-        for m, p in zip(wr, pw):
-            m.header.stamp = clock.clock
-            p.publish(m)
-        js.header.stamp = clock.clock
-        pj.publish(js)
+        for h in (state.header, js.header, state.base.header, state.contacts.header):
+            h.stamp = clock.clock
+        ps.publish(state)
+        if steps[0] % every == 0:
+            pb_.publish(state.base)
+            pj.publish(js)
     def on_command(msg):
         steps[0] += 1
         publish()

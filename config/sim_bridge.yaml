@@ -7,7 +7,7 @@ sim_bridge:
     command_timeout: 0.5       # s without a valid command -> damping torque (wall time)
     damping_gain: 2.0          # N m s/rad, the safe torque is -damping_gain * joint rate
     idle_publish_period: 0.1   # s (wall), lockstep: re-publish the state while waiting
-    publish_wrenches_every: 1  # publish the contact wrenches every n-th step
+    standard_topics_every: 10  # /joint_states, /base_state every n-th step (100 Hz)
     frame_id: world
     scene:
       dt: 0.001                # s, physics step (1 kHz)
@@ -92,7 +92,7 @@ sim_bridge:
           - right_wrist_pitch_link
           - right_wrist_yaw_link
           - right_hand_contact
-      # Links whose contact wrench is measured and published (/contact_wrench/<link>).
+      # Links whose contact wrench is measured and published (/contact_wrenches, one message per step).
       # The paper's contact set is "both feet and both hips". G1 sits on a flat seat on
       # three links: the pelvis (pelvis_contour_link, ~half the weight) and both thighs
       # (left/right_hip_yaw_link, on the seat's front edge). The seat contact ("hips") is

@@ -7,7 +7,7 @@ sim_bridge:
     command_timeout: 0.5
     damping_gain: 2.0
     idle_publish_period: 0.1
-    publish_wrenches_every: 1
+    standard_topics_every: 10  # /joint_states, /base_state every n-th step (100 Hz)
     frame_id: world
     scene:
       dt: 0.001

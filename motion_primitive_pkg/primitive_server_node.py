@@ -483,8 +483,15 @@ class PrimitiveServer(Node):
 
 
 def main(args=None) -> None:
-    """Console script ``primitive_server``."""
-    spin_node(PrimitiveServer, args)
+    """Console script ``primitive_server``.
+
+    rclpy's EventsExecutor: the 1 kHz ``/clock`` (and 100 Hz ``/joint_states``) wake-ups
+    cost a third of what the SingleThreadedExecutor's do, and this node shares 2 cores with
+    the lock-step loop (FACTS.md).
+    """
+    from rclpy.experimental import EventsExecutor
+
+    spin_node(PrimitiveServer, args, executor_factory=EventsExecutor)
 
 
 if __name__ == "__main__":

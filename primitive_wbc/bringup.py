@@ -52,7 +52,6 @@ from typing import IO
 
 from primitive_wbc import topics
 from primitive_wbc.params import config_dir as default_config_dir
-from primitive_wbc.params import load_params
 from primitive_wbc.ros_env import isolated_ros_env
 
 _log = logging.getLogger(__name__)
@@ -130,7 +129,6 @@ def default_specs(
     bag_name: str | None = None,
     config: Path | None = None,
     record: bool = True,
-    contact_links: Sequence[str] | None = None,
 ) -> list[NodeSpec]:
     """The graph of issue 5: recorder, sim_bridge, primitive_server, torque_controller.
 
@@ -142,16 +140,9 @@ def default_specs(
         The ``config/`` directory (default :func:`primitive_wbc.params.config_dir`).
     record
         False leaves the recorder out.
-    contact_links
-        Links whose ``/contact_wrench/<link>`` topic must be up for sim_bridge to be ready
-        (default: ``scene.contact_links`` of ``config/sim_bridge.yaml``, if it lists them).
     """
     config = default_config_dir() if config is None else Path(config)
-    if contact_links is None:
-        contact_links = _config_contact_links(config)
-    sim_topics = (topics.CLOCK, topics.JOINT_STATES, topics.BASE_STATE) + tuple(
-        topics.contact_wrench_topic(link) for link in contact_links
-    )
+    sim_topics = (topics.CLOCK, topics.ROBOT_STATE, topics.JOINT_STATES, topics.BASE_STATE)
     specs = []
     if record:
         name = bag_name or time.strftime("run_%Y%m%d_%H%M%S", time.gmtime())
@@ -186,14 +177,6 @@ def default_specs(
         ),
     ]
     return specs
-
-
-def _config_contact_links(config: Path) -> tuple[str, ...]:
-    try:
-        scene = load_params("sim_bridge", config / "sim_bridge.yaml").get("scene", {})
-    except (FileNotFoundError, KeyError):
-        return ()
-    return tuple(str(link) for link in scene.get("contact_links", ()))
 
 
 def _set_pdeathsig() -> None:  # runs in the child between fork and exec

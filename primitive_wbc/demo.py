@@ -66,8 +66,7 @@ def wall_targets(press_depth: float = 0.01) -> list[Target]:
 
 
 def _specs(bag_dir: Path, bag_name: str, mode: str, extra_mass: float):
-    contact_links = load_params("sim_bridge")["scene"]["contact_links"]
-    specs = default_specs(bag_dir, bag_name, contact_links=contact_links)
+    specs = default_specs(bag_dir, bag_name)
     out = []
     for s in specs:
         if s.name == "torque_controller":

@@ -146,7 +146,7 @@ def read_run(bag_dir: Path | str, hand_link: str = robot.HAND_CONTACT_LINK) -> R
     FileNotFoundError
         When ``bag_dir`` holds no ``.mcap`` file.
     ValueError
-        When the bag lacks the hand wrench, joint state or base state topics.
+        When the bag has no ``/robot_state`` or its contacts lack ``hand_link``.
     """
     import pinocchio as pin
     from mcap_ros2.reader import read_ros2_messages
@@ -155,44 +155,38 @@ def read_run(bag_dir: Path | str, hand_link: str = robot.HAND_CONTACT_LINK) -> R
     files = sorted(bag_dir.glob("*.mcap")) if bag_dir.is_dir() else [bag_dir]
     if not files or not files[0].is_file():
         raise FileNotFoundError(f"no .mcap file in {bag_dir}")
-    wrench_topic = topics.contact_wrench_topic(hand_link)
-    wanted = [wrench_topic, topics.JOINT_STATES, topics.BASE_STATE]
-    wrenches: list[tuple[float, np.ndarray]] = []
-    joints: dict[float, np.ndarray] = {}
-    bases: dict[float, np.ndarray] = {}
+    states = 0
     names: list[str] | None = None
-    for m in read_ros2_messages(str(files[0]), topics=wanted):
-        msg = m.ros_msg
-        topic = m.channel.topic
-        if topic == wrench_topic:
-            w = msg.wrench
-            wrenches.append((_stamp_s(msg.header), np.array([w.force.x, w.force.y, w.force.z])))
-        elif topic == topics.JOINT_STATES:
-            names = list(msg.name) if names is None else names
-            joints[_stamp_s(msg.header)] = np.asarray(msg.position, dtype=float)
-        else:
-            p, o = msg.pose.pose.position, msg.pose.pose.orientation
-            bases[_stamp_s(msg.header)] = np.array([p.x, p.y, p.z, o.x, o.y, o.z, o.w])
-    if not wrenches or not joints or not bases or names is None:
-        raise ValueError(
-            f"{files[0]}: needs {wanted}; found {len(wrenches)} wrenches, "
-            f"{len(joints)} joint states, {len(bases)} base states"
-        )
+    t_out, f_out, joints = [], [], []
     model = robot.load_pinocchio_model()
     data = model.createData()
-    order = [names.index(n) for n in robot.joint_names(model)]
     fid = model.getFrameId(hand_link)
-    t_out, f_out = [], []
-    for stamp, f_local in wrenches:
-        if stamp not in joints or stamp not in bases:
-            continue
-        q = np.concatenate([bases[stamp], joints[stamp][order]])
+    order = None
+    q = np.zeros(model.nq)
+    for m in read_ros2_messages(str(files[0]), topics=[topics.ROBOT_STATE]):
+        msg = m.ros_msg
+        states += 1
+        if names is None:
+            names = list(msg.joint_state.name)
+            order = [names.index(n) for n in robot.joint_names(model)]
+        contacts = list(msg.contacts.names)
+        if hand_link not in contacts:
+            raise ValueError(f"{topics.ROBOT_STATE} has no wrench for {hand_link!r}: {contacts}")
+        stamp = _stamp_s(msg.header)
+        p, o = msg.base.pose.pose.position, msg.base.pose.pose.orientation
+        q[:7] = (p.x, p.y, p.z, o.x, o.y, o.z, o.w)
+        q[7:] = np.asarray(msg.joint_state.position, dtype=float)[order]
+        f = msg.contacts.wrenches[contacts.index(hand_link)].force
         pin.framesForwardKinematics(model, data, q)
-        f_world = data.oMf[fid].rotation @ f_local
+        f_world = data.oMf[fid].rotation @ np.array([f.x, f.y, f.z])  # link -> world axes
         t_out.append(stamp)
         f_out.append(R_WALL_WORLD @ f_world)
-    jt = np.array(sorted(joints))
-    jq = np.array([joints[s][order] for s in jt])
+        joints.append((stamp, q[7:].copy()))
+    if not states:
+        raise ValueError(f"{files[0]}: no {topics.ROBOT_STATE} messages")
+    joints.sort(key=lambda row: row[0])
+    jt = np.array([t for t, _ in joints])
+    jq = np.array([qj for _, qj in joints])
     return RunTrace(
         t=np.array(t_out),
         force_wall=np.array(f_out).reshape(-1, 3),

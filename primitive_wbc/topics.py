@@ -8,9 +8,15 @@ Conventions
 - Joint order: always by name (``JointState.name``); never by index.
 - q, v: Pinocchio's free-flyer convention. The base is the ``pelvis`` link frame (not its
   centre of mass). Quaternions are x, y, z, w.
-- Contact wrenches (``WrenchStamped``): the total wrench the environment exerts on the
-  contact link, N and N m, about the origin of the link frame named in
-  ``header.frame_id`` and expressed in that frame (the ROS convention).
+- Contact wrenches (``primitive_wbc_interfaces/ContactWrenches``, all contact links in one
+  message): per link, the total wrench the environment exerts on it, N and N m, about the
+  origin of the link's frame and expressed in that frame (the convention of a
+  ``WrenchStamped`` whose ``header.frame_id`` is the link).
+- Rates: per 1 ms step sim_bridge publishes ``/clock`` and ``/robot_state`` (everything a
+  controller reads: joints, base, contact wrenches, one message), and every
+  ``standard_topics_every`` steps (10: 100 Hz) the standard ``/joint_states`` and
+  ``/base_state`` for ROS tools. On 2 cores every 1 kHz message costs each subscriber a
+  wake-up, ~50-80 us of CPU per step: the 1 kHz loop reads one message, not one per part.
 
 Pure Python: no rclpy import.
 """
@@ -20,8 +26,9 @@ CLOCK = "/clock"  # rosgraph_msgs/msg/Clock
 JOINT_STATES = "/joint_states"  # sensor_msgs/msg/JointState
 #: pelvis frame pose in ``world``; twist in ``pelvis`` (child) frame = Pinocchio's v[:6].
 BASE_STATE = "/base_state"  # nav_msgs/msg/Odometry
-#: one topic per contact link: CONTACT_WRENCH_PREFIX + link name.
-CONTACT_WRENCH_PREFIX = "/contact_wrench/"  # geometry_msgs/msg/WrenchStamped
+#: the whole measured state of one step: joint state, base odometry, contact wrenches
+#: (the three messages above, nested, same stamp), every step.
+ROBOT_STATE = "/robot_state"  # primitive_wbc_interfaces/msg/RobotState
 #: joint torque command by name: JointState with ``effort`` in N m (position/velocity empty).
 #: In lock-step mode each command received advances the world by one 1 ms step.
 JOINT_COMMAND = "/joint_commands"  # sensor_msgs/msg/JointState
@@ -36,8 +43,3 @@ SIM_PAUSE = "/sim_bridge/pause"  # std_srvs/srv/SetBool (true = pause)
 SYNTHESIZE = "/primitive_server/synthesize"  # primitive_wbc_interfaces/srv/Synthesize
 RECOGNIZE = "/primitive_server/recognize"  # primitive_wbc_interfaces/srv/Recognize
 LIST_PRIMITIVES = "/primitive_server/list_primitives"  # primitive_wbc_interfaces/srv/ListPrimitives
-
-
-def contact_wrench_topic(link: str) -> str:
-    """Topic of the measured wrench on ``link``."""
-    return CONTACT_WRENCH_PREFIX + link

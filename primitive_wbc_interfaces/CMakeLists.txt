@@ -7,15 +7,19 @@ find_package(builtin_interfaces REQUIRED)
 find_package(std_msgs REQUIRED)
 find_package(geometry_msgs REQUIRED)
 find_package(trajectory_msgs REQUIRED)
+find_package(sensor_msgs REQUIRED)
+find_package(nav_msgs REQUIRED)
 
 rosidl_generate_interfaces(${PROJECT_NAME}
   "msg/Goal.msg"
   "msg/ContactDiagnostics.msg"
   "msg/ControllerDiagnostics.msg"
+  "msg/ContactWrenches.msg"
+  "msg/RobotState.msg"
   "srv/Synthesize.srv"
   "srv/Recognize.srv"
   "srv/ListPrimitives.srv"
-  DEPENDENCIES builtin_interfaces std_msgs geometry_msgs trajectory_msgs
+  DEPENDENCIES builtin_interfaces std_msgs geometry_msgs trajectory_msgs sensor_msgs nav_msgs
 )
 
 # The PyPI ROS 2 wheels export CMake targets whose include paths name their build

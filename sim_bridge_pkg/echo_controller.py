@@ -1,9 +1,9 @@
 """A minimal controller for tests and benchmarks of ``sim_bridge``: one command per state.
 
-On every new ``/joint_states`` stamp it publishes one ``/joint_commands``: gravity
+On every new ``/robot_state`` stamp it publishes one ``/joint_commands``: gravity
 compensation plus a joint PD towards the first posture it saw,
-``tau = g(q) + Kp (q0 - q) - Kd qdot`` (N m; ``g`` from Pinocchio with the latest
-``/base_state``, gains capped by joint inertia as in :func:`simulator.inertia_capped_gains`),
+``tau = g(q) + Kp (q0 - q) - Kd qdot`` (N m; ``g`` from Pinocchio at the state's base pose
+and joints, gains capped by joint inertia as in :func:`simulator.inertia_capped_gains`),
 so the seated robot stays seated and the bridge simulates the contacts of a real run
 (under a plain PD the robot slides off the seat). ``--mode pd`` drops ``g``. A state
 re-published by the lock-step bridge while it waits (same stamp) is answered again only if
@@ -27,13 +27,13 @@ import time
 
 import numpy as np
 import rclpy
-from nav_msgs.msg import Odometry
 from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.qos import QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import JointState
 
-from primitive_wbc import robot, topics
+from primitive_wbc import cdr, robot, topics
+from primitive_wbc_interfaces.msg import RobotState
 from sim_bridge_pkg.simulator import inertia_capped_gains
 
 
@@ -47,8 +47,10 @@ class EchoController(Node):
         # depth 1000: a recorder may lag 1 s without losing a command (see sim_bridge_node)
         qos = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE)
         self.pub = self.create_publisher(JointState, topics.JOINT_COMMAND, qos)
-        self.create_subscription(JointState, topics.JOINT_STATES, self.joint_states_callback, qos)
-        self.create_subscription(Odometry, topics.BASE_STATE, self.base_state_callback, qos)
+        self.create_subscription(
+            RobotState, topics.ROBOT_STATE, self.robot_state_callback, qos, raw=True
+        )
+        self.reader = cdr.CdrReader(cdr.ROBOT_STATE)
         self.count, self.mode, self.min_subscribers = count, mode, min_subscribers
         self.pin = pin
         self.model = robot.load_pinocchio_model()
@@ -65,16 +67,13 @@ class EchoController(Node):
         self.duplicates = 0
         self.resent = 0
 
-    def base_state_callback(self, msg: Odometry) -> None:
-        p, o = msg.pose.pose.position, msg.pose.pose.orientation
-        self.q[:7] = (p.x, p.y, p.z, o.x, o.y, o.z, o.w)
-
-    def joint_states_callback(self, msg: JointState) -> None:
+    def robot_state_callback(self, data: bytes) -> None:
         if self.count and self.sent >= self.count:
             return
         if self.sent == 0 and self.pub.get_subscription_count() < self.min_subscribers:
             return  # not everyone hears the commands yet; the bridge re-publishes the state
-        stamp_ns = msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec
+        sec, nanosec = cdr.read_stamp(data)
+        stamp_ns = sec * 1_000_000_000 + nanosec
         if stamp_ns == self.last_stamp_ns:
             # The bridge re-publishes a state only after idling 0.1 s: either our command
             # for it was lost (a reader that matched us late drops it) or it is paused.
@@ -86,21 +85,23 @@ class EchoController(Node):
                 self.t_last = time.perf_counter()
             return
         self.last_stamp_ns = stamp_ns
-        q = np.frombuffer(msg.position, dtype=np.float64)
-        v = np.frombuffer(msg.velocity, dtype=np.float64)
+        views = self.reader.read(data)
+        q, v = views["joint_state.position"], views["joint_state.velocity"]
+        self.q[:7] = views["base.pose"]
         self.q[7:] = q  # names in Pinocchio order (the bridge's), checked on the first message
         if self.q0 is None:
-            if list(msg.name) != robot.joint_names(self.model):
+            names = self.reader.strings["joint_state.name"]
+            if names != robot.joint_names(self.model):
                 raise RuntimeError("echo_controller expects joint states in Pinocchio order")
             self.q0 = q.copy()
             self.kp, self.kd = inertia_capped_gains(self.model, [self.q.copy()], 1e-3)
-            self.cmd.name = list(msg.name)
+            self.cmd.name = list(names)
             self.t_first = time.perf_counter()
             self.stamp_first = stamp_ns
         tau = self.kp * (self.q0 - q) - self.kd * v
         if self.mode == "gravity":
             tau += self.pin.computeGeneralizedGravity(self.model, self.data, self.q)[6:]
-        self.cmd.header.stamp = msg.header.stamp
+        self.cmd.header.stamp.sec, self.cmd.header.stamp.nanosec = sec, nanosec
         self.cmd.effort = array.array("d", tau.tobytes())
         self.pub.publish(self.cmd)
         self.sent += 1

@@ -2,10 +2,11 @@
 
 Publishes (names and conventions from :mod:`primitive_wbc.topics`), in this order per step:
 ``/clock``, ``/base_state`` (nav_msgs/Odometry: pelvis frame pose in ``world``, twist in the
-pelvis frame), one ``/contact_wrench/<link>`` (geometry_msgs/WrenchStamped, link frame)
-per contact link, then ``/joint_states`` LAST (position rad, velocity rad/s, effort = the
-torque applied in the step, N m), so a controller that ticks on ``/joint_states`` has
-everything of that step. ``/robot_description`` (std_msgs/String) is transient local.
+pelvis frame), ``/contact_wrenches`` (primitive_wbc_interfaces/ContactWrenches: every
+contact link's wrench in its link frame), then ``/joint_states`` LAST (position rad,
+velocity rad/s, effort = the torque applied in the step, N m), so a controller that ticks on
+``/joint_states`` has everything of that step. ``/robot_description`` (std_msgs/String)
+is transient local.
 
 Subscribes ``/joint_commands`` (sensor_msgs/JointState, ``effort`` in N m by ``name``; all
 29 joints, any order). Services ``/sim_bridge/reset`` (std_srvs/Trigger: back to the seated
@@ -33,11 +34,12 @@ commands resume.
 from __future__ import annotations
 
 import array
+import struct
 import time
 
 import numpy as np
 import rclpy
-from geometry_msgs.msg import WrenchStamped
+from geometry_msgs.msg import Wrench
 from nav_msgs.msg import Odometry
 from rcl_interfaces.msg import ParameterDescriptor
 from rclpy.node import Node
@@ -46,10 +48,11 @@ from sensor_msgs.msg import JointState
 from std_msgs.msg import String
 from std_srvs.srv import SetBool, Trigger
 
+from primitive_wbc import cdr, robot, topics
 from primitive_wbc import params as wbc_params
-from primitive_wbc import robot, topics
+from primitive_wbc.cdr import CdrReader, RawMessage
 from primitive_wbc.node_utils import LATCHED_QOS, STREAM_QOS, spin_node
-from sim_bridge_pkg.raw_messages import RawMessage
+from primitive_wbc_interfaces.msg import ContactWrenches, RobotState
 from sim_bridge_pkg.simulator import SceneConfig, SimWorld, safe_damping_gains
 
 NODE_NAME = "sim_bridge"
@@ -59,7 +62,7 @@ _DESCRIPTIONS = {
     "command_timeout": "s without a valid command before the safe damping torque",
     "damping_gain": "N m s/rad, safe torque = -d * joint rate, d <= damping_gain per joint",
     "idle_publish_period": "s of wall time between re-publications while waiting (lockstep)",
-    "publish_wrenches_every": "publish the contact wrenches every n-th step",
+    "standard_topics_every": "publish /joint_states and /base_state every n-th step",
     "frame_id": "world frame name",
 }
 
@@ -92,7 +95,10 @@ class SimBridge(Node):
         self.command_timeout = float(p["command_timeout"])
         self.damping_gain = float(p["damping_gain"])
         self.idle_publish_period = float(p["idle_publish_period"])
-        self.wrench_every = max(1, int(p["publish_wrenches_every"]))
+        self.standard_every = int(p["standard_topics_every"])
+        if self.standard_every < 1:
+            raise ValueError(f"standard_topics_every must be >= 1, got {self.standard_every}")
+        self._last_published_step = -1
         self.frame_id = str(p["frame_id"])
         self.scene = SceneConfig.from_params(p["scene"])
 
@@ -133,13 +139,11 @@ class SimBridge(Node):
         self._pub_clock = self.create_publisher(Clock, topics.CLOCK, reliable)
         self._pub_joints = self.create_publisher(JointState, topics.JOINT_STATES, reliable)
         self._pub_base = self.create_publisher(Odometry, topics.BASE_STATE, reliable)
-        self._pub_wrench = [
-            self.create_publisher(WrenchStamped, topics.contact_wrench_topic(n), reliable)
-            for n in w.contact_links
-        ]
+        self._pub_state = self.create_publisher(RobotState, topics.ROBOT_STATE, reliable)
         self._pub_description = self.create_publisher(String, topics.ROBOT_DESCRIPTION, latched)
+        self._command_reader = CdrReader(cdr.JOINT_STATE)
         self.create_subscription(
-            JointState, topics.JOINT_COMMAND, self.joint_commands_callback, reliable
+            JointState, topics.JOINT_COMMAND, self.joint_commands_callback, reliable, raw=True
         )
         self.create_service(Trigger, topics.SIM_RESET, self.reset_callback)
         self.create_service(SetBool, topics.SIM_PAUSE, self.pause_callback)
@@ -161,75 +165,98 @@ class SimBridge(Node):
     # ---- messages, preallocated once ---------------------------------------------------
 
     def _build_messages(self) -> None:
-        """Serialized templates (see :mod:`sim_bridge_pkg.raw_messages`) for every topic."""
-        w, nj = self.world, self.nj
+        """Serialized templates (see :mod:`primitive_wbc.cdr`) for every topic."""
+        w, nj, nc, frame = self.world, self.nj, len(self.world.contact_links), self.frame_id
 
-        def set_attr(path):
-            *parents, leaf = path.split(".")
+        def joint_state() -> JointState:
+            m = JointState()
+            m.name = list(w.joint_names)
+            m.position, m.velocity, m.effort = _f64(nj), _f64(nj), _f64(nj)
+            return m
 
+        def odometry() -> Odometry:
+            m = Odometry()
+            m.header.frame_id, m.child_frame_id = frame, "pelvis"
+            return m
+
+        def contact_wrenches() -> ContactWrenches:
+            m = ContactWrenches()
+            m.header.frame_id = frame
+            m.names = list(w.contact_links)
+            m.wrenches = [Wrench() for _ in range(nc)]
+            return m
+
+        def field(path):
+            def get(msg):
+                for part in path.split("."):
+                    msg = getattr(msg, part)
+                return msg
+
+            return get
+
+        def first(path):  # sets the first float64 of the block at ``path``
             def setter(msg, value):
-                for p in parents:
-                    msg = getattr(msg, p)
-                setattr(msg, leaf, value)
+                target = field(path)(msg)
+                if hasattr(target, "__setitem__"):  # a float64[]
+                    target[0] = value
+                else:  # a Pose (position.x), a Twist (linear.x)
+                    (target.position if hasattr(target, "position") else target.linear).x = value
 
             return setter
 
-        def first_of(field):
-            def setter(msg, value):
-                getattr(msg, field)[0] = value
-
-            return setter
-
-        self._raw_clock = RawMessage(Clock(), "clock", {})
-        js = JointState()
-        js.name = list(w.joint_names)
-        js.position, js.velocity, js.effort = _f64(nj), _f64(nj), _f64(nj)
-        self._raw_js = RawMessage(
-            js,
-            "header.stamp",
-            {
-                "position": (first_of("position"), lambda m: m.position, nj),
-                "velocity": (first_of("velocity"), lambda m: m.velocity, nj),
-                "effort": (first_of("effort"), lambda m: m.effort, nj),
-            },
-        )
-        odom = Odometry()
-        odom.header.frame_id = self.frame_id
-        odom.child_frame_id = "pelvis"
-
-        def pose7(m):
-            p, o = m.pose.pose.position, m.pose.pose.orientation
+        def pose7(pose):
+            p, o = pose.position, pose.orientation
             return [p.x, p.y, p.z, o.x, o.y, o.z, o.w]
 
-        def twist6(m):
-            lin, ang = m.twist.twist.linear, m.twist.twist.angular
-            return [lin.x, lin.y, lin.z, ang.x, ang.y, ang.z]
+        def twist6(twist):
+            return [twist.linear.x, twist.linear.y, twist.linear.z] + [
+                twist.angular.x,
+                twist.angular.y,
+                twist.angular.z,
+            ]
 
-        self._raw_odom = RawMessage(
-            odom,
-            "header.stamp",
-            {
-                "pose": (set_attr("pose.pose.position.x"), pose7, 7),  # position, quaternion
-                "twist": (set_attr("twist.twist.linear.x"), twist6, 6),  # linear, angular
-            },
+        def wrenches6(wrenches):
+            return [
+                x
+                for wr in wrenches
+                for x in (wr.force.x, wr.force.y, wr.force.z, wr.torque.x, wr.torque.y, wr.torque.z)
+            ]
+
+        def joint_blocks(prefix):
+            return {
+                k: (first(prefix + k), field(prefix + k), nj)
+                for k in ("position", "velocity", "effort")
+            }
+
+        def base_blocks(prefix):
+            pose, twist = prefix + "pose.pose", prefix + "twist.twist"
+            return {
+                "pose": (first(pose), lambda m: pose7(field(pose)(m)), 7),
+                "twist": (first(twist), lambda m: twist6(field(twist)(m)), 6),
+            }
+
+        self._raw_clock = RawMessage(Clock(), "clock", {})
+        self._raw_js = RawMessage(joint_state(), "header.stamp", joint_blocks(""))
+        self._raw_odom = RawMessage(odometry(), "header.stamp", base_blocks(""))
+        state = RobotState()
+        state.header.frame_id = frame
+        state.joint_state = joint_state()
+        state.base = odometry()
+        state.contacts = contact_wrenches()
+        blocks = joint_blocks("joint_state.") | base_blocks("base.")
+        blocks["wrenches"] = (  # a Wrench[] block starts at the first force.x
+            lambda m, value: setattr(m.contacts.wrenches[0].force, "x", value),
+            lambda m: wrenches6(m.contacts.wrenches),
+            6 * nc,
         )
-
-        def wrench6(m):
-            f, t = m.wrench.force, m.wrench.torque
-            return [f.x, f.y, f.z, t.x, t.y, t.z]
-
-        self._wrench_local = np.zeros((len(w.contact_links), 6))
-        self._raw_wrench = []
-        for name in w.contact_links:
-            m = WrenchStamped()
-            m.header.frame_id = name
-            raw = RawMessage(
-                m, "header.stamp", {"wrench": (set_attr("wrench.force.x"), wrench6, 6)}
-            )
-            self._raw_wrench.append(raw)
+        stamps = [f"{p}header.stamp" for p in ("", "joint_state.", "base.", "contacts.")]
+        self._raw_state = RawMessage(state, stamps, blocks)
+        self._wrench_rows = self._raw_state.views["wrenches"].reshape(nc, 6)
 
     def publish_state(self) -> None:
-        """Publish the current state: clock, base, wrenches, joint states (last).
+        """Publish the current state: ``/clock``, ``/robot_state`` and, every
+        ``standard_topics_every`` steps (and whenever the world is idle), ``/base_state``
+        and ``/joint_states`` (last).
 
         Everything is computed and written into the serialized templates first, then the
         messages go out back to back (a subscriber woken by the first finds the rest).
@@ -238,63 +265,67 @@ class SimBridge(Node):
         sec, nanosec = divmod(w.steps * self._dt_ns, 1_000_000_000)
         q, v = self._q, self._v
         w.read_state(q, v)
-        wrenches = w.steps % self.wrench_every == 0
-        if wrenches:
-            w.contact_wrenches_into(self._wrench_local)
-            for i, raw in enumerate(self._raw_wrench):
-                raw.set_stamp(sec, nanosec)
-                raw.views["wrench"][:] = self._wrench_local[i]
-        clock, odom, js = self._raw_clock, self._raw_odom, self._raw_js
-        clock.set_stamp(sec, nanosec)
-        odom.set_stamp(sec, nanosec)
-        odom.views["pose"][:] = q[:7]
-        odom.views["twist"][:] = v[:6]
-        js.set_stamp(sec, nanosec)
-        js.views["position"][:] = q[7:]
-        js.views["velocity"][:] = v[6:]
-        js.views["effort"][:] = w.applied_torque
-
-        self._pub_clock.publish(clock.data())
-        self._pub_base.publish(odom.data())
-        if wrenches:
-            for raw, pub in zip(self._raw_wrench, self._pub_wrench, strict=True):
-                pub.publish(raw.data())
-        self._pub_joints.publish(js.data())
+        w.contact_wrenches_into(self._wrench_rows)
+        state = self._raw_state
+        state.set_stamp(sec, nanosec)
+        views = state.views
+        views["pose"][:] = q[:7]
+        views["twist"][:] = v[:6]
+        views["position"][:] = q[7:]
+        views["velocity"][:] = v[6:]
+        views["effort"][:] = w.applied_torque
+        self._raw_clock.set_stamp(sec, nanosec)
+        # the standard topics at their rate, and with every idle re-publication
+        standard = w.steps % self.standard_every == 0 or w.steps == self._last_published_step
+        self._pub_clock.publish(self._raw_clock.data())
+        self._pub_state.publish(state.data())
+        if standard:
+            odom, js = self._raw_odom, self._raw_js
+            odom.set_stamp(sec, nanosec)
+            odom.views["pose"][:] = views["pose"]
+            odom.views["twist"][:] = views["twist"]
+            js.set_stamp(sec, nanosec)
+            js.views["position"][:] = views["position"]
+            js.views["velocity"][:] = views["velocity"]
+            js.views["effort"][:] = views["effort"]
+            self._pub_base.publish(odom.data())
+            self._pub_joints.publish(js.data())
+        self._last_published_step = w.steps
         self._last_publish_wall = time.monotonic()
 
     # ---- commands -----------------------------------------------------------------------
 
-    def _parse_command(self, msg: JointState) -> tuple[str, str] | None:
-        """Copy a valid command into ``self._cmd``; else return (kind, error message)."""
-        names = msg.name
-        if len(names) != self.nj or len(msg.effort) != self.nj:
+    def _parse_command(self, data: bytes) -> tuple[str, str] | None:
+        """Copy a valid command (serialized JointState) into ``self._cmd``; else return
+        (kind, error message)."""
+        try:
+            effort = self._command_reader.read(data)["effort"]
+        except (ValueError, struct.error, UnicodeDecodeError) as e:
+            return "malformed", f"rejected /joint_commands: not a valid JointState ({e})"
+        names = self._command_reader.strings["name"]
+        if len(names) != self.nj or len(effort) != self.nj:
             return "length", (
-                f"rejected /joint_commands: {len(names)} names and {len(msg.effort)} "
+                f"rejected /joint_commands: {len(names)} names and {len(effort)} "
                 f"efforts, expected {self.nj} of each (all joints, by name)"
             )
-        if names != self._cached_names:
+        if names is not self._cached_names:
             unknown = [n for n in names if n not in self._joint_index]
             if unknown:
                 return "unknown", f"rejected /joint_commands: unknown joint names {unknown}"
             if len(set(names)) != self.nj:
                 return "duplicate", "rejected /joint_commands: duplicate joint names"
-            self._cached_names = list(names)
+            self._cached_names = names
             self._cached_perm = np.array([self._joint_index[n] for n in names])
-        effort = (
-            np.frombuffer(msg.effort, dtype=np.float64)
-            if isinstance(msg.effort, array.array)
-            else np.asarray(msg.effort, dtype=np.float64)
-        )
         if not np.isfinite(effort).all():
             bad = [names[k] for k in np.flatnonzero(~np.isfinite(effort))]
             return "non-finite", f"rejected /joint_commands: non-finite effort for {bad}"
         self._cmd[self._cached_perm] = effort
         return None
 
-    def joint_commands_callback(self, msg: JointState) -> None:
-        """Validate and store a torque command; in lock-step mode, step once."""
+    def joint_commands_callback(self, data: bytes) -> None:
+        """Validate and store a torque command (CDR); in lock-step mode, step once."""
         self.n_commands += 1
-        error = self._parse_command(msg)
+        error = self._parse_command(data)
         if error is None:
             self._last_valid_wall = time.monotonic()
             self._last_valid_step = self.world.steps

@@ -327,7 +327,7 @@ class ContactWrench:
     torque_world : np.ndarray, shape (3,)
         Moment about the link frame origin, N m, world axes.
     force_local, torque_local : np.ndarray, shape (3,)
-        The same wrench in the link frame (what ``/contact_wrench/<link>`` carries).
+        The same wrench in the link frame (what ``/contact_wrenches`` carries).
     in_contact : bool
         At least one contact point this step.
     n_points : int

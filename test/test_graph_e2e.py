@@ -13,7 +13,6 @@ import pytest
 
 from primitive_wbc import topics
 from primitive_wbc.bringup import Graph, default_specs
-from primitive_wbc.params import load_params
 
 rclpy = pytest.importorskip("rclpy")
 
@@ -54,8 +53,7 @@ def run(tmp_path_factory):
 
     default_library()  # built (or loaded) here, not inside the server's start-up timeout
     tmp = tmp_path_factory.mktemp("e2e")
-    contact_links = load_params("sim_bridge")["scene"]["contact_links"]
-    specs = default_specs(tmp / "bags", "e2e", contact_links=contact_links)
+    specs = default_specs(tmp / "bags", "e2e")
     graph = Graph(
         specs=specs,
         bag_dir=tmp / "bags",
@@ -98,28 +96,29 @@ def test_bag_has_every_topic_of_the_run_with_consistent_counts(run):
         topics.REFERENCE_TRAJECTORY,
         topics.CONTROLLER_DIAGNOSTICS,
         topics.SYNTHESIZE + "/_service_event",
-    } | {
-        topics.contact_wrench_topic(link)
-        for link in load_params("sim_bridge")["scene"]["contact_links"]
+        topics.ROBOT_STATE,
     }
     assert expected <= set(counts), expected - set(counts)
     # the independent reader finds exactly the counts metadata.yaml states
     wanted = [t for t in expected if not t.endswith("_service_event")]  # see test_rec_*
     read = dict.fromkeys(wanted, 0)
-    stamps = set()
+    stamps, standard = set(), set()
     trajectory = None
     for m in read_ros2_messages(str(next(bag.glob("*.mcap"))), topics=wanted):
         read[m.channel.topic] += 1
-        if m.channel.topic == topics.JOINT_STATES:
+        if m.channel.topic in (topics.ROBOT_STATE, topics.JOINT_STATES):
             s = m.ros_msg.header.stamp
-            stamps.add(s.sec * 10**9 + s.nanosec)
+            ns = s.sec * 10**9 + s.nanosec
+            (stamps if m.channel.topic == topics.ROBOT_STATE else standard).add(ns)
         if m.channel.topic == topics.REFERENCE_TRAJECTORY:
             trajectory = m.ros_msg
     assert read == {t: counts[t] for t in wanted}
-    # one joint state per 1 ms step, each step once (the idle re-publications repeat a stamp)
+    # one robot state per 1 ms step, each step once (the idle re-publications repeat a stamp)
     steps = sorted(stamps)
     assert len(steps) > 500
     assert np.allclose(np.diff(steps), 1_000_000)
+    # the standard /joint_states every 10th step (config/sim_bridge.yaml), and when idle
+    assert {s for s in steps if s % 10_000_000 == 0} <= standard <= set(steps)
     assert counts[topics.CLOCK] >= len(steps)
     assert counts[topics.SYNTHESIZE + "/_service_event"] >= 2  # request and response
     # the executed trajectory is the one the server answered

@@ -54,7 +54,12 @@ def test_lockstep_graph_recording(tmp_path):
         if s.sec or s.nanosec:
             stamps[m.channel.topic].add(s.sec * 10**9 + s.nanosec)
     per_step = {t: len(v) for t, v in stamps.items()}
-    assert len(set(per_step.values())) == 1, per_step
+    # /clock and /robot_state every step, the standard topics every 10th (and when idle)
+    steps_seen = stamps[topics.CLOCK]
+    assert stamps[topics.ROBOT_STATE] == steps_seen, per_step
+    tenth = {s for s in steps_seen if s % 10_000_000 == 0}
+    for t in (topics.JOINT_STATES, topics.BASE_STATE):
+        assert tenth <= stamps[t] <= steps_seen, (t, per_step)
     assert all(counts[t] >= per_step[t] for t in sim_topics)
     clock = [
         m.ros_msg.clock.sec * 10**9 + m.ros_msg.clock.nanosec

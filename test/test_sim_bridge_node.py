@@ -21,17 +21,19 @@ import numpy as np
 import pytest
 import rclpy
 import rclpy.executors
-from geometry_msgs.msg import WrenchStamped
 from nav_msgs.msg import Odometry
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
+from rclpy.serialization import serialize_message
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
 from std_msgs.msg import String
 from std_srvs.srv import SetBool, Trigger
 
 from primitive_wbc import robot, topics
+from primitive_wbc.params import load_params
 from primitive_wbc.ros_env import isolated_ros_env, stop_process
+from primitive_wbc_interfaces.msg import ContactWrenches, RobotState
 from sim_bridge_pkg.simulator import load_scene_config
 
 TIMEOUT = 0.02  # s of sim time (lock-step bridge)
@@ -63,43 +65,33 @@ class Client(Node):
     def __init__(self, name: str, context=None):
         super().__init__(name, context=context)
         qos = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE)
+        # from /robot_state, every step: its joint state, base odometry and contact wrenches
         self.joint_states: list[JointState] = []
         self.base: list[Odometry] = []
         self.base_by_stamp: dict[int, Odometry] = {}
+        self.wrenches: list[ContactWrenches] = []
         self.clock: list[int] = []
-        self.wrenches: dict[str, list[WrenchStamped]] = {n: [] for n in SCENE.contact_links}
-        self.order: list[str] = []  # topic of each message in arrival order
-        self.create_subscription(JointState, topics.JOINT_STATES, self.js_callback, qos)
-        self.create_subscription(Odometry, topics.BASE_STATE, self.base_callback, qos)
+        # the standard topics (every standard_topics_every steps)
+        self.standard_js: list[JointState] = []
+        self.standard_base: list[Odometry] = []
+        self.create_subscription(RobotState, topics.ROBOT_STATE, self.state_callback, qos)
         self.create_subscription(Clock, topics.CLOCK, self.clock_callback, qos)
-        for n in SCENE.contact_links:
-            self.create_subscription(
-                WrenchStamped,
-                topics.contact_wrench_topic(n),
-                lambda m, n=n: self.wrench_callback(n, m),
-                qos,
-            )
+        self.create_subscription(JointState, topics.JOINT_STATES, self.standard_js.append, qos)
+        self.create_subscription(Odometry, topics.BASE_STATE, self.standard_base.append, qos)
         self.cmd_pub = self.create_publisher(JointState, topics.JOINT_COMMAND, qos)
         self.reset_cli = self.create_client(Trigger, topics.SIM_RESET)
         self.pause_cli = self.create_client(SetBool, topics.SIM_PAUSE)
         self.exe = rclpy.executors.SingleThreadedExecutor(context=context)
         self.exe.add_node(self)
 
-    def js_callback(self, m):
-        self.joint_states.append(m)
-        self.order.append("joint_states")
-
-    def base_callback(self, m):
-        self.base.append(m)
-        self.base_by_stamp[stamp_ns(m.header.stamp)] = m
-        self.order.append("base")
+    def state_callback(self, m: RobotState):
+        self.joint_states.append(m.joint_state)
+        self.base.append(m.base)
+        self.base_by_stamp[stamp_ns(m.header.stamp)] = m.base
+        self.wrenches.append(m.contacts)
 
     def clock_callback(self, m):
         self.clock.append(stamp_ns(m.clock))
-
-    def wrench_callback(self, n, m):
-        self.wrenches[n].append(m)
-        self.order.append("wrench")
 
     def spin_until(self, pred, timeout: float = 10.0) -> bool:
         deadline = time.monotonic() + timeout
@@ -124,9 +116,6 @@ class Client(Node):
         self.command(effort, names)
         assert self.spin_until(lambda: self.latest_stamp() > before, timeout), "no step"
         js = self.joint_states[-1]
-        # topics arrive independently: wait for this step's base state too
-        t = stamp_ns(js.header.stamp)
-        assert self.spin_until(lambda: t in self.base_by_stamp, timeout), "no base state"
         return js
 
     def call(self, client, request, timeout: float = 10.0):
@@ -242,7 +231,7 @@ def test_lockstep_n_commands_give_n_steps(bridge):
     assert client.spin_until(lambda: client.latest_stamp() == 0)
     start = client.latest_stamp()
     n_js, n_clock = len(client.joint_states), len(client.clock)
-    n_w = {k: len(v) for k, v in client.wrenches.items()}
+    n_w = len(client.wrenches)
     n_steps = 200
     js = client.joint_states[-1]
     for _ in range(n_steps):  # ping-pong
@@ -263,11 +252,25 @@ def test_lockstep_n_commands_give_n_steps(bridge):
     clock = np.array(client.clock[n_clock:])
     assert np.all(np.diff(clock) >= 0)
     assert set(np.diff(np.unique(clock))) == {1_000_000}
-    # wrenches: one per step per contact link, in the link frame
-    for link in SCENE.contact_links:
-        msgs = client.wrenches[link][n_w[link] :]
-        assert {stamp_ns(m.header.stamp) for m in msgs} >= set(new)
-        assert all(m.header.frame_id == link for m in msgs)
+    # wrenches: one message per step, a wrench per contact link
+    msgs = client.wrenches[n_w:]
+    assert {stamp_ns(m.header.stamp) for m in msgs} >= set(new)
+    assert all(
+        list(m.names) == list(SCENE.contact_links) and len(m.wrenches) == len(m.names) for m in msgs
+    )
+    # the standard topics: every 10th step (config/sim_bridge.yaml), the same content
+    every = load_params("sim_bridge")["standard_topics_every"]
+    assert every == 10
+    by_stamp = {stamp_ns(m.header.stamp): m for m in client.joint_states[n_js:]}
+    std = {
+        stamp_ns(m.header.stamp): m for m in client.standard_js if stamp_ns(m.header.stamp) > start
+    }
+    assert sorted(std) == [t for t in new if (t // 1_000_000) % every == 0]
+    for t, m in std.items():
+        assert list(m.position) == list(by_stamp[t].position)
+        assert list(m.effort) == list(by_stamp[t].effort)
+    base = {stamp_ns(m.header.stamp) for m in client.standard_base}
+    assert set(std) <= base
 
 
 def test_messages_names_and_units(bridge):
@@ -288,11 +291,10 @@ def test_messages_names_and_units(bridge):
     np.testing.assert_allclose(js.effort, ctl.last, atol=1e-9)
     # the seated robot's weight is on feet and seat: wrench z in link frames -> world
     fz = 0.0
-    for link in SCENE.contact_links:
-        msgs = client.wrenches[link]
-        assert client.spin_until(lambda msgs=msgs: stamp_ns(msgs[-1].header.stamp) == t)
-        w = msgs[-1]
-        f = np.array([w.wrench.force.x, w.wrench.force.y, w.wrench.force.z])
+    msgs = client.wrenches
+    assert client.spin_until(lambda: stamp_ns(msgs[-1].header.stamp) == t)
+    for link, w in zip(msgs[-1].names, msgs[-1].wrenches, strict=True):
+        f = np.array([w.force.x, w.force.y, w.force.z])
         fz += f @ link_rotation(js, base, link)[2]  # world z row of R
     mass = 33.342
     assert fz == pytest.approx(mass * 9.81, rel=0.02)  # N, as in the core test
@@ -366,6 +368,13 @@ def test_bad_commands_rejected_node_stays_up(bridge):
     for effort, names in bad:
         js = client.step(effort, names)  # lock-step: still one step, previous command in force
         np.testing.assert_allclose(js.effort, good, atol=1e-12)
+    # bytes that are no JointState (the bridge reads commands raw): rejected, one step
+    valid = serialize_message(JointState(name=list(JOINTS), effort=[0.0] * 29))
+    for garbage in (valid[:-40], valid[:2] + b"\xff" * (len(valid) - 2)):
+        before = client.latest_stamp()
+        client.cmd_pub.publish(garbage)
+        assert client.spin_until(lambda before=before: client.latest_stamp() > before)
+        np.testing.assert_allclose(client.joint_states[-1].effort, good, atol=1e-12)
     assert proc.poll() is None
     # by name, any order: a permuted valid command is applied joint by joint
     perm = np.random.default_rng(3).permutation(29)
@@ -374,6 +383,7 @@ def test_bad_commands_rejected_node_stays_up(bridge):
     text = log.read_text()
     assert "rejected /joint_commands: unknown joint names ['no_such_joint']" in text
     assert "rejected /joint_commands" in text and "non-finite" in text
+    assert "rejected /joint_commands: not a valid JointState" in text
 
 
 def test_timeout_switches_to_damping(bridge):
@@ -471,20 +481,9 @@ def test_params_file_standing_scene(graph, tmp_path):
     try:
         assert client.spin_until(lambda: len(client.base) > 0, timeout=60.0), log.read_text()
         assert client.base[-1].pose.pose.position.z == pytest.approx(0.8005, abs=1e-6)
-        expected = {
-            topics.contact_wrench_topic(n)
-            for n in ("left_ankle_roll_link", "right_ankle_roll_link", "right_hand_contact")
-        }
-
-        def published():  # the client subscribes to all six: count the bridge's publishers
-            links = SCENE.contact_links
-            return {
-                topics.contact_wrench_topic(n)
-                for n in links
-                if client.count_publishers(topics.contact_wrench_topic(n)) > 0
-            }
-
-        assert client.spin_until(lambda: published() == expected, timeout=10.0), published()
+        expected = ["left_ankle_roll_link", "right_ankle_roll_link", "right_hand_contact"]
+        assert client.spin_until(lambda: len(client.wrenches) > 0, timeout=10.0)
+        assert list(client.wrenches[-1].names) == expected
         assert "seat False, wall False" in log.read_text()
     finally:
         client.destroy_node()

@@ -19,7 +19,7 @@ from sensor_msgs.msg import JointState
 
 from primitive_wbc import topics
 from primitive_wbc.ros_env import isolated_ros_env, stop_process
-from primitive_wbc_interfaces.msg import ControllerDiagnostics
+from primitive_wbc_interfaces.msg import ControllerDiagnostics, RobotState
 
 SIM_TIME = 1.5  # s of sim time to run
 WALL_LIMIT = 90.0  # s
@@ -44,16 +44,16 @@ class Listener(Node):
         self.last_state: JointState | None = None
         self.diags: list[ControllerDiagnostics] = []
         self.commands: list[JointState] = []
-        self.create_subscription(JointState, topics.JOINT_STATES, self.js_callback, qos)
+        self.create_subscription(RobotState, topics.ROBOT_STATE, self.state_callback, qos)
         self.create_subscription(JointState, topics.JOINT_COMMAND, self.cmd_callback, qos)
         self.create_subscription(
             ControllerDiagnostics, topics.CONTROLLER_DIAGNOSTICS, self.diag_callback, 10
         )
         self.set_params = self.create_client(SetParameters, "/torque_controller/set_parameters")
 
-    def js_callback(self, msg: JointState) -> None:
+    def state_callback(self, msg: RobotState) -> None:
         self.stamps.append(msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec)
-        self.last_state = msg
+        self.last_state = msg.joint_state
 
     def cmd_callback(self, msg: JointState) -> None:
         self.commands.append(msg)

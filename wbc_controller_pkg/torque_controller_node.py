@@ -1,16 +1,20 @@
-"""Node ``torque_controller``: the whole-body torque controller, one step per joint state.
+"""Node ``torque_controller``: the whole-body torque controller, one step per robot state.
 
-Lock-step with ``sim_bridge``: every ``/joint_states`` with a new stamp runs one control
-step (:meth:`WholeBodyController.update`) on that state, the ``/base_state`` of the same
-stamp (the bridge publishes it first; a mismatch is counted and the latest is used) and the
-latest ``/contact_wrench/<link>`` of each contact, then publishes ``/joint_commands`` (effort
-by name) with the state's stamp. A state the bridge re-publishes while it waits (same stamp)
-is answered with the same command again if ours is more than 50 ms overdue (a command lost
-at discovery would otherwise deadlock the ping-pong). ``/reference_trajectory``
-(JointTrajectory, transient local) is tracked from its header stamp (zero: from the next
-tick); before one arrives the controller holds the posture of its first state.
-``/torque_controller/diagnostics`` (ControllerDiagnostics) goes out every
+Lock-step with ``sim_bridge``: every ``/robot_state`` (RobotState: joints, base, contact
+wrenches of one step) with a new stamp runs one control step
+(:meth:`WholeBodyController.update`; contacts matched by link name), then publishes
+``/joint_commands`` (effort by name) with the state's stamp. A state the bridge re-publishes
+while it waits (same stamp) is answered with the same command again if ours is more than
+50 ms overdue (a command lost at discovery would otherwise deadlock the ping-pong).
+``/reference_trajectory`` (JointTrajectory, transient local) is tracked from its header
+stamp (zero: from the next tick); before one arrives the controller holds the posture of its
+first state. ``/torque_controller/diagnostics`` (ControllerDiagnostics) goes out every
 ``diagnostics_period`` s of sim time.
+
+The 1 kHz path takes the state as CDR bytes (a ``raw=True`` subscription read by
+:mod:`primitive_wbc.cdr`: no Python message per sample) and publishes a command serialized
+once and patched in place, on rclpy's EventsExecutor: each typed message or executor wake-up
+would cost the graph's real-time factor tens of microseconds per step.
 
 Parameters: those of ``config/torque_controller.yaml`` (mode, gains, weights, contacts, ...),
 read at start-up; at run time ``mode`` and each contact's desired ``force`` / ``torque``
@@ -19,21 +23,19 @@ read at start-up; at run time ``mode`` and each contact's desired ``force`` / ``
 
 from __future__ import annotations
 
-import array
 import time
 
 import numpy as np
-from geometry_msgs.msg import WrenchStamped
-from nav_msgs.msg import Odometry
 from rcl_interfaces.msg import SetParametersResult
 from rclpy.node import Node
 from sensor_msgs.msg import JointState
 from trajectory_msgs.msg import JointTrajectory
 
-from primitive_wbc import topics
+from primitive_wbc import cdr, topics
+from primitive_wbc.cdr import CdrReader, RawMessage, read_stamp
 from primitive_wbc.node_utils import LATCHED_QOS, STREAM_QOS, spin_node
 from primitive_wbc.params import flatten, load_params, unflatten
-from primitive_wbc_interfaces.msg import ContactDiagnostics, ControllerDiagnostics
+from primitive_wbc_interfaces.msg import ContactDiagnostics, ControllerDiagnostics, RobotState
 from wbc_controller_pkg.config import MODES, ControllerConfig
 from wbc_controller_pkg.controller import WholeBodyController
 from wbc_controller_pkg.reference import QuinticTrajectory
@@ -44,12 +46,6 @@ RESEND_AFTER_S = 0.05
 
 def _stamp_s(stamp) -> float:
     return stamp.sec + 1e-9 * stamp.nanosec
-
-
-def _as_array(values) -> np.ndarray:
-    if isinstance(values, array.array):
-        return np.frombuffer(values, dtype=np.float64)
-    return np.asarray(values, dtype=np.float64)
 
 
 def trajectory_from_msg(msg: JointTrajectory) -> QuinticTrajectory:
@@ -90,14 +86,13 @@ class TorqueControllerNode(Node):
         self.q[6] = 1.0
         self.v = np.zeros(nv)
         self._perm: np.ndarray | None = None
-        self._cached_names: list[str] = []
-        self._base_stamp = None
-        self._have_base = False
+        self._state_reader = CdrReader(cdr.ROBOT_STATE)
+        self._layout: tuple | None = None  # (joint names, contact names) of self._perm/_rows
+        self._wrench_rows: list[tuple[int, np.ndarray]] = []  # (row in msg, our buffer)
         self._wrench = {c.link: np.zeros(6) for c in self.cfg.contacts}
         self._last_key = None
         self._last_sent_wall = 0.0
         self._next_diag = 0.0
-        self.n_stale_base = 0
         self.n_ticks = 0
 
         reliable, latched = STREAM_QOS, LATCHED_QOS
@@ -105,41 +100,32 @@ class TorqueControllerNode(Node):
         self.pub_diag = self.create_publisher(
             ControllerDiagnostics, topics.CONTROLLER_DIAGNOSTICS, 10
         )
-        self.create_subscription(Odometry, topics.BASE_STATE, self.base_state_callback, reliable)
-        for c in self.cfg.contacts:
-            self.create_subscription(
-                WrenchStamped,
-                topics.contact_wrench_topic(c.link),
-                lambda msg, link=c.link: self.wrench_callback(link, msg),
-                reliable,
-            )
         self.create_subscription(
             JointTrajectory, topics.REFERENCE_TRAJECTORY, self.trajectory_callback, latched
         )
         self.create_subscription(
-            JointState, topics.JOINT_STATES, self.joint_states_callback, reliable
+            RobotState, topics.ROBOT_STATE, self.robot_state_callback, reliable, raw=True
         )
         self.add_on_set_parameters_callback(self.parameters_callback)
-        self.cmd = JointState()
-        self.cmd.name = list(self.joint_names)
+        cmd = JointState()
+        cmd.name = list(self.joint_names)
+        cmd.effort = [0.0] * len(self.joint_names)
+
+        def first_effort(msg, value):
+            msg.effort[0] = value
+
+        #: /joint_commands, serialized once: stamp and effort (N m) patched per tick
+        self.cmd = RawMessage(
+            cmd,
+            "header.stamp",
+            {"effort": (first_effort, lambda m: m.effort, len(self.joint_names))},
+        )
         self.get_logger().info(
             f"torque_controller: mode {self.ctrl.mode}, {len(self.cfg.contacts)} contacts "
             f"({', '.join(c.link for c in self.cfg.contacts)}), hand {self.cfg.hand}"
         )
 
     # ---- inputs -------------------------------------------------------------------------
-    def base_state_callback(self, msg: Odometry) -> None:
-        p, o = msg.pose.pose.position, msg.pose.pose.orientation
-        lin, ang = msg.twist.twist.linear, msg.twist.twist.angular
-        self.q[:7] = (p.x, p.y, p.z, o.x, o.y, o.z, o.w)
-        self.v[:6] = (lin.x, lin.y, lin.z, ang.x, ang.y, ang.z)
-        self._base_stamp = (msg.header.stamp.sec, msg.header.stamp.nanosec)
-        self._have_base = True
-
-    def wrench_callback(self, link: str, msg: WrenchStamped) -> None:
-        f, t = msg.wrench.force, msg.wrench.torque
-        self._wrench[link][:] = (f.x, f.y, f.z, t.x, t.y, t.z)
-
     def trajectory_callback(self, msg: JointTrajectory) -> None:
         try:
             traj = trajectory_from_msg(msg)
@@ -157,56 +143,79 @@ class TorqueControllerNode(Node):
             f"{len(traj.names)} joints"
         )
 
-    def joint_states_callback(self, msg: JointState) -> None:
-        key = (msg.header.stamp.sec, msg.header.stamp.nanosec)
+    def robot_state_callback(self, data: bytes) -> None:
+        """RobotState (CDR): one control step per new stamp."""
+        key = read_stamp(data)
         if key == self._last_key:
             if time.monotonic() - self._last_sent_wall > RESEND_AFTER_S:
-                self._publish(self.cmd)
+                self._publish()
             return
-        if not self._have_base:
+        try:
+            views = self._state_reader.read(data)
+        except ValueError as e:
+            self.get_logger().error(f"/robot_state: {e}", throttle_duration_sec=1.0)
             return
-        if list(msg.name) != self._cached_names:
-            try:
-                perm = self.ctrl.dyn.joint_index(list(msg.name))
-            except ValueError as e:
-                self.get_logger().error(f"/joint_states: {e}", throttle_duration_sec=1.0)
+        strings = self._state_reader.strings
+        layout = (strings["joint_state.name"], strings["contacts.names"])
+        known = self._layout
+        if known is None or layout[0] is not known[0] or layout[1] is not known[1]:
+            self._layout = None
+            error = self._set_layout(*layout, views)
+            if error:
+                self.get_logger().error(f"/robot_state: {error}", throttle_duration_sec=1.0)
                 return
-            if len(set(perm.tolist())) != len(self.joint_names):
-                self.get_logger().error(
-                    "/joint_states must name every joint once", throttle_duration_sec=1.0
-                )
-                return
-            self._perm = perm
-            self._cached_names = list(msg.name)
-        self.q[7:][self._perm] = _as_array(msg.position)
-        self.v[6:][self._perm] = _as_array(msg.velocity)
-        if self._base_stamp != key:
-            self.n_stale_base += 1
-            self.get_logger().warning(
-                f"/base_state stamp {self._base_stamp} differs from /joint_states {key} "
-                f"({self.n_stale_base} so far): using the latest",
-                throttle_duration_sec=1.0,
-            )
-        t = _stamp_s(msg.header.stamp)
+            self._layout = layout
+        self.q[:7] = views["base.pose"]
+        self.v[:6] = views["base.twist"]
+        self.q[7:][self._perm] = views["joint_state.position"]
+        self.v[6:][self._perm] = views["joint_state.velocity"]
+        rows = views["contacts.wrenches"]
+        for i, w in self._wrench_rows:
+            w[:] = rows[i]
+        t = key[0] + 1e-9 * key[1]
         tau = self.ctrl.update(t, self.q, self.v, self._wrench, wrench_frame="local")
-        self.cmd.header.stamp = msg.header.stamp
-        self.cmd.effort = tau.tolist()
+        self.cmd.set_stamp(*key)
+        self.cmd.views["effort"][:] = tau
         self._last_key = key
-        self._publish(self.cmd)
+        self._publish()
         self.n_ticks += 1
         if t >= self._next_diag:
             self._next_diag = t + self.diagnostics_period
-            self.publish_diagnostics(msg.header.stamp)
+            self.publish_diagnostics(key)
 
-    def _publish(self, msg: JointState) -> None:
-        self.pub_cmd.publish(msg)
+    def _set_layout(self, joints: list[str], links: list[str], views: dict) -> str | None:
+        """Map a state's joint and contact names to ours; an error message if they don't fit.
+
+        Every joint must be named once, with a position and a velocity; contacts are matched
+        by link name (links we do not control are ignored; a configured contact missing
+        from the message keeps a zero wrench, with a warning).
+        """
+        try:
+            perm = self.ctrl.dyn.joint_index(joints)
+        except ValueError as e:
+            return str(e)
+        if len(set(perm.tolist())) != len(self.joint_names) or len(perm) != len(joints):
+            return "joint_state must name every joint once"
+        n = len(joints)
+        if len(views["joint_state.position"]) != n or len(views["joint_state.velocity"]) != n:
+            return "joint_state needs a position and a velocity per name"
+        self._perm = perm
+        index = {name: i for i, name in enumerate(links)}
+        self._wrench_rows = [(index[k], w) for k, w in self._wrench.items() if k in index]
+        missing = [k for k in self._wrench if k not in index]
+        if missing:
+            self.get_logger().warning(f"/robot_state has no contact wrench for {missing}")
+        return None
+
+    def _publish(self) -> None:
+        self.pub_cmd.publish(self.cmd.data())
         self._last_sent_wall = time.monotonic()
 
     # ---- diagnostics --------------------------------------------------------------------
     def publish_diagnostics(self, stamp) -> None:
         st = self.ctrl.stats
         d = ControllerDiagnostics()
-        d.header.stamp = stamp
+        d.header.stamp.sec, d.header.stamp.nanosec = stamp
         d.header.frame_id = "world"
         d.mode = self.ctrl.mode
         d.ticks = int(st.ticks)
@@ -275,7 +284,9 @@ class TorqueControllerNode(Node):
 
 def main(args=None) -> None:
     """Console script ``torque_controller``."""
-    spin_node(TorqueControllerNode, args)
+    from rclpy.experimental import EventsExecutor
+
+    spin_node(TorqueControllerNode, args, executor_factory=EventsExecutor)
 
 
 if __name__ == "__main__":
