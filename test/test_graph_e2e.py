@@ -13,6 +13,7 @@ import pytest
 
 from primitive_wbc import topics
 from primitive_wbc.bringup import Graph, default_specs
+from primitive_wbc.recording import read_summary
 
 rclpy = pytest.importorskip("rclpy")
 
@@ -159,3 +160,16 @@ def test_replay_reproduces_the_recorded_joint_states(run, tmp_path):
         sub.kill()
     got = json.loads(out.strip().splitlines()[-1])
     assert got == recorded
+
+
+def test_report_reads_the_recorded_run(run):
+    from primitive_wbc.report import read_run
+
+    bag, _ = run
+    counts = read_summary(bag).counts()
+    trace = read_run(bag)
+    # one sample per recorded /robot_state; the hand force in the wall frame, finite
+    assert len(trace.t) == counts[topics.ROBOT_STATE] > 500
+    assert trace.force_wall.shape == (len(trace.t), 3) and np.isfinite(trace.force_wall).all()
+    assert trace.joint_q.shape == (len(trace.t), 29)
+    assert np.all(np.diff(trace.joint_t) >= 0)
