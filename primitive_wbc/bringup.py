@@ -2,7 +2,8 @@
 
 Starts, in order, the recorder, ``sim_bridge``, ``primitive_server`` and ``torque_controller``
 (the console scripts of the venv), each with ``--ros-args --params-file config/<node>.yaml``
-(when the file exists) and ``-p use_sim_time:=true`` for the nodes that follow ``/clock``,
+(when the file exists) and ``-p use_sim_time:=true`` for primitive_server (the controller
+takes its time from the state it answers, see :mod:`primitive_wbc.topics`),
 all on one isolated DDS environment (:func:`primitive_wbc.ros_env.isolated_ros_env`: own
 domain, localhost discovery). After each start it waits until the node is ready — its topics
 have publishers, its services exist, and the recorder has recorded a message of each of its
@@ -171,7 +172,7 @@ def default_specs(
         ),
         NodeSpec(
             "torque_controller",
-            (executable("torque_controller"), *ros_args("torque_controller", config, True)),
+            (executable("torque_controller"), *ros_args("torque_controller", config, False)),
             publishers=(topics.JOINT_COMMAND,),
             recorded=(topics.JOINT_COMMAND,) if rec else (),
         ),

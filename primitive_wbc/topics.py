@@ -3,8 +3,12 @@
 
 Conventions
 -----------
-- Time: every node runs on sim time (``use_sim_time``); ``/clock`` comes from sim_bridge,
-  one tick per 1 ms physics step.
+- Time: ``/clock`` comes from sim_bridge, one tick per 1 ms physics step; the recorder and
+  primitive_server run on it (``use_sim_time``), so bag stamps and service events are sim
+  time. torque_controller takes its time from the stamp of the ``/robot_state`` it
+  answers, not from ``/clock`` (a ``/clock`` subscription costs its process a wake-up per
+  step, ~0.1 ms of CPU on these 2 cores, on the lock-step loop's critical path); its
+  commands and diagnostics carry sim-time stamps all the same.
 - Joint order: always by name (``JointState.name``); never by index.
 - q, v: Pinocchio's free-flyer convention. The base is the ``pelvis`` link frame (not its
   centre of mass). Quaternions are x, y, z, w.

@@ -143,8 +143,10 @@ def test_default_specs_use_console_scripts_and_configs(tmp_path):
     for name in ("sim_bridge", "primitive_server", "torque_controller"):
         assert by_name[name].command[0].endswith("/" + name)
         assert "--ros-args" in by_name[name].command
-    assert "use_sim_time:=true" in by_name["torque_controller"].command
+    assert "use_sim_time:=true" in by_name["primitive_server"].command
     assert "use_sim_time:=true" not in by_name["sim_bridge"].command  # it publishes /clock
+    # the controller's time is the stamp of the state it answers (primitive_wbc.topics)
+    assert "use_sim_time:=true" not in by_name["torque_controller"].command
     assert f"bag_dir:={tmp_path.resolve()}" in by_name[RECORDER].command
     assert "/joint_commands" in by_name["torque_controller"].recorded
 

@@ -9,7 +9,9 @@ while it waits (same stamp) is answered with the same command again if ours is m
 ``/reference_trajectory`` (JointTrajectory, transient local) is tracked from its header
 stamp (zero: from the next tick); before one arrives the controller holds the posture of its
 first state. ``/torque_controller/diagnostics`` (ControllerDiagnostics) goes out every
-``diagnostics_period`` s of sim time.
+``diagnostics_period`` s of sim time. Time is the stamp of the state being answered: the node
+needs no ``/clock`` (the bring-up runs it without ``use_sim_time``, see
+:mod:`primitive_wbc.topics`).
 
 The 1 kHz path takes the state as CDR bytes (a ``raw=True`` subscription read by
 :mod:`primitive_wbc.cdr`: no Python message per sample) and publishes a command serialized
