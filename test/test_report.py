@@ -52,3 +52,14 @@ def test_a_brush_before_the_touch_and_a_bounce_do_not_move_the_onset():
     assert s["contact_time_s"] == pytest.approx(1.0)
     # the bounce is inside the hold and counts against the mean
     assert s["force_mean_error_pct"] == pytest.approx(100 * 0.02 / 2.5, rel=0.05)
+
+
+def test_wall_frame_is_the_papers_for_a_wall_facing_minus_x():
+    from primitive_wbc.contact_stats import R_WALL_WORLD, wall_frame
+
+    np.testing.assert_allclose(R_WALL_WORLD, [[-1, 0, 0], [0, -1, 0], [0, 0, 1]], atol=1e-15)
+    R = wall_frame((0.0, 1.0, 0.0))  # any wall: a rotation with the normal first, z up
+    np.testing.assert_allclose(R @ R.T, np.eye(3), atol=1e-12)
+    assert np.linalg.det(R) == pytest.approx(1.0)
+    np.testing.assert_allclose(R[0], [0, 1, 0])
+    np.testing.assert_allclose(R[2], [0, 0, 1])

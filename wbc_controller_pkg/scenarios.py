@@ -6,10 +6,10 @@ core, no ROS. The tests, the benchmarks and the demo reuse them.
   :data:`primitive_wbc.robot.REACH_POSTURE`, a placeholder until primitives exist) puts the
   hand on the wall, which it then presses with the desired normal force (10 N).
 
-Force statistics are taken on the measured normal force of the hand contact, ``n . F`` with
-n the contact's configured normal (the wall pushing back, -x): from ``settle`` s after the
-first contact to the end of the run. The first-contact peak is the largest normal force from
-the first contact on, over the desired force.
+Force statistics are the demo's (:func:`primitive_wbc.contact_stats.contact_statistics`), on
+the measured hand force in the wall's frame built on the contact's configured normal (the
+wall pushing back, -x): onset at the first lasting contact, the first-contact peak in the
+transition after it, mean and standard deviation over the hold that follows.
 
 Pure Python: no rclpy import.
 """
@@ -24,6 +24,7 @@ from typing import Any
 import numpy as np
 
 from primitive_wbc import robot
+from primitive_wbc.contact_stats import ContactWindow, contact_statistics, wall_frame
 from wbc_controller_pkg.config import ControllerConfig, load_controller_config
 from wbc_controller_pkg.controller import WholeBodyController
 from wbc_controller_pkg.reference import QuinticTrajectory
@@ -336,13 +337,13 @@ class WallContactResult:
     mode: str
     extra_torso_mass: float
     desired_n: float
-    contact_time: float  # s, first measured hand contact (nan: never)
+    contact_time: float  # s, onset of the first lasting hand contact (nan: never)
     force_mean_n: float
     force_mean_error_pct: float
     force_std_pct: float
     first_contact_peak_ratio: float
-    tangential_mean_n: float  # |mean tangential force| in the window
-    torque_step_max: float  # max |tau_k - tau_{k-1}| from 50 ms before contact to settle, N m
+    tangential_mean_n: float  # |mean tangential force| over the hold
+    torque_step_max: float  # max |tau_k - tau_{k-1}| from 50 ms before onset to settle, N m
     torque_step_ref: float  # the same before the reach starts (steady holding), N m
     fallbacks: int
     log: ClosedLoopLog
@@ -374,7 +375,7 @@ def run_wall_contact(
     reach_start: float = 0.5,
     approach_time: float = 2.0,
     press_time: float = 4.0,
-    settle: float = 1.0,
+    window: ContactWindow | None = None,
     config: ControllerConfig | None = None,
     **overrides,
 ) -> WallContactResult:
@@ -390,8 +391,9 @@ def run_wall_contact(
         Mass added to ``torso_link`` in the simulation only, kg (model mismatch).
     reach_start, approach_time, press_time : float
         When the reach starts and how long its two segments take, s (see :func:`wall_reach`).
-    settle : float
-        Time after the first contact before the force statistics start, s.
+    window : ContactWindow, optional
+        How the statistics are taken (:func:`primitive_wbc.contact_stats.contact_statistics`,
+        the demo's definition: onset, transition with the peak, hold).
     """
     world = make_world({"torso_link": extra_torso_mass} if extra_torso_mass else None)
     try:
@@ -406,38 +408,29 @@ def run_wall_contact(
     hand = cfg.contact(cfg.hand)
     n = np.asarray(hand.normal)
     desired = float(n @ np.asarray(hand.wrench[:3]))
-    fn = lg.hand_force @ n
-    touching = np.nonzero(fn > cfg.hand_on_threshold)[0]
-    if len(touching) == 0:
-        nan = float("nan")
-        k_c, t_c, mean, err, std, peak, tang = None, nan, nan, nan, nan, nan, nan
-    else:
-        k_c = int(touching[0])
-        t_c = float(lg.t[k_c])
-        win = lg.t >= t_c + settle
-        mean = float(np.mean(fn[win]))
-        err = abs(mean - desired) / desired * 100.0
-        std = float(np.std(fn[win])) / desired * 100.0
-        peak = float(np.max(fn[k_c:])) / desired
-        ft = lg.hand_force[win] - np.outer(fn[win], n)
-        tang = float(np.linalg.norm(ft.mean(axis=0)))
+    window = ContactWindow() if window is None else window
+    force_wall = lg.hand_force @ wall_frame(n).T  # (K, 3): normal, t1, t2
+    stats = contact_statistics(lg.t, force_wall, desired, window)
     dtau = np.abs(np.diff(lg.tau, axis=0)).max(axis=1)
     pre = (lg.t[1:] > 0.3) & (lg.t[1:] < reach_start)  # after the drop onto the seat
     ref = float(dtau[pre].max()) if pre.any() else float("nan")
-    if k_c is not None:
-        sel = (lg.t[1:] >= t_c - 0.05) & (lg.t[1:] <= t_c + settle)
+    t_c = stats["contact_time_s"]
+    if stats["contact"]:
+        sel = (lg.t[1:] >= t_c - 0.05) & (lg.t[1:] <= t_c + window.settle_s)
         step = float(dtau[sel].max())
+        mean = stats["mean"]
+        tang = float(np.hypot(mean[1], mean[2]))
     else:
-        step = float("nan")
+        step = tang = float("nan")
     return WallContactResult(
         mode=mode,
         extra_torso_mass=extra_torso_mass,
         desired_n=desired,
         contact_time=t_c,
-        force_mean_n=mean,
-        force_mean_error_pct=err,
-        force_std_pct=std,
-        first_contact_peak_ratio=peak,
+        force_mean_n=stats["mean"][0],
+        force_mean_error_pct=stats["force_mean_error_pct"],
+        force_std_pct=stats["force_std_pct"],
+        first_contact_peak_ratio=stats["first_contact_peak_ratio"],
         tangential_mean_n=tang,
         torque_step_max=step,
         torque_step_ref=ref,
