@@ -37,6 +37,12 @@ torque_controller:
       eps_abs: 1.0e-7  # N, N m: residual of the equalities (the EoM)
       eps_primal_inf: 1.0e-8  # ProxSuite's 1e-4 default reports feasible QPs infeasible
       max_iter: 100  # outer and inner iterations (a failing solve must stay cheap)
+      # consistent: proximal parameters each warm-started solve starts from. ProxSuite keeps
+      # the last solve's mu; after one of its internal resets (mu -> 0.91) every later
+      # warm-started solve took 60-90 iterations (~1 ms) through the whole wall contact.
+      # Restarting at these: 2 iterations, the solution unchanged to 1e-7.
+      warm_mu_eq: 1.0e-5
+      warm_mu_in: 1.0e-4
     safe:
       damping: 2.0  # N m s/rad, fallback torque = gravity compensation - damping * v
     # Contacts: feet are 6-D wrenches with a centre-of-pressure rectangle (sole plane

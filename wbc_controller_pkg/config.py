@@ -91,6 +91,8 @@ class ControllerConfig:
     qp_eps_abs: float = 1e-7
     qp_eps_primal_inf: float = 1e-8
     qp_max_iter: int = 100
+    qp_warm_mu_eq: float = 1e-5
+    qp_warm_mu_in: float = 1e-4
     safe_damping: float = 2.0
     contacts: tuple[ContactConfig, ...] = field(default_factory=tuple)
     hand: str = "right_hand_contact"
@@ -124,6 +126,8 @@ class ControllerConfig:
             raise ValueError("need 0 <= hand.off_threshold <= hand.on_threshold")
         if self.moment_length <= 0:
             raise ValueError("weights.moment_length must be > 0")
+        if not (self.qp_warm_mu_eq > 0 and self.qp_warm_mu_in > 0):
+            raise ValueError("qp.warm_mu_eq and qp.warm_mu_in must be > 0")
         if self.mu <= 0 or self.force_loop_limit < 0 or self.hand_ramp_time < 0:
             raise ValueError("mu > 0, force_loop.limit >= 0, hand.ramp_time >= 0 required")
 
@@ -193,6 +197,8 @@ class ControllerConfig:
             qp_eps_abs=float(qp.get("eps_abs", 1e-7)),
             qp_eps_primal_inf=float(qp.get("eps_primal_inf", 1e-8)),
             qp_max_iter=int(qp.get("max_iter", 100)),
+            qp_warm_mu_eq=float(qp.get("warm_mu_eq", 1e-5)),
+            qp_warm_mu_in=float(qp.get("warm_mu_in", 1e-4)),
             safe_damping=float(p.get("safe", {}).get("damping", 2.0)),
             contacts=tuple(contacts),
             hand=str(c.get("hand", "")),

@@ -173,6 +173,22 @@ class WholeBodyController:
         self._log_w_inactive = math.log(config.w_inactive_force)
         self._err = np.zeros(self.na)
         self._abs_tau = np.zeros(self.na)
+        self._diff = np.zeros(self.nv)
+        # Per contact, for the measured wrenches: link, its rows of F_measured (a view), 6-D,
+        # link frame id, and whether the contact point differs from the link origin.
+        self._measure_rows = [
+            (
+                c.link,
+                self.F_measured[dyn.slices[i]],
+                c.dim == 6,
+                self._link_frame[i],
+                self._link_frame[i] != dyn.frame_ids[i],
+            )
+            for i, c in enumerate(config.contacts)
+        ]
+        self._F_measured_hand = self.F_measured[self.hand_slice] if self.hand is not None else None
+        self._F_cmd_hand = self.F_cmd[self.hand_slice] if self.hand is not None else None
+        self._F_desired_hand = self.F_desired[self.hand_slice] if self.hand is not None else None
         self.reference: JointReference | None = None
         self._pending: tuple[QuinticTrajectory, float | None] | None = None
         self.reset()
@@ -239,35 +255,38 @@ class WholeBodyController:
         them) and are rotated to world axes with the link's placement at the current q.
         """
         dyn = self.dyn
-        for i, c in enumerate(self.cfg.contacts):
-            s = dyn.slices[i]
-            w = measured.get(c.link) if measured else None
+        for i, (link, rows, six, link_frame, shifted) in enumerate(self._measure_rows):
+            w = measured.get(link) if measured else None
             if w is None:
-                self.F_measured[s] = 0.0
+                rows[:] = 0.0
                 continue
-            if c.dim == 3 and hasattr(w, "force_world"):  # the common case, no copy
-                self.F_measured[s] = w.force_world
-                continue
-            w = wrench_vector(w)
-            if local and not hasattr(measured.get(c.link), "force_world"):
-                R = dyn.data.oMf[self._link_frame[i]].rotation
-                w[:3] = R @ w[:3]
-                w[3:] = R @ w[3:]
-            if c.dim == 6 and self._link_frame[i] != dyn.frame_ids[i]:
+            if hasattr(w, "force_world"):  # a ContactWrench: world axes already, no copy
+                if not six:
+                    rows[:] = w.force_world
+                    continue
+                rows[:3] = w.force_world
+                rows[3:] = w.torque_world
+            else:
+                arr = wrench_vector(w)
+                if local:
+                    R = dyn.data.oMf[link_frame].rotation
+                    arr[:3] = R @ arr[:3]
+                    arr[3:] = R @ arr[3:]
+                rows[:] = arr[: rows.shape[0]]
+            if six and shifted:
                 # about the contact point p instead of the link origin o: tau_p = tau_o - r x f
-                r = dyn.oMc[i].translation - dyn.data.oMf[self._link_frame[i]].translation
-                f = w[:3]
-                w[3] -= r[1] * f[2] - r[2] * f[1]
-                w[4] -= r[2] * f[0] - r[0] * f[2]
-                w[5] -= r[0] * f[1] - r[1] * f[0]
-            self.F_measured[s] = w[: c.dim]
+                r = dyn.oMc[i].translation - dyn.data.oMf[link_frame].translation
+                f = rows[:3]
+                rows[3] -= r[1] * f[2] - r[2] * f[1]
+                rows[4] -= r[2] * f[0] - r[0] * f[2]
+                rows[5] -= r[0] * f[1] - r[1] * f[0]
 
     def _hand_state(self) -> float:
         """Update the hand contact's on/off state and ramp; return the blend s in [0, 1]."""
         if self.hand is None:
             return 0.0
         cfg = self.cfg
-        fn = float(self._hand_normal @ self.F_measured[self.hand_slice])
+        fn = float(self._hand_normal @ self._F_measured_hand)
         if not self._hand_on and fn > cfg.hand_on_threshold:
             self._hand_on = True
             self._below = 0
@@ -319,12 +338,12 @@ class WholeBodyController:
         if self.reference is None:
             self.reference = JointReference(self.joint_names, q[7:])
             self._base_ref = q[:7].copy()
+            self._q_ref[:7] = self._base_ref
         if self._pending is not None:
             traj, start = self._pending
             self._pending = None
             self.reference.set_trajectory(traj, t if start is None else start)
         qs, vs, as_ = self.reference.sample(t)
-        self._q_ref[:7] = self._base_ref
         self._q_ref[7:] = qs
         self._v_ref[NB:] = vs
         self._a_ref[NB:] = as_
@@ -339,7 +358,7 @@ class WholeBodyController:
             if cfg.pd_gravity_compensation and finite:
                 self.tau += dyn.gravity(q)[NB:]
             st.qp_status, st.solve_us, st.dynamics_us = -1, 0.0, 0.0
-            ok = finite and bool(np.all(np.isfinite(self.tau)))
+            ok = finite and math.isfinite(float(self.tau.sum()))
             if finite:
                 dyn.update_kinematics(q)  # the contact frames, for the measured wrenches
             self._measured(measured_wrenches, wrench_frame == "local")
@@ -363,28 +382,31 @@ class WholeBodyController:
         self._measured(measured_wrenches, wrench_frame == "local")
         s = self._hand_state()
         desired_acceleration(
-            dyn, q, v, self._q_ref, self._v_ref, self._a_ref, self.kp, self.kd, self.a_d
+            dyn, q, v, self._q_ref, self._v_ref, self._a_ref, self.kp, self.kd, self.a_d, self._diff
         )
 
-        self.F_cmd[:] = self.F_desired
+        F_cmd = self.F_cmd
+        F_cmd[:] = self.F_desired
         hs = self.hand_slice
         if self.mode == "paper":
             w = self.w_F
             if hs is not None:
-                self.F_cmd[hs] *= s
+                self._F_cmd_hand *= s
                 # the hand's weight goes from "pinned to zero" to w_F(d) geometrically with
                 # the blend, so the hand's entry into the QP does not make the torque jump
                 w = self._w_paper
                 w[:] = self.w_F
                 w[hs] = math.exp((1.0 - s) * self._log_w_inactive + s * math.log(w[hs][0]))
-            res = self._paper.solve(self.a_d, self.F_cmd, w, self._active)
+            res = self._paper.solve(self.a_d, F_cmd, w, self._active)
         else:
             qp = self._consistent
-            w = self.w_F_consistent
             if hs is not None:
-                self.F_cmd[hs] = s * self.F_desired[hs] + self._xi
+                np.multiply(self._F_desired_hand, s, out=self._F_cmd_hand)
+                self._F_cmd_hand += self._xi
             qp.project(self.a_d, v, dyn.M, s, cfg.project_supports, out=self.a_c)
-            res = qp.solve(self.a_c, self.F_cmd, w, hand_active=self._hand_on or s > 0.0)
+            res = qp.solve(
+                self.a_c, F_cmd, self.w_F_consistent, hand_active=self._hand_on or s > 0.0
+            )
             if res is not None and hs is not None:
                 self._force_loop(s, res.F[hs])
         if res is None:

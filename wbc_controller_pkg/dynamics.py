@@ -90,18 +90,38 @@ class RobotDynamics:
         starts = np.concatenate([[0], np.cumsum(dims)]).astype(int)
         self.slices = [slice(int(starts[i]), int(starts[i + 1])) for i in range(len(dims))]
         self.nf = int(starts[-1])
-        self.M = np.zeros((self.nv, self.nv))
-        self.h = np.zeros(self.nv)
-        self.J = np.zeros((self.nf, self.nv))
-        self.dJv = np.zeros(self.nf)
-        self.oMc: list[pin.SE3] = [pin.SE3.Identity() for _ in self.contacts]
-        self._zero_v = np.zeros(self.nv)
+        d = self.data
         self._lwa = pin.ReferenceFrame.LOCAL_WORLD_ALIGNED
+        self._zero_v = np.zeros(self.nv)
         self._iu = np.triu_indices(self.nv, 1)
         self._il = np.tril_indices(self.nv, -1)
         # Pinocchio 4's crba fills both triangles; older ones only the upper one.
-        M0 = pin.crba(self.model, self.data, pin.neutral(self.model))
+        M0 = pin.crba(self.model, d, pin.neutral(self.model))
         self._mirror_M = not np.allclose(M0, M0.T)
+        # eigenpy hands out Data's members (M, nle, oMf[i]) as views of Pinocchio's own
+        # storage, which the algorithms overwrite in place: M, h and oMc then need no copy per
+        # tick. Checked here (two reads of a member share memory), else copied each tick.
+        self._alias = (
+            not self._mirror_M
+            and np.shares_memory(d.M, d.M)
+            and np.shares_memory(d.nle, d.nle)
+            and np.shares_memory(d.oMf[0].rotation, d.oMf[0].rotation)
+        )
+        if self._alias:
+            self.M = d.M
+            self.h = d.nle
+            self.oMc: list[pin.SE3] = [d.oMf[fid] for fid in self.frame_ids]
+        else:
+            self.M = np.zeros((self.nv, self.nv))
+            self.h = np.zeros(self.nv)
+            self.oMc = [pin.SE3.Identity() for _ in self.contacts]
+        self.J = np.zeros((self.nf, self.nv))
+        self.dJv = np.zeros(self.nf)
+        # per contact: frame, its rows of J and of dJv (views), 6-D or not
+        self._rows = [
+            (fid, self.J[s], self.dJv[s], s.stop - s.start == 6)
+            for fid, s in zip(self.frame_ids, self.slices, strict=True)
+        ]
         self._Minv = np.zeros((self.nv, self.nv))
 
     def joint_index(self, names: Sequence[str]) -> np.ndarray:
@@ -116,39 +136,38 @@ class RobotDynamics:
         """Compute M, h, the contact placements and Jacobians at (q, v), and the drifts
         J_dot v if ``drift`` (else dJv keeps its last value: callers that do not use it skip
         a kinematics pass)."""
-        m, d = self.model, self.data
+        m, d, lwa = self.model, self.data, self._lwa
         pin.crba(m, d, q)
-        self.M[:] = d.M
-        if self._mirror_M:
-            iu = self._iu
-            self.M[iu[1], iu[0]] = self.M[iu]
-        self.h[:] = pin.nonLinearEffects(m, d, q, v)
+        pin.nonLinearEffects(m, d, q, v)  # into d.nle
+        if not self._alias:
+            self.M[:] = d.M
+            if self._mirror_M:
+                iu = self._iu
+                self.M[iu[1], iu[0]] = self.M[iu]
+            self.h[:] = d.nle
         pin.computeJointJacobians(m, d, q)
         if drift:
             pin.forwardKinematics(m, d, q, v, self._zero_v)
         pin.updateFramePlacements(m, d)
-        J, dJv, lwa = self.J, self.dJv, self._lwa
-        for i, fid in enumerate(self.frame_ids):
-            s = self.slices[i]
+        for fid, J_rows, _, six in self._rows:
             jac = pin.getFrameJacobian(m, d, fid, lwa)
-            if s.stop - s.start == 6:
-                J[s] = jac
-            else:
-                J[s] = jac[:3]
-            if drift:
+            J_rows[:] = jac if six else jac[:3]
+        if drift:
+            for fid, _, dJv_rows, six in self._rows:
                 acc = pin.getFrameClassicalAcceleration(m, d, fid, lwa)
-                if s.stop - s.start == 6:
-                    dJv[s.start : s.start + 3] = acc.linear
-                    dJv[s.start + 3 : s.stop] = acc.angular
-                else:
-                    dJv[s] = acc.linear
-            self.oMc[i] = d.oMf[fid]
+                dJv_rows[:] = acc.vector if six else acc.linear
+        if not self._alias:
+            self._copy_placements()
+
+    def _copy_placements(self) -> None:
+        for i, fid in enumerate(self.frame_ids):
+            self.oMc[i] = self.data.oMf[fid].copy()
 
     def update_kinematics(self, q: np.ndarray) -> None:
         """Frame placements only (oMf, oMc) at q: what the PD baseline needs."""
         pin.framesForwardKinematics(self.model, self.data, q)
-        for i, fid in enumerate(self.frame_ids):
-            self.oMc[i] = self.data.oMf[fid]
+        if not self._alias:
+            self._copy_placements()
 
     def minverse(self, q: np.ndarray) -> np.ndarray:
         """M(q)^-1, shape (nv, nv) (symmetric; an internal buffer), by Pinocchio's ABA-based

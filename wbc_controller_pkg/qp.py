@@ -32,6 +32,7 @@ Pure Python: no rclpy import.
 from __future__ import annotations
 
 import logging
+import math
 import time
 
 import numpy as np
@@ -58,6 +59,7 @@ def desired_acceleration(
     kp: np.ndarray,
     kd: np.ndarray,
     out: np.ndarray,
+    work: np.ndarray | None = None,
 ) -> np.ndarray:
     """Eq. 34: ``a_d = a_s + K_D (v_s - v) + K_P (q_s (-) q)`` for base and joints.
 
@@ -72,8 +74,15 @@ def desired_acceleration(
         Gains, 1/s^2 and 1/s.
     out : ndarray, shape (nv,)
         Written with a_d and returned.
+    work : ndarray, shape (nv,), optional
+        Scratch buffer (the 1 kHz loop passes one: no temporaries).
     """
-    out[:] = a_ref + kd * (v_ref - v) + kp * dyn.difference(q, q_ref)
+    work = np.empty_like(out) if work is None else work
+    np.subtract(v_ref, v, out=out)
+    out *= kd
+    out += a_ref
+    np.multiply(kp, dyn.difference(q, q_ref), out=work)
+    out += work
     return out
 
 
@@ -117,42 +126,57 @@ class _BaseQP:
         self.qp = None
         #: Solves that failed warm-started and were retried cold.
         self.cold_retries = 0
+        #: (mu_eq, mu_in) each warm-started solve restarts from; None keeps the last solve's.
+        self._warm_mu: tuple[float, float] | None = None
 
     def _gate(self, x: np.ndarray, status) -> bool:
         r = self.result
         r.status = int(status.value) if hasattr(status, "value") else int(status)
-        r.ok = bool(status == _SOLVED) and bool(np.all(np.isfinite(x)))
+        # a sum is finite only if every entry is (an overflow also fails, on the safe side)
+        r.ok = status == _SOLVED and math.isfinite(x.sum())
         return r.ok
 
-    def _run(self, H, g, A, b, C, l, u) -> np.ndarray | None:
-        """Init once, then update + warm-started solve; None if the data are not finite."""
+    def _run(self, H, g, A, b, C, l, u, check=None) -> np.ndarray | None:
+        """Init once, then update + warm-started solve; None if the data are not finite.
+
+        ``check`` (optional, an array) is tested for finiteness with g and b: the data every
+        other QP array derives from besides M and J.
+        """
         t0 = time.perf_counter()
         # H, A, C derive from M and J, finite when q is (checked by the caller); g and b carry
         # every other input.
-        if not (np.isfinite(g).all() and np.isfinite(b).all()):
+        total = float(g.sum()) + float(b.sum())
+        if check is not None:
+            total += float(check.sum())
+        if not math.isfinite(total):
             self.result.ok = False
             self.result.status = -2
             self.result.solve_us = (time.perf_counter() - t0) * 1e6
             return None
+        qp = self.qp
         warm = self._initialized
         if not warm:
-            self.qp.init(H, g, A, b, C, l, u)
+            qp.init(H, g, A, b, C, l, u)
             self._initialized = True
+        elif self._warm_mu is None:
+            qp.update(H, g, A, b, C, l, u)
         else:
-            self.qp.update(H, g, A, b, C, l, u)
-        self.qp.solve()
-        x = self.qp.results.x
-        ok = self._gate(x, self.qp.results.info.status)
+            qp.update(H, g, A, b, C, l, u, mu_eq=self._warm_mu[0], mu_in=self._warm_mu[1])
+        qp.solve()
+        res = qp.results
+        x = res.x
+        ok = self._gate(x, res.info.status)
         if not ok and warm:
             # A warm start far from the solution can end "primal infeasible" on a feasible
             # problem (FACTS.md): retry once from a cold start before falling back.
             self.cold_retries += 1
-            self.qp.init(H, g, A, b, C, l, u)
-            self.qp.solve()
-            x = self.qp.results.x
-            ok = self._gate(x, self.qp.results.info.status)
+            qp.init(H, g, A, b, C, l, u)
+            qp.solve()
+            res = qp.results
+            x = res.x
+            ok = self._gate(x, res.info.status)
+        self.result.iterations = res.info.iter
         self.result.solve_us = (time.perf_counter() - t0) * 1e6
-        self.result.iterations = int(self.qp.results.info.iter)
         if not ok:
             # Do not warm-start the next solve from a failed one.
             self._initialized = False
@@ -278,24 +302,39 @@ class ConsistentQP(_BaseQP):
             rows[2] = [0, sz, -y1, 1, 0, 0]  # tau_sx - y_max f_z <= 0
             rows[3] = [0, -sz, y0, -1, 0, 0]  # y_min f_z - tau_sx <= 0
             self._cop_local.append(rows)
-        self._cop_local = np.array(self._cop_local).reshape(len(self.feet), 4, 6)
-        self._cop_world = np.zeros_like(self._cop_local)
-        self._RT = np.zeros((len(self.feet), 6, 6))
-        # index arrays of the CoP block of each foot in C (rows r0 + 4k.., its 6 columns)
+        nfeet = len(self.feet)
+        # as (foot, row, force/torque, axis): a world row is the local one times R^T per block
+        self._cop_local = np.array(self._cop_local).reshape(nfeet, 4, 2, 3)
         r0 = self.n_fric
-        rows = np.array([[r0 + 4 * k + j for j in range(4)] for k in range(len(self.feet))])
-        cols = np.array([np.arange(dyn.slices[i].start, dyn.slices[i].stop) for i in self.feet])
-        self._cop_rows = rows.reshape(len(self.feet), 4, 1)
-        self._cop_cols = cols.reshape(len(self.feet), 1, 6)
+        # the CoP block of each foot in C (rows r0 + 4k .. r0 + 4k + 3, its 6 columns), viewed
+        # with the same (row, force/torque, axis) shape: written in place each tick
+        self._cop_blocks = []
+        for k, i in enumerate(self.feet):
+            s = dyn.slices[i]
+            block = self.C[r0 + 4 * k : r0 + 4 * k + 4, s.start : s.stop].reshape(4, 2, 3)
+            assert np.shares_memory(block, self.C)
+            self._cop_blocks.append(block)
         self.l[r0 : r0 + self.n_cop] = -BIG
         self.u[r0 : r0 + self.n_cop] = 0.0
-        self._r_tau = self.n_fric + self.n_cop
-        self.G = self.C[self._r_tau :]  # tau = tau0 + G x: the torque-limit rows, a view
+        self._r_tau = rt = self.n_fric + self.n_cop
+        self.G = self.C[rt:]  # tau = tau0 + G x: the torque-limit rows, a view
+        self._G_F = self.G[:, :nf]
+        self._G_delta = self.G[:, nf:]
+        self._A_F = self.A[:, :nf]
+        self._A_delta = self.A[:, nf:]
+        self._l_tau = self.l[rt:]
+        self._u_tau = self.u[rt:]
         self._w_src = None
-        self._w = np.zeros(self.n)
-        self._w[nf:] = cfg.w_base_slack
-        self._F_ref = np.zeros(self.n)
-        self._b_full = np.zeros(nv)
+        self._w2 = np.full(self.n, 2.0 * cfg.w_base_slack)  # 2 w per variable
+        self._w2F = np.zeros(nf)
+        self._b_full = np.zeros(nv)  # M a + h: the base rows are b (a view), tau0 the rest
+        self.b = self._b_full[:NB]
+        self._tau0 = self._b_full[NB:]
+        self._H_diag = self.H.reshape(-1)[:: self.n + 1]  # a view of H's diagonal
+        assert np.shares_memory(self._H_diag, self.H)
+        self._hand_row = None if self.hand is None else 5 * self.hand
+        self._wt = 2.0 * cfg.w_torque
+        self._warm_mu = (cfg.qp_warm_mu_eq, cfg.qp_warm_mu_in)
         # Row sets of the consistency projection: supports (every contact but the hand, which
         # must be the last contact) and all.
         if self.hand is not None and self.hand != len(contacts) - 1:
@@ -303,7 +342,6 @@ class ConsistentQP(_BaseQP):
         ns = dyn.slices[self.hand].start if self.hand is not None else nf
         self.rows_sup = slice(0, ns)
         self.rows_all = slice(0, nf)
-        self._diag = np.diag_indices(self.n)
         self.slack = np.zeros(NB)
 
     def project(
@@ -375,52 +413,54 @@ class ConsistentQP(_BaseQP):
             Weight per wrench component.
         hand_active : bool
             False pins the hand's force to zero (its normal bounds become [0, 0]).
+
+        Notes
+        -----
+        Every array below is preallocated; the constant rows of C (friction pyramids) are
+        written once, the others in place: the torque rows G through views, the CoP rows of
+        each foot as its local rows times R^T.
         """
-        dyn, nf, cfg = self.dyn, self.nf, self.cfg
+        dyn, nf = self.dyn, self.nf
         J, M = dyn.J, dyn.M
-        b = self._b_full
-        np.dot(M, a, out=b)
-        b += dyn.h
-        tau0 = b[NB:]
-        G = self.G  # a view of the torque rows of C
-        np.negative(J[:, NB:].T, out=G[:, :nf])
-        G[:, nf:] = M[NB:, :NB]
+        b_full, tau0, G = self._b_full, self._tau0, self.G
+        np.dot(M, a, out=b_full)
+        b_full += dyn.h  # b = b_full[:6], tau0 = b_full[6:]
+        np.negative(J[:, NB:].T, out=self._G_F)
+        self._G_delta[:] = M[NB:, :NB]
         if w_F is not self._w_src:
-            self._w[:nf] = w_F
+            np.multiply(w_F, 2.0, out=self._w2[:nf])
             self._w_src = w_F
-        self._F_ref[:nf] = F_ref
-        wt = 2.0 * cfg.w_torque
-        np.matmul(G.T, G, out=self.H)
-        self.H *= wt
-        self.H[self._diag] += 2.0 * self._w
-        np.multiply(self._w, self._F_ref, out=self.g)
-        self.g *= -2.0
-        self.g += wt * (G.T @ tau0)
-        self.A[:, :nf] = J[:, :NB].T
-        self.A[:, nf:] = M[:NB, :NB]
-        self.A[:, nf:] *= -1.0
-        self.b[:] = b[:NB]
-        # CoP rows in the world frame: local rows times blockdiag(R^T, R^T), all feet at once.
-        if self.feet:
-            RT6 = self._RT
-            for k, i in enumerate(self.feet):
-                RT = dyn.oMc[i].rotation.T
-                RT6[k, :3, :3] = RT
-                RT6[k, 3:, 3:] = RT
-            np.matmul(self._cop_local, RT6, out=self._cop_world)
-            self.C[self._cop_rows, self._cop_cols] = self._cop_world
-        rt = self._r_tau
-        np.subtract(self.tau_min, tau0, out=self.l[rt:])
-        np.subtract(self.tau_max, tau0, out=self.u[rt:])
-        if self.hand is not None:
-            self.u[5 * self.hand] = cfg.hand_force_max if hand_active else 0.0
-        x = self._run(self.H, self.g, self.A, self.b, self.C, self.l, self.u)
+        w2 = self._w2
+        wt = self._wt
+        H, g = self.H, self.g
+        # H = 2 w_tau G^T G + diag(2 w), g = 2 w_tau G^T tau0 - 2 w F_ref
+        np.matmul(G.T, G, out=H)
+        H *= wt
+        self._H_diag += w2
+        np.dot(G.T, tau0, out=g)
+        g *= wt
+        w2F = np.multiply(w2[:nf], F_ref, out=self._w2F)
+        g[:nf] -= w2F
+        # base rows of the EoM: J_b^T F - M_bb delta = b
+        self._A_F[:] = J[:, :NB].T
+        np.negative(M[:NB, :NB], out=self._A_delta)
+        # CoP rows in the world frame: per foot, its local rows times blockdiag(R^T, R^T)
+        oMc = dyn.oMc
+        for i, local, block in zip(self.feet, self._cop_local, self._cop_blocks, strict=True):
+            np.matmul(local, oMc[i].rotation.T, out=block)
+        np.subtract(self.tau_min, tau0, out=self._l_tau)
+        np.subtract(self.tau_max, tau0, out=self._u_tau)
+        if self._hand_row is not None:
+            self.u[self._hand_row] = self.cfg.hand_force_max if hand_active else 0.0
+        x = self._run(H, g, self.A, self.b, self.C, self.l, self.u, check=tau0)
         if x is None:
             return None
         r = self.result
         r.F[:] = x[:nf]
-        self.slack[:] = x[nf:]
-        r.tau[:] = tau0 + G @ x
+        slack = self.slack
+        slack[:] = x[nf:]
+        np.dot(G, x, out=r.tau)
+        r.tau += tau0
         r.a[:] = a
-        r.a[:NB] += x[nf:]
+        r.a[:NB] += slack
         return r

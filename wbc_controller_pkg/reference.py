@@ -153,15 +153,23 @@ class JointReference:
         self.joint_names = list(joint_names)
         self.na = len(self.joint_names)
         self.hold = np.array(hold, dtype=float).copy()
-        self.qs = self.hold.copy()
-        self.vs = np.zeros(self.na)
-        self.as_ = np.zeros(self.na)
+        # rows: qs, vs, as_ (one buffer: a sample is one matrix product into it)
+        self._qva = np.zeros((3, self.na))
+        self.qs, self.vs, self.as_ = self._qva
+        self.qs[:] = self.hold
         self.trajectory: QuinticTrajectory | None = None
         self.start_time = 0.0
-        self._idx = np.zeros(0, dtype=int)
-        self._p = np.zeros(0)
-        self._v = np.zeros(0)
-        self._a = np.zeros(0)
+        # The trajectory over all 29 joints: per segment k, x(s) = sum_i c[k, i] s^i with the
+        # hold posture (constant) for the joints it does not name; the rest postures before
+        # its start and after its end.
+        self._c = np.zeros((0, 6, self.na))
+        self._q_first = self.hold.copy()
+        self._q_last = self.hold.copy()
+        self._basis = np.zeros((3, 6))  # d^r/ds^r of [1, s, .., s^5], r = 0, 1, 2
+        self._basis[0, 0] = 1.0
+        self._basis[1, 1] = 1.0
+        self._basis[2, 2] = 2.0
+        self._seg = 0
 
     def set_hold(self, hold: np.ndarray) -> None:
         """Hold ``hold`` (rad) and drop any trajectory."""
@@ -190,10 +198,15 @@ class JointReference:
         self.hold[:] = self.qs
         self.trajectory = trajectory
         self.start_time = float(start_time)
-        self._idx = idx
-        self._p = np.zeros(trajectory.n)
-        self._v = np.zeros(trajectory.n)
-        self._a = np.zeros(trajectory.n)
+        c = np.zeros((len(trajectory._c), 6, self.na))
+        c[:, 0, :] = self.hold
+        c[:, :, idx] = trajectory._c
+        self._c = c
+        self._q_first = self.hold.copy()
+        self._q_first[idx] = trajectory._p0
+        self._q_last = self.hold.copy()
+        self._q_last[idx] = trajectory._p1
+        self._seg = 0
 
     @staticmethod
     def _knots(trajectory: QuinticTrajectory) -> np.ndarray:
@@ -210,14 +223,31 @@ class JointReference:
         return t - self.start_time
 
     def sample(self, t: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """Reference (qs, vs, as) of the 29 joints at controller time ``t`` (s)."""
-        if self.trajectory is None:
+        """Reference (qs, vs, as) of the 29 joints at controller time ``t`` (s).
+
+        The arrays are internal buffers (rows of one array), valid until the next call.
+        """
+        traj = self.trajectory
+        if traj is None:
             return self.qs, self.vs, self.as_
-        self.trajectory.sample(t - self.start_time, self._p, self._v, self._a)
-        self.qs[:] = self.hold
-        self.vs[:] = 0.0
-        self.as_[:] = 0.0
-        self.qs[self._idx] = self._p
-        self.vs[self._idx] = self._v
-        self.as_[self._idx] = self._a
+        times = traj.times
+        tt = t - self.start_time
+        if tt <= times[0] or tt >= times[-1] or len(times) == 1:
+            # at rest on the first (last) knot, as QuinticTrajectory.sample
+            self.qs[:] = self._q_first if tt <= times[0] else self._q_last
+            self.vs[:] = 0.0
+            self.as_[:] = 0.0
+            return self.qs, self.vs, self.as_
+        k = self._seg
+        if not times[k] <= tt < times[k + 1]:
+            k = int(np.searchsorted(times, tt, side="right")) - 1
+            self._seg = k
+        s = tt - times[k]
+        s2 = s * s
+        s3 = s2 * s
+        B = self._basis
+        B[0, 1:] = (s, s2, s3, s2 * s2, s3 * s2)
+        B[1, 2:] = (2.0 * s, 3.0 * s2, 4.0 * s3, 5.0 * s2 * s2)
+        B[2, 3:] = (6.0 * s, 12.0 * s2, 20.0 * s3)
+        np.dot(B, self._c[k], out=self._qva)
         return self.qs, self.vs, self.as_
