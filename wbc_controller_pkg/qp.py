@@ -37,7 +37,7 @@ import time
 
 import numpy as np
 import proxsuite
-from scipy.linalg.lapack import dposv, dpotrf, dpotrs
+from scipy.linalg.lapack import dgesv, dgetrs, dposv, dpotrf, dpotrs
 
 from wbc_controller_pkg.config import ControllerConfig
 from wbc_controller_pkg.dynamics import NB, RobotDynamics
@@ -45,6 +45,8 @@ from wbc_controller_pkg.dynamics import NB, RobotDynamics
 log = logging.getLogger(__name__)
 
 _SOLVED = proxsuite.proxqp.QPSolverOutput.PROXQP_SOLVED
+_SOLVED_INT = int(_SOLVED.value)
+_WARM = proxsuite.proxqp.InitialGuess.WARM_START_WITH_PREVIOUS_RESULT
 #: Stand-in for an unbounded inequality side, N or N m.
 BIG = 1e6
 
@@ -110,7 +112,7 @@ def _make_qp(n: int, n_eq: int, n_in: int, cfg: ControllerConfig):
     s.max_iter = cfg.qp_max_iter
     s.max_iter_in = cfg.qp_max_iter  # a failing solve must stay cheap (default 1500 inner)
     s.verbose = False
-    s.initial_guess = proxsuite.proxqp.InitialGuess.WARM_START_WITH_PREVIOUS_RESULT
+    s.initial_guess = _WARM
     return qp
 
 
@@ -136,21 +138,22 @@ class _BaseQP:
         r.ok = status == _SOLVED and math.isfinite(x.sum())
         return r.ok
 
-    def _run(self, H, g, A, b, C, l, u, check=None) -> np.ndarray | None:
-        """Init once, then update + warm-started solve; None if the data are not finite.
-
-        ``check`` (optional, an array) is tested for finiteness with g and b: the data every
-        other QP array derives from besides M and J.
-        """
-        t0 = time.perf_counter()
-        # H, A, C derive from M and J, finite when q is (checked by the caller); g and b carry
-        # every other input.
+    def _finite_data(self, g: np.ndarray, b: np.ndarray, check=None) -> bool:
+        """False (status -2) unless g, b (and ``check``) are finite: with M and J (finite when
+        q is, checked by the caller) they carry every input of the QP."""
         total = float(g.sum()) + float(b.sum())
         if check is not None:
             total += float(check.sum())
-        if not math.isfinite(total):
-            self.result.ok = False
-            self.result.status = -2
+        if math.isfinite(total):
+            return True
+        self.result.ok = False
+        self.result.status = -2
+        return False
+
+    def _run(self, H, g, A, b, C, l, u) -> np.ndarray | None:
+        """Init once, then update + warm-started solve; None if the data are not finite."""
+        t0 = time.perf_counter()
+        if not self._finite_data(g, b):
             self.result.solve_us = (time.perf_counter() - t0) * 1e6
             return None
         qp = self.qp
@@ -270,8 +273,8 @@ class ConsistentQP(_BaseQP):
         self.A = np.zeros((NB, self.n))
         self.b = np.zeros(NB)
         self.C = np.zeros((self.n_in, self.n))
-        self.l = np.zeros(self.n_in)
-        self.u = np.zeros(self.n_in)
+        self._lu = np.zeros((2, self.n_in))  # [l; u]: a bound is one flat index into it
+        self.l, self.u = self._lu
         self.hand = None if hand is None else [c.link for c in contacts].index(hand)
         self.tau_min = -dyn.effort_limit
         self.tau_max = dyn.effort_limit.copy()
@@ -343,6 +346,26 @@ class ConsistentQP(_BaseQP):
         self.rows_sup = slice(0, ns)
         self.rows_all = slice(0, nf)
         self.slack = np.zeros(NB)
+        # The active-set step (see solve): the working set of the last solution and the KKT
+        # buffers per working-set size.
+        self._eps = cfg.qp_eps_abs
+        self._ws: tuple[np.ndarray, np.ndarray, np.ndarray, bool] | None = None
+        self._kkt: dict[tuple[int, bool], tuple[np.ndarray, np.ndarray, np.ndarray]] = {}
+        # The pinned hand (normal bounds [0, 0]): its 5 rows meet at F_hand = 0, a degenerate
+        # vertex whose normal cone is all of R^3 (the pyramid rows and -n span it). The step
+        # then states F_hand = 0 directly, 3 rows of P with multipliers of either sign.
+        self._hand_rows = (
+            np.arange(5 * self.hand, 5 * self.hand + 5) if self.hand is not None else None
+        )
+        self._P = np.zeros((3, self.n))
+        if self.hand is not None:
+            h0 = dyn.slices[self.hand].start
+            self._P[:, h0 : h0 + 3] = np.eye(3)
+        self._pinned = False
+        self._Cx = np.zeros(self.n_in)
+        #: Solves done by the active-set step, and by ProxSuite.
+        self.active_set_solves = 0
+        self.proxsuite_solves = 0
 
     def project(
         self,
@@ -452,7 +475,8 @@ class ConsistentQP(_BaseQP):
         np.subtract(self.tau_max, tau0, out=self._u_tau)
         if self._hand_row is not None:
             self.u[self._hand_row] = self.cfg.hand_force_max if hand_active else 0.0
-        x = self._run(H, g, self.A, self.b, self.C, self.l, self.u, check=tau0)
+            self._pinned = not hand_active
+        x = self._solve(H, g, tau0)
         if x is None:
             return None
         r = self.result
@@ -464,3 +488,97 @@ class ConsistentQP(_BaseQP):
         r.a[:] = a
         r.a[:NB] += slack
         return r
+
+    def _solve(self, H: np.ndarray, g: np.ndarray, tau0: np.ndarray) -> np.ndarray | None:
+        """The optimum x (n,), by the active-set step if it certifies one, else by ProxSuite
+        warm-started from the last solution; None if neither gives one (status set)."""
+        t0 = time.perf_counter()
+        r = self.result
+        if not self._finite_data(g, self.b, tau0):
+            r.solve_us = (time.perf_counter() - t0) * 1e6
+            return None
+        x = self._active_set_step(H, g) if self._ws is not None else None
+        if x is not None:
+            self.active_set_solves += 1
+            r.ok, r.status, r.iterations = True, _SOLVED_INT, 0
+            r.solve_us = (time.perf_counter() - t0) * 1e6
+            return x
+        # ProxSuite warm-starts from its own last result: giving it the last active-set
+        # solution instead saved nothing on the recorded wall contact and failed a far jump
+        x = self._run(H, g, self.A, self.b, self.C, self.l, self.u)
+        self.proxsuite_solves += 1
+        if x is None:
+            self._ws = None
+            return None
+        self._set_working_set(self.qp.results.z)
+        r.solve_us = (time.perf_counter() - t0) * 1e6
+        return x
+
+    def _set_working_set(self, z: np.ndarray) -> None:
+        """Working set: the rows with a non-zero multiplier (z > 0 on the upper bound); the
+        pinned hand's rows are replaced by F_hand = 0."""
+        active = np.abs(z) > 1e-9
+        if self._pinned:
+            active[self._hand_rows] = False
+        rows = np.flatnonzero(active)
+        upper = z[rows] > 0.0
+        take = rows + self.n_in * upper  # flat index of the active bound in [l; u]
+        self._ws = (rows, take, np.where(upper, 1.0, -1.0), self._pinned)
+
+    def _active_set_step(self, H: np.ndarray, g: np.ndarray) -> np.ndarray | None:
+        """The optimum if the last working set W is still the optimal active set, else None.
+
+        Solves the QP with W's rows as equalities, i.e. the KKT system
+
+            [H    A^T  C_W^T] [x  ]   [-g ]
+            [A    0    0    ] [y  ] = [ b ]
+            [C_W  0    0    ] [z_W]   [d_W]      (d_W: the active bounds),
+
+        and accepts the solution only if it is the optimum of the full QP to the solver's
+        tolerance eps_abs: the KKT residual (stationarity, the EoM base rows, the active rows)
+        <= eps, every row of C within [l - eps, u + eps], and the multipliers of the sign of
+        their bound (z_i >= -eps at an upper bound, <= eps at a lower one). These are the
+        optimality conditions of the convex QP: the solution is the one ProxSuite converges
+        to, without its iterations. Singular systems (degenerate working sets) are refused.
+        """
+        rows, take, sign, pinned = self._ws
+        if pinned != self._pinned:
+            return None
+        n, ne, k = self.n, NB, len(rows)
+        m = ne + (3 if pinned else 0)  # rows with free multipliers: the EoM (and the pin)
+        buf = self._kkt.get((k, pinned))
+        if buf is None:
+            N = n + m + k
+            K = np.zeros((N, N))
+            if pinned:
+                K[n + ne : n + m, :n] = self._P
+                K[:n, n + ne : n + m] = self._P.T
+            buf = self._kkt[(k, pinned)] = (K, np.zeros(N), np.zeros((k, n)))
+        K, rhs, CW = buf
+        K[:n, :n] = H
+        K[n : n + ne, :n] = self.A
+        K[:n, n : n + ne] = self.A.T
+        np.take(self.C, rows, axis=0, out=CW)
+        K[n + m :, :n] = CW
+        K[:n, n + m :] = CW.T
+        np.negative(g, out=rhs[:n])
+        rhs[n : n + ne] = self.b
+        np.take(self._lu, take, out=rhs[n + m :])
+        lu, piv, sol, info = dgesv(K, rhs)
+        if info != 0:
+            return None
+        eps = self._eps
+        res = rhs - K @ sol
+        if not np.abs(res).max() <= eps:  # also refuses NaN
+            # one step of iterative refinement (the 1e7 slack weight makes K ill-conditioned)
+            sol += dgetrs(lu, piv, res)[0]
+            if not np.abs(rhs - K @ sol).max() <= eps:
+                return None
+        x = sol[:n]
+        Cx = np.dot(self.C, x, out=self._Cx)
+        if (Cx - self.u).max() > eps or (self.l - Cx).max() > eps:
+            return None
+        z_W = sol[n + m :]
+        if k and (z_W * sign).min() < -eps:
+            return None
+        return x
