@@ -165,15 +165,21 @@ class WholeBodyController:
         self.F_measured = np.zeros(self.nf)
         self.a_d = np.zeros(self.nv)
         self.a_c = np.zeros(self.nv)
-        self._q_ref = np.zeros(dyn.nq)
-        self._v_ref = np.zeros(self.nv)
-        self._a_ref = np.zeros(self.nv)
+        # q_s (nq), v_s and a_s (nv) of Eq. 34 as rows of one array, so that the joint parts
+        # (columns 7:) are the (3, 29) view the reference samples into
+        self._ref = np.zeros((3, dyn.nq))
+        self._q_ref = self._ref[0]
+        self._v_ref = self._ref[1, 1:]
+        self._a_ref = self._ref[2, 1:]
         self._active = np.ones(self.nf, dtype=bool)
         self._w_paper = self.w_F.copy()
         self._log_w_inactive = math.log(config.w_inactive_force)
         self._err = np.zeros(self.na)
         self._abs_tau = np.zeros(self.na)
         self._diff = np.zeros(self.nv)
+        self._drift_contacts = (
+            None if config.project_supports or self.hand is None else (self.hand,)
+        )
         # Per contact, for the measured wrenches: link, its rows of F_measured (a view), 6-D,
         # link frame id, and whether the contact point differs from the link origin.
         self._measure_rows = [
@@ -336,17 +342,14 @@ class WholeBodyController:
         t0 = time.perf_counter()
         cfg, dyn, st = self.cfg, self.dyn, self.stats
         if self.reference is None:
-            self.reference = JointReference(self.joint_names, q[7:])
+            self.reference = JointReference(self.joint_names, q[7:], out=self._ref[:, 7:])
             self._base_ref = q[:7].copy()
             self._q_ref[:7] = self._base_ref
         if self._pending is not None:
             traj, start = self._pending
             self._pending = None
             self.reference.set_trajectory(traj, t if start is None else start)
-        qs, vs, as_ = self.reference.sample(t)
-        self._q_ref[7:] = qs
-        self._v_ref[NB:] = vs
-        self._a_ref[NB:] = as_
+        qs, vs, as_ = self.reference.sample(t)  # views of _q_ref[7:], _v_ref[6:], _a_ref[6:]
         err = np.subtract(qs, q[7:], out=self._err)
         st.tracking_error_rms_rad = math.sqrt(float(err @ err) / self.na)
         st.tracking_error_max_rad = float(np.abs(err, out=err).max())
@@ -377,7 +380,8 @@ class WholeBodyController:
         projecting = self.mode == "consistent" and (
             cfg.project_supports or self._hand_phase > 0.0 or self._hand_on
         )
-        dyn.update(q, v, drift=projecting)
+        # without the supports, the projection reads the hand's drift only
+        dyn.update(q, v, drift=projecting, drift_contacts=self._drift_contacts)
         t_dyn = time.perf_counter() - td
         self._measured(measured_wrenches, wrench_frame == "local")
         s = self._hand_state()

@@ -132,10 +132,10 @@ class RobotDynamics:
             raise ValueError(f"unknown joints: {missing}")
         return np.array([lookup[n] for n in names], dtype=int)
 
-    def update(self, q: np.ndarray, v: np.ndarray, drift: bool = True) -> None:
+    def update(self, q: np.ndarray, v: np.ndarray, drift: bool = True, drift_contacts=None) -> None:
         """Compute M, h, the contact placements and Jacobians at (q, v), and the drifts
         J_dot v if ``drift`` (else dJv keeps its last value: callers that do not use it skip
-        a kinematics pass)."""
+        a kinematics pass) of every contact, or of the indices ``drift_contacts`` only."""
         m, d, lwa = self.model, self.data, self._lwa
         pin.crba(m, d, q)
         pin.nonLinearEffects(m, d, q, v)  # into d.nle
@@ -153,7 +153,8 @@ class RobotDynamics:
             jac = pin.getFrameJacobian(m, d, fid, lwa)
             J_rows[:] = jac if six else jac[:3]
         if drift:
-            for fid, _, dJv_rows, six in self._rows:
+            rows = self._rows if drift_contacts is None else [self._rows[i] for i in drift_contacts]
+            for fid, _, dJv_rows, six in rows:
                 acc = pin.getFrameClassicalAcceleration(m, d, fid, lwa)
                 dJv_rows[:] = acc.vector if six else acc.linear
         if not self._alias:

@@ -346,6 +346,7 @@ class ConsistentQP(_BaseQP):
         self.rows_sup = slice(0, ns)
         self.rows_all = slice(0, nf)
         self.slack = np.zeros(NB)
+        self._av = np.zeros(nv)
         # The active-set step (see solve): the working set of the last solution and the KKT
         # buffers per working-set size.
         self._eps = cfg.qp_eps_abs
@@ -399,12 +400,17 @@ class ConsistentQP(_BaseQP):
         J = dyn.J[rows]
         L, info = dpotrf(M, lower=1, clean=0)
         MJt = dpotrs(L, J.T, lower=1)[0]  # M^-1 J^T
-        if info != 0 or not np.isfinite(MJt).all():
+        if info != 0 or not math.isfinite(MJt.sum()):
             out[:] = np.nan  # M not positive definite: let the QP gate fail safe
             return out
         G = J @ MJt
-        G[np.diag_indices_from(G)] += 1e-9 * (1.0 + np.trace(G) / G.shape[0])
-        err = J @ (a_d + kv * v) + dyn.dJv[rows]
+        k = G.shape[0]
+        G_diag = G.reshape(-1)[:: k + 1]  # a view (G is a new contiguous array)
+        G_diag += 1e-9 * (1.0 + G_diag.sum() / k)
+        av = np.multiply(v, kv, out=self._av)
+        av += a_d
+        err = J @ av
+        err += dyn.dJv[rows]
         if not project_supports:
             x = dposv(G, err)[1]
             out[:] = a_d - hand_blend * (MJt @ x)
@@ -494,15 +500,16 @@ class ConsistentQP(_BaseQP):
         warm-started from the last solution; None if neither gives one (status set)."""
         t0 = time.perf_counter()
         r = self.result
-        if not self._finite_data(g, self.b, tau0):
-            r.solve_us = (time.perf_counter() - t0) * 1e6
-            return None
+        # the step refuses non-finite data by itself (every test below fails on a NaN)
         x = self._active_set_step(H, g) if self._ws is not None else None
         if x is not None:
             self.active_set_solves += 1
             r.ok, r.status, r.iterations = True, _SOLVED_INT, 0
             r.solve_us = (time.perf_counter() - t0) * 1e6
             return x
+        if not self._finite_data(g, self.b, tau0):
+            r.solve_us = (time.perf_counter() - t0) * 1e6
+            return None
         # ProxSuite warm-starts from its own last result: giving it the last active-set
         # solution instead saved nothing on the recorded wall contact and failed a far jump
         x = self._run(H, g, self.A, self.b, self.C, self.l, self.u)
@@ -576,9 +583,9 @@ class ConsistentQP(_BaseQP):
                 return None
         x = sol[:n]
         Cx = np.dot(self.C, x, out=self._Cx)
-        if (Cx - self.u).max() > eps or (self.l - Cx).max() > eps:
+        # written so that a NaN fails each test
+        if not ((Cx - self.u).max() <= eps and (self.l - Cx).max() <= eps):
             return None
-        z_W = sol[n + m :]
-        if k and (z_W * sign).min() < -eps:
+        if k and not (sol[n + m :] * sign).min() >= -eps:  # multiplier signs
             return None
         return x

@@ -147,14 +147,22 @@ class JointReference:
         The 29 joint names in Pinocchio order.
     hold : ndarray, shape (29,)
         Initial hold posture, rad.
+    out : ndarray, shape (3, 29), optional
+        Where the samples go (rows qs, vs, as_; may be a strided view, e.g. of the caller's
+        reference vectors): no copy per tick. By default an internal buffer.
     """
 
-    def __init__(self, joint_names: Sequence[str], hold: np.ndarray) -> None:
+    def __init__(
+        self, joint_names: Sequence[str], hold: np.ndarray, out: np.ndarray | None = None
+    ) -> None:
         self.joint_names = list(joint_names)
         self.na = len(self.joint_names)
         self.hold = np.array(hold, dtype=float).copy()
         # rows: qs, vs, as_ (one buffer: a sample is one matrix product into it)
-        self._qva = np.zeros((3, self.na))
+        self._qva = np.zeros((3, self.na)) if out is None else out
+        if self._qva.shape != (3, self.na):
+            raise ValueError(f"out must have shape (3, {self.na})")
+        self._qva[1:] = 0.0
         self.qs, self.vs, self.as_ = self._qva
         self.qs[:] = self.hold
         self.trajectory: QuinticTrajectory | None = None
@@ -249,5 +257,5 @@ class JointReference:
         B[0, 1:] = (s, s2, s3, s2 * s2, s3 * s2)
         B[1, 2:] = (2.0 * s, 3.0 * s2, 4.0 * s3, 5.0 * s2 * s2)
         B[2, 3:] = (6.0 * s, 12.0 * s2, 20.0 * s3)
-        np.dot(B, self._c[k], out=self._qva)
+        np.matmul(B, self._c[k], out=self._qva)
         return self.qs, self.vs, self.as_
