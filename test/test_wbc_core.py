@@ -331,3 +331,123 @@ def test_pd_gains_are_inertia_capped(cfg):
     ctrl.update(0.0, qd, np.zeros(ctrl.nv))  # hold qd
     tau = ctrl.update(0.001, q, np.zeros(ctrl.nv))
     assert tau[hip] == pytest.approx(ctrl.pd_kp[hip] * 0.1)  # Eq. 45, no gravity term
+
+
+# ----------------------------------------------------------------------------- QP speed-ups
+def _proxsuite_reference(qp) -> np.ndarray:
+    """The consistent QP's data solved from scratch by ProxSuite to 1e-8 (no warm start)."""
+    import proxsuite
+
+    ref = proxsuite.proxqp.dense.QP(qp.n, NB, qp.n_in)
+    ref.settings.eps_abs = 1e-8
+    ref.settings.eps_rel = 0.0
+    ref.settings.eps_primal_inf = 1e-10
+    ref.init(qp.H, qp.g, qp.A, qp.b, qp.C, qp.l, qp.u)
+    ref.solve()
+    assert ref.results.info.status == proxsuite.proxqp.QPSolverOutput.PROXQP_SOLVED
+    return ref.results.x.copy()
+
+
+def test_active_set_step_gives_the_qp_optimum_on_a_smooth_motion(cfg):
+    # a slow motion, the hand pinned, then ramped in (a fake measured force: the hand pushes
+    # into nothing): the step (a KKT solve on the last active set) answers nearly every tick
+    # while the active set holds, and every solution is the QP's optimum. (While the hand
+    # force leaves its apex, and pressing into nothing with many degenerate active rows,
+    # ProxSuite answers; on the recorded closed-loop wall contact the step answered 99%.)
+    ctrl = WholeBodyController(cfg.with_mode("consistent"))
+    qp = ctrl._consistent
+    q0 = seated_q(ctrl)
+    n = np.asarray(cfg.contact(cfg.hand).normal)
+    phase = np.random.default_rng(11).uniform(0.0, np.pi, ctrl.na)
+    ticks, on = 400, 100
+    by_step = np.zeros(ticks, dtype=bool)
+    for k in range(ticks):
+        t = 0.001 * k
+        q = q0.copy()
+        q[7:] += 0.05 * np.sin(2.0 * np.pi * t + phase)
+        v = np.zeros(ctrl.nv)
+        v[NB:] = 0.1 * np.pi * np.cos(2.0 * np.pi * t + phase)
+        before = qp.active_set_solves
+        ctrl.update(t, q, v, {cfg.hand: np.r_[n * (10.0 if k >= on else 0.0), np.zeros(3)]})
+        by_step[k] = qp.active_set_solves > before
+        assert ctrl.stats.fallbacks == 0
+        if k % 10 == 5:
+            x_ref = _proxsuite_reference(qp)
+            np.testing.assert_allclose(ctrl.F_qp, x_ref[: ctrl.nf], atol=1e-5)
+            np.testing.assert_allclose(qp.slack, x_ref[ctrl.nf :], atol=1e-8)
+            assert _eom_residual(ctrl, q, v) < 1e-6
+            Cx = qp.C @ np.r_[ctrl.F_qp, qp.slack]
+            assert np.all(Cx <= qp.u + 1e-6) and np.all(Cx >= qp.l - 1e-6)
+    assert ctrl.stats.hand_active
+    assert by_step[1:on].mean() >= 0.95  # the hand pinned at its apex
+    assert by_step.mean() >= 0.5
+
+
+def test_active_set_step_refuses_a_wrong_working_set(cfg):
+    ctrl = WholeBodyController(cfg.with_mode("consistent"))
+    qp = ctrl._consistent
+    q = seated_q(ctrl)
+    v = np.zeros(ctrl.nv)
+    for k in range(3):
+        ctrl.update(0.001 * k, q, v)
+    # claim every torque limit active at its upper bound: not the optimum (the torques are
+    # far inside their limits), so the step must hand over to ProxSuite
+    z = np.zeros(qp.n_in)
+    z[qp._r_tau :] = 1.0
+    qp._set_working_set(z, np.r_[ctrl.F_qp, qp.slack])
+    before = qp.proxsuite_solves
+    ctrl.update(0.003, q, v)
+    assert qp.proxsuite_solves == before + 1
+    assert ctrl.stats.fallbacks == 0
+    np.testing.assert_allclose(ctrl.F_qp, _proxsuite_reference(qp)[: ctrl.nf], atol=1e-5)
+    # the working set is ProxSuite's again: the next tick is the step's
+    ctrl.update(0.004, q, v)
+    assert qp.proxsuite_solves == before + 1
+    # seated, both feet push back at the edge of their friction pyramids (rows active): ask
+    # them for a forward force instead. The old working set still gives a feasible point, on
+    # the pyramids' edges, but no longer the optimum: only the multiplier signs tell.
+    assert any(r < 10 for r in qp._ws[0])
+    for link in ("left_ankle_roll_link", "right_ankle_roll_link"):
+        w = ctrl.desired_wrench(link)
+        w[0] = 30.0
+        ctrl.set_desired_wrench(link, w[:3], w[3:])
+    ctrl.update(0.005, q, v)
+    assert qp.proxsuite_solves == before + 2
+    np.testing.assert_allclose(ctrl.F_qp, _proxsuite_reference(qp)[: ctrl.nf], atol=1e-5)
+
+
+def test_active_set_step_refuses_non_finite_data(cfg):
+    ctrl = WholeBodyController(cfg.with_mode("consistent"))
+    qp = ctrl._consistent
+    q = seated_q(ctrl)
+    ctrl.update(0.0, q, np.zeros(ctrl.nv))
+    assert qp._ws is not None
+    H = qp.H.copy()
+    H[0, 0] = np.nan
+    assert qp._active_set_step(H, qp.g) is None
+    g = qp.g.copy()
+    g[3] = np.inf
+    assert qp._active_set_step(qp.H, g) is None
+    qp.u[qp._r_tau] = np.nan
+    assert qp._active_set_step(qp.H, qp.g) is None
+
+
+def test_warm_solves_restart_from_the_configured_proximal_parameters(cfg):
+    # ProxSuite's internal reset leaves mu at 1/1.1; a warm start that kept it took 60-90
+    # iterations per tick through a whole wall contact. Each update restarts from warm_mu.
+    ctrl = WholeBodyController(cfg.with_mode("consistent"))
+    qp = ctrl._consistent
+    q = seated_q(ctrl)
+    v = np.zeros(ctrl.nv)
+    for k in range(5):
+        ctrl.update(0.001 * k, q, v)
+    iterations = []
+    for k in range(5, 25):
+        qp.qp.update(mu_eq=1.0 / 1.1, mu_in=1.0 / 1.1)  # the solver after a reset
+        qp._ws = None  # ProxSuite, not the active-set step
+        qk = q.copy()
+        qk[7:] += 0.002 * np.sin(k + np.arange(ctrl.na))
+        ctrl.update(0.001 * k, qk, v)
+        iterations.append(ctrl.stats.qp_iterations)
+    assert ctrl.stats.fallbacks == 0
+    assert max(iterations) <= 10 and np.mean(iterations) <= 5, iterations

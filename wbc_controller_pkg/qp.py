@@ -280,12 +280,14 @@ class ConsistentQP(_BaseQP):
         self.tau_max = dyn.effort_limit.copy()
         mu = cfg.mu
         # Friction rows (world frame, constant: contact normals are fixed in the world).
+        self._frames = []  # per contact: rows n, t1, t2 (world)
         for i, c in enumerate(contacts):
             s = dyn.slices[i]
             n = np.asarray(c.normal)
             t1 = np.cross(n, [1.0, 0.0, 0.0] if abs(n[0]) < 0.9 else [0.0, 1.0, 0.0])
             t1 /= np.linalg.norm(t1)
             t2 = np.cross(n, t1)
+            self._frames.append(np.array([n, t1, t2]))
             r = 5 * i
             self.C[r, s.start : s.start + 3] = n
             self.l[r], self.u[r] = 0.0, BIG
@@ -350,18 +352,19 @@ class ConsistentQP(_BaseQP):
         # The active-set step (see solve): the working set of the last solution and the KKT
         # buffers per working-set size.
         self._eps = cfg.qp_eps_abs
-        self._ws: tuple[np.ndarray, np.ndarray, np.ndarray, bool] | None = None
-        self._kkt: dict[tuple[int, bool], tuple[np.ndarray, np.ndarray, np.ndarray]] = {}
-        # The pinned hand (normal bounds [0, 0]): its 5 rows meet at F_hand = 0, a degenerate
-        # vertex whose normal cone is all of R^3 (the pyramid rows and -n span it). The step
-        # then states F_hand = 0 directly, 3 rows of P with multipliers of either sign.
-        self._hand_rows = (
-            np.arange(5 * self.hand, 5 * self.hand + 5) if self.hand is not None else None
-        )
-        self._P = np.zeros((3, self.n))
-        if self.hand is not None:
-            h0 = dyn.slices[self.hand].start
-            self._P[:, h0 : h0 + 3] = np.eye(3)
+        self._ws: tuple[np.ndarray, ...] | None = None
+        self._ws_new = False
+        self._kkt: dict[tuple[int, int], tuple[np.ndarray, np.ndarray, np.ndarray]] = {}
+        # Point contacts whose force is at the apex of their pyramid (F_i = 0: the hand before
+        # contact, a support that lifts): their 4-5 active rows are degenerate there. The step
+        # states F_i = 0 instead (3 rows, multipliers lambda_i) and checks that lambda_i is in
+        # the cone the rows' normals generate: |lambda.t1| + |lambda.t2| <= -lambda.n / mu, or
+        # anything when the normal bounds are [0, 0] (the pinned hand: the cone is R^3).
+        self._point_contacts = [
+            (i, np.arange(5 * i, 5 * i + 5), np.arange(dyn.slices[i].start, dyn.slices[i].stop))
+            for i, c in enumerate(contacts)
+            if c.dim == 3
+        ]
         self._pinned = False
         self._Cx = np.zeros(self.n_in)
         #: Solves done by the active-set step, and by ProxSuite.
@@ -517,51 +520,65 @@ class ConsistentQP(_BaseQP):
         if x is None:
             self._ws = None
             return None
-        self._set_working_set(self.qp.results.z)
+        self._set_working_set(self.qp.results.z, x)
         r.solve_us = (time.perf_counter() - t0) * 1e6
         return x
 
-    def _set_working_set(self, z: np.ndarray) -> None:
-        """Working set: the rows with a non-zero multiplier (z > 0 on the upper bound); the
-        pinned hand's rows are replaced by F_hand = 0."""
+    def _set_working_set(self, z: np.ndarray, x: np.ndarray) -> None:
+        """Working set of the solution (x, z): the rows with a non-zero multiplier (z > 0 on
+        the upper bound), but the rows of point contacts at their apex, which become
+        F_i = 0 (see ``_point_contacts``)."""
         active = np.abs(z) > 1e-9
-        if self._pinned:
-            active[self._hand_rows] = False
+        apex = []
+        for i, rows5, cols in self._point_contacts:
+            if np.abs(x[cols]).max() <= 1e-6:
+                active[rows5] = False
+                apex.append((i, cols))
         rows = np.flatnonzero(active)
         upper = z[rows] > 0.0
         take = rows + self.n_in * upper  # flat index of the active bound in [l; u]
-        self._ws = (rows, take, np.where(upper, 1.0, -1.0), self._pinned)
+        P = np.zeros((3 * len(apex), self.n))
+        cone = np.zeros((3 * len(apex), 3 * len(apex)))  # block-diag [n; t1; t2] per contact
+        cone_free = cone.copy()  # the same without the hand (pinned: its cone is R^3)
+        for j, (i, cols) in enumerate(apex):
+            P[3 * j : 3 * j + 3, cols] = np.eye(3)
+            cone[3 * j : 3 * j + 3, 3 * j : 3 * j + 3] = self._frames[i]
+            if i != self.hand:
+                cone_free[3 * j : 3 * j + 3, 3 * j : 3 * j + 3] = self._frames[i]
+        self._ws = (rows, take, np.where(upper, 1.0, -1.0), P, cone, cone_free)
+        self._ws_new = True
 
     def _active_set_step(self, H: np.ndarray, g: np.ndarray) -> np.ndarray | None:
         """The optimum if the last working set W is still the optimal active set, else None.
 
         Solves the QP with W's rows as equalities, i.e. the KKT system
 
-            [H    A^T  C_W^T] [x  ]   [-g ]
-            [A    0    0    ] [y  ] = [ b ]
-            [C_W  0    0    ] [z_W]   [d_W]      (d_W: the active bounds),
+            [H    A^T  P^T  C_W^T] [x  ]   [-g ]
+            [A    0    0    0    ] [y  ]   [ b ]
+            [P    0    0    0    ] [lam] = [ 0 ]      (P x = 0: contacts at their apex)
+            [C_W  0    0    0    ] [z_W]   [d_W]      (d_W: the active bounds),
 
         and accepts the solution only if it is the optimum of the full QP to the solver's
         tolerance eps_abs: the KKT residual (stationarity, the EoM base rows, the active rows)
-        <= eps, every row of C within [l - eps, u + eps], and the multipliers of the sign of
-        their bound (z_i >= -eps at an upper bound, <= eps at a lower one). These are the
-        optimality conditions of the convex QP: the solution is the one ProxSuite converges
-        to, without its iterations. Singular systems (degenerate working sets) are refused.
+        <= eps, every row of C within [l - eps, u + eps], the multipliers of the sign of
+        their bound (z_i >= -eps at an upper bound, <= eps at a lower one) and each apex
+        multiplier in its friction cone. These are the optimality conditions of the convex QP:
+        the solution is the one ProxSuite converges to, without its iterations. Singular
+        systems (degenerate working sets) are refused.
         """
-        rows, take, sign, pinned = self._ws
-        if pinned != self._pinned:
-            return None
-        n, ne, k = self.n, NB, len(rows)
-        m = ne + (3 if pinned else 0)  # rows with free multipliers: the EoM (and the pin)
-        buf = self._kkt.get((k, pinned))
+        rows, take, sign, P, cone, cone_free = self._ws
+        n, ne, k, npin = self.n, NB, len(rows), P.shape[0]
+        m = ne + npin  # rows with multipliers of either sign: the EoM and the apex pins
+        buf = self._kkt.get((k, npin))
         if buf is None:
             N = n + m + k
-            K = np.zeros((N, N))
-            if pinned:
-                K[n + ne : n + m, :n] = self._P
-                K[:n, n + ne : n + m] = self._P.T
-            buf = self._kkt[(k, pinned)] = (K, np.zeros(N), np.zeros((k, n)))
+            buf = self._kkt[(k, npin)] = (np.zeros((N, N)), np.zeros(N), np.zeros((k, n)))
+            self._ws_new = True
         K, rhs, CW = buf
+        if self._ws_new:  # the pin rows are constant while the working set is
+            K[n + ne : n + m, :n] = P
+            K[:n, n + ne : n + m] = P.T
+            self._ws_new = False
         K[:n, :n] = H
         K[n : n + ne, :n] = self.A
         K[:n, n : n + ne] = self.A.T
@@ -588,4 +605,9 @@ class ConsistentQP(_BaseQP):
             return None
         if k and not (sol[n + m :] * sign).min() >= -eps:  # multiplier signs
             return None
+        if npin:
+            # lambda in the friction cone: |lambda.t1| + |lambda.t2| + lambda.n / mu <= eps
+            loc = ((cone_free if self._pinned else cone) @ sol[n + ne : n + m]).reshape(-1, 3)
+            if not (np.abs(loc[:, 1:]).sum(axis=1) + loc[:, 0] / self.cfg.mu).max() <= eps:
+                return None
         return x
