@@ -3,9 +3,11 @@
 For each formulation (paper, consistent, pd) the seated G1 is held for ``--seconds`` of sim
 time by the sim core plus the controller core in one process (no ROS); per tick it records
 the controller's cost split into dynamics (Pinocchio), QP build (everything but dynamics and
-solve: reference, Eq. 34, projection, QP data) and QP solve (ProxSuite update + solve), then
-the wall-clock real-time factor of the loop. The bare physics step is timed in the same run
-as the baseline (the machine is shared and noisy: compare ratios).
+solve: reference, Eq. 34, projection, QP data) and QP solve (the consistent QP's active-set
+step, or ProxSuite update + solve), then the wall-clock real-time factor of the loop. The
+bare physics step is timed in the same run as the baseline (the machine is shared and noisy:
+compare ratios). ``consistent_wall`` is the consistent controller through the wall-contact
+scenario (reach, touch, press 10 N; 7.5 s), its ticks taken while the hand is in contact.
 
 Writes results/bench/controller.json. Usage: ``python bench/bench_controller.py [--seconds 3]``
 """
@@ -25,7 +27,7 @@ import numpy as np  # noqa: E402
 
 from wbc_controller_pkg.config import load_controller_config  # noqa: E402
 from wbc_controller_pkg.controller import WholeBodyController  # noqa: E402
-from wbc_controller_pkg.scenarios import make_world  # noqa: E402
+from wbc_controller_pkg.scenarios import make_world, wall_reach  # noqa: E402
 
 OUT = Path(__file__).resolve().parent.parent / "results" / "bench" / "controller.json"
 GOAL_MEDIAN_US, GOAL_P99_US = 120.0, 250.0
@@ -39,16 +41,24 @@ def stats(x: np.ndarray) -> dict[str, float]:
     }
 
 
-def run(mode: str, seconds: float) -> dict:
+def run(mode: str, seconds: float, wall_contact: bool = False) -> dict:
     world = make_world()
     world.reset()
     ctrl = WholeBodyController(load_controller_config().with_mode(mode))
+    traj, reach_start = None, 0.5
+    if wall_contact:
+        seconds = 7.5
+        traj = wall_reach(ctrl.dyn.model, world.state().q, world.config.wall.x)
     n = int(round(seconds / world.dt))
     q, v = np.zeros(world.nq), np.zeros(world.nv)
-    tick, dyn, solve, build, step = (np.zeros(n) for _ in range(5))
+    tick, dyn, solve, build, step, iters = (np.zeros(n) for _ in range(6))
+    touching = np.zeros(n, dtype=bool)
     t_wall = time.perf_counter()
     for k in range(n):
         world.read_state(q, v)
+        if traj is not None and world.time >= reach_start - 1e-9:
+            ctrl.set_trajectory(traj, world.time)
+            traj = None
         wrenches = world.contact_wrenches()
         tau = ctrl.update(world.time, q, v, wrenches)
         t0 = time.perf_counter()
@@ -56,11 +66,25 @@ def run(mode: str, seconds: float) -> dict:
         step[k] = (time.perf_counter() - t0) * 1e6
         st = ctrl.stats
         tick[k], dyn[k], solve[k], build[k] = st.tick_us, st.dynamics_us, st.solve_us, st.build_us
+        iters[k], touching[k] = st.qp_iterations, st.hand_active
     wall = time.perf_counter() - t_wall
     world.close()
     skip = min(200, n // 10)  # the drop onto the seat and the first cold solve
-    sl = slice(skip, None)
+    sl = np.zeros(n, dtype=bool)
+    sl[skip:] = True
+    if wall_contact:
+        sl &= touching
+    qp = ctrl._consistent if mode == "consistent" else None
     return {
+        "ticks": int(sl.sum()),
+        "qp_iterations_mean": float(np.mean(iters[sl])),
+        # share of the run's consistent solves the active-set step gave (the rest: ProxSuite)
+        "active_set_share": (
+            getattr(qp, "active_set_solves", 0)
+            / max(getattr(qp, "active_set_solves", 0) + getattr(qp, "proxsuite_solves", 1), 1)
+            if qp is not None
+            else 0.0
+        ),
         "tick_us_median": float(np.median(tick[sl])),
         "tick_us_p99": float(np.percentile(tick[sl], 99)),
         "tick_us_max": float(np.max(tick[sl])),
@@ -79,6 +103,7 @@ def main() -> None:
     ap.add_argument("--seconds", type=float, default=3.0, help="sim time per formulation, s")
     args = ap.parse_args()
     results = {mode: run(mode, args.seconds) for mode in ("paper", "consistent", "pd")}
+    results["consistent_wall"] = run("consistent", args.seconds, wall_contact=True)
     results["closed_loop_rtf"] = results["consistent"]["closed_loop_rtf"]
     results["goal"] = {
         "consistent_tick_us_median": GOAL_MEDIAN_US,
@@ -87,16 +112,18 @@ def main() -> None:
     OUT.parent.mkdir(parents=True, exist_ok=True)
     OUT.write_text(json.dumps(results, indent=2))
     print(
-        f"{'formulation':<12} {'tick med':>9} {'p99':>8} {'max':>8} | {'dyn med':>8} "
-        f"{'build med':>9} {'solve med':>9} {'solve p99':>9} | {'sim step':>8} {'RTF':>5} {'fb':>3}"
+        f"{'formulation':<16} {'tick med':>9} {'p99':>8} {'max':>8} | {'dyn med':>8} "
+        f"{'build med':>9} {'solve med':>9} {'solve p99':>9} {'iter':>5} {'step%':>5} | "
+        f"{'sim step':>8} {'RTF':>5} {'fb':>3}"
     )
-    for mode in ("paper", "consistent", "pd"):
+    for mode in ("paper", "consistent", "pd", "consistent_wall"):
         r = results[mode]
         print(
-            f"{mode:<12} {r['tick_us_median']:9.1f} {r['tick_us_p99']:8.1f} "
+            f"{mode:<16} {r['tick_us_median']:9.1f} {r['tick_us_p99']:8.1f} "
             f"{r['tick_us_max']:8.1f} | "
             f"{r['dynamics_us']['median']:8.1f} {r['qp_build_us']['median']:9.1f} "
-            f"{r['qp_solve_us']['median']:9.1f} {r['qp_solve_us']['p99']:9.1f} | "
+            f"{r['qp_solve_us']['median']:9.1f} {r['qp_solve_us']['p99']:9.1f} "
+            f"{r['qp_iterations_mean']:5.2f} {100 * r['active_set_share']:5.1f} | "
             f"{r['sim_step_us']['median']:8.1f} {r['closed_loop_rtf']:5.2f} {r['fallbacks']:3d}"
         )
     c = results["consistent"]

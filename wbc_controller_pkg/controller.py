@@ -45,6 +45,7 @@ log = logging.getLogger(__name__)
 
 #: Ticks kept for the median / p99 of the tick cost.
 TIMING_WINDOW = 1000
+_sum = np.add.reduce  # without ndarray.sum's Python-level wrapper
 
 
 def smoothstep(x: float) -> float:
@@ -81,13 +82,24 @@ class ControllerStats:
     dynamics_us: float = 0.0
     build_us: float = 0.0
     solve_us: float = 0.0
-    tracking_error_rms_rad: float = 0.0
-    tracking_error_max_rad: float = 0.0
+    #: q_s - q of the joints at the last tick, rad (the two tracking errors below derive from it)
+    tracking_error: np.ndarray = field(default_factory=lambda: np.zeros(0))
     trajectory_time_s: float = -1.0
     hand_active: bool = False
     hand_blend: float = 0.0
     force_integral: np.ndarray = field(default_factory=lambda: np.zeros(3))
     tick_history_us: np.ndarray = field(default_factory=lambda: np.zeros(TIMING_WINDOW))
+
+    @property
+    def tracking_error_rms_rad(self) -> float:
+        """RMS over the joints of the last tick's tracking error, rad."""
+        e = self.tracking_error
+        return math.sqrt(float(e @ e) / len(e)) if len(e) else 0.0
+
+    @property
+    def tracking_error_max_rad(self) -> float:
+        """Largest absolute joint tracking error of the last tick, rad."""
+        return float(np.abs(self.tracking_error).max()) if len(self.tracking_error) else 0.0
 
     def tick_percentiles(self) -> tuple[float, float]:
         """Median and p99 of the tick cost over the last window, microseconds."""
@@ -223,7 +235,8 @@ class WholeBodyController:
         self._hand_on = False
         self._below = 0
         self._xi = np.zeros(3)
-        self.stats = ControllerStats()
+        # stats' tracking error and force integral are the controller's buffers (no copies)
+        self.stats = ControllerStats(tracking_error=self._err, force_integral=self._xi)
         self.tau[:] = 0.0
 
     def set_mode(self, mode: str) -> None:
@@ -350,11 +363,9 @@ class WholeBodyController:
             self._pending = None
             self.reference.set_trajectory(traj, t if start is None else start)
         qs, vs, as_ = self.reference.sample(t)  # views of _q_ref[7:], _v_ref[6:], _a_ref[6:]
-        err = np.subtract(qs, q[7:], out=self._err)
-        st.tracking_error_rms_rad = math.sqrt(float(err @ err) / self.na)
-        st.tracking_error_max_rad = float(np.abs(err, out=err).max())
+        np.subtract(qs, q[7:], out=self._err)  # the stats' tracking error
         st.trajectory_time_s = self.reference.progress(t)
-        finite = math.isfinite(float(q.sum()) + float(v.sum()))
+        finite = math.isfinite(float(_sum(q)) + float(_sum(v)))
 
         if self.mode == "pd":
             pd_torque(q[7:], v[NB:], qs, vs, self.pd_kp, self.pd_kd, self.tau)
@@ -407,10 +418,10 @@ class WholeBodyController:
             if hs is not None:
                 np.multiply(self._F_desired_hand, s, out=self._F_cmd_hand)
                 self._F_cmd_hand += self._xi
-            qp.project(self.a_d, v, dyn.M, s, cfg.project_supports, out=self.a_c)
-            res = qp.solve(
-                self.a_c, F_cmd, self.w_F_consistent, hand_active=self._hand_on or s > 0.0
-            )
+            a = self.a_d
+            if cfg.project_supports or (hs is not None and s > 0.0):  # else a_c = a_d
+                a = qp.project(self.a_d, v, dyn.M, s, cfg.project_supports, out=self.a_c)
+            res = qp.solve(a, F_cmd, self.w_F_consistent, hand_active=self._hand_on or s > 0.0)
             if res is not None and hs is not None:
                 self._force_loop(s, res.F[hs])
         if res is None:
@@ -465,7 +476,6 @@ class WholeBodyController:
             np.clip(self.tau, -lim, lim, out=self.tau)
         st.hand_active = self._hand_on
         st.hand_blend = s
-        st.force_integral[:] = self._xi
         tick = (time.perf_counter() - t0) * 1e6
         st.tick_us = tick
         st.dynamics_us = dyn_us

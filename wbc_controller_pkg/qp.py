@@ -47,6 +47,17 @@ log = logging.getLogger(__name__)
 _SOLVED = proxsuite.proxqp.QPSolverOutput.PROXQP_SOLVED
 _SOLVED_INT = int(_SOLVED.value)
 _WARM = proxsuite.proxqp.InitialGuess.WARM_START_WITH_PREVIOUS_RESULT
+# reductions without ndarray methods' Python-level wrappers
+_max = np.maximum.reduce
+_min = np.minimum.reduce
+
+
+def _amax(x: np.ndarray) -> float:
+    """max |x_i| (NaN if any x_i is)."""
+    hi, lo = _max(x), _min(x)
+    return max(hi, -lo) if hi == hi and lo == lo else math.nan
+
+
 #: Stand-in for an unbounded inequality side, N or N m.
 BIG = 1e6
 
@@ -275,6 +286,7 @@ class ConsistentQP(_BaseQP):
         self.C = np.zeros((self.n_in, self.n))
         self._lu = np.zeros((2, self.n_in))  # [l; u]: a bound is one flat index into it
         self.l, self.u = self._lu
+        self._lu_flat = self._lu.reshape(-1)
         self.hand = None if hand is None else [c.link for c in contacts].index(hand)
         self.tau_min = -dyn.effort_limit
         self.tau_max = dyn.effort_limit.copy()
@@ -319,6 +331,15 @@ class ConsistentQP(_BaseQP):
             block = self.C[r0 + 4 * k : r0 + 4 * k + 4, s.start : s.stop].reshape(4, 2, 3)
             assert np.shares_memory(block, self.C)
             self._cop_blocks.append(block)
+        # with Pinocchio's own placements (dyn._alias), each foot's R^T is a live view
+        self._foot_R = (
+            [
+                (self._cop_local[k], dyn.oMc[i].rotation.T, self._cop_blocks[k])
+                for k, i in enumerate(self.feet)
+            ]
+            if dyn._alias
+            else None
+        )
         self.l[r0 : r0 + self.n_cop] = -BIG
         self.u[r0 : r0 + self.n_cop] = 0.0
         self._r_tau = rt = self.n_fric + self.n_cop
@@ -477,9 +498,12 @@ class ConsistentQP(_BaseQP):
         self._A_F[:] = J[:, :NB].T
         np.negative(M[:NB, :NB], out=self._A_delta)
         # CoP rows in the world frame: per foot, its local rows times blockdiag(R^T, R^T)
-        oMc = dyn.oMc
-        for i, local, block in zip(self.feet, self._cop_local, self._cop_blocks, strict=True):
-            np.matmul(local, oMc[i].rotation.T, out=block)
+        if self._foot_R is None:  # Pinocchio's placements are copies: fetch them
+            for i, local, block in zip(self.feet, self._cop_local, self._cop_blocks, strict=True):
+                np.matmul(local, dyn.oMc[i].rotation.T, out=block)
+        else:
+            for local, RT, block in self._foot_R:
+                np.matmul(local, RT, out=block)
         np.subtract(self.tau_min, tau0, out=self._l_tau)
         np.subtract(self.tau_max, tau0, out=self._u_tau)
         if self._hand_row is not None:
@@ -538,14 +562,24 @@ class ConsistentQP(_BaseQP):
         upper = z[rows] > 0.0
         take = rows + self.n_in * upper  # flat index of the active bound in [l; u]
         P = np.zeros((3 * len(apex), self.n))
-        cone = np.zeros((3 * len(apex), 3 * len(apex)))  # block-diag [n; t1; t2] per contact
-        cone_free = cone.copy()  # the same without the hand (pinned: its cone is R^3)
+        # lambda in the cone <=> (+-t1 +-t2 + n / mu) . lambda <= 0, the 4 rows per contact
+        corners = np.array([[1.0 / self.cfg.mu, a, b] for a in (1.0, -1.0) for b in (1.0, -1.0)])
+        cone = np.zeros((4 * len(apex), 3 * len(apex)))
+        cone_pinned = cone.copy()  # the same without the hand (pinned: its cone is R^3)
         for j, (i, cols) in enumerate(apex):
             P[3 * j : 3 * j + 3, cols] = np.eye(3)
-            cone[3 * j : 3 * j + 3, 3 * j : 3 * j + 3] = self._frames[i]
+            rows4 = corners @ self._frames[i]  # frames: rows n, t1, t2
+            cone[4 * j : 4 * j + 4, 3 * j : 3 * j + 3] = rows4
             if i != self.hand:
-                cone_free[3 * j : 3 * j + 3, 3 * j : 3 * j + 3] = self._frames[i]
-        self._ws = (rows, take, np.where(upper, 1.0, -1.0), P, cone, cone_free)
+                cone_pinned[4 * j : 4 * j + 4, 3 * j : 3 * j + 3] = rows4
+        self._ws = (
+            rows,
+            take,
+            np.where(upper, 1.0, -1.0),
+            P,
+            cone if cone.any() else None,
+            cone_pinned if cone_pinned.any() else None,
+        )
         self._ws_new = True
 
     def _active_set_step(self, H: np.ndarray, g: np.ndarray) -> np.ndarray | None:
@@ -566,15 +600,15 @@ class ConsistentQP(_BaseQP):
         the solution is the one ProxSuite converges to, without its iterations. Singular
         systems (degenerate working sets) are refused.
         """
-        rows, take, sign, P, cone, cone_free = self._ws
+        rows, take, sign, P, cone, cone_pinned = self._ws
         n, ne, k, npin = self.n, NB, len(rows), P.shape[0]
         m = ne + npin  # rows with multipliers of either sign: the EoM and the apex pins
         buf = self._kkt.get((k, npin))
         if buf is None:
             N = n + m + k
-            buf = self._kkt[(k, npin)] = (np.zeros((N, N)), np.zeros(N), np.zeros((k, n)))
+            buf = self._kkt[(k, npin)] = (np.zeros((N, N)), np.zeros(N))
             self._ws_new = True
-        K, rhs, CW = buf
+        K, rhs = buf
         if self._ws_new:  # the pin rows are constant while the working set is
             K[n + ne : n + m, :n] = P
             K[:n, n + ne : n + m] = P.T
@@ -582,32 +616,30 @@ class ConsistentQP(_BaseQP):
         K[:n, :n] = H
         K[n : n + ne, :n] = self.A
         K[:n, n : n + ne] = self.A.T
-        np.take(self.C, rows, axis=0, out=CW)
-        K[n + m :, :n] = CW
+        CW = K[n + m :, :n]
+        CW[:] = self.C[rows]
         K[:n, n + m :] = CW.T
         np.negative(g, out=rhs[:n])
         rhs[n : n + ne] = self.b
-        np.take(self._lu, take, out=rhs[n + m :])
+        rhs[n + m :] = self._lu_flat[take]
         lu, piv, sol, info = dgesv(K, rhs)
         if info != 0:
             return None
         eps = self._eps
         res = rhs - K @ sol
-        if not np.abs(res).max() <= eps:  # also refuses NaN
+        if not _amax(res) <= eps:  # also refuses NaN
             # one step of iterative refinement (the 1e7 slack weight makes K ill-conditioned)
             sol += dgetrs(lu, piv, res)[0]
-            if not np.abs(rhs - K @ sol).max() <= eps:
+            if not _amax(rhs - K @ sol) <= eps:
                 return None
         x = sol[:n]
         Cx = np.dot(self.C, x, out=self._Cx)
         # written so that a NaN fails each test
-        if not ((Cx - self.u).max() <= eps and (self.l - Cx).max() <= eps):
+        if not (_max(Cx - self.u) <= eps and _max(self.l - Cx) <= eps):
             return None
-        if k and not (sol[n + m :] * sign).min() >= -eps:  # multiplier signs
+        if k and not _min(sol[n + m :] * sign) >= -eps:  # multiplier signs
             return None
-        if npin:
-            # lambda in the friction cone: |lambda.t1| + |lambda.t2| + lambda.n / mu <= eps
-            loc = ((cone_free if self._pinned else cone) @ sol[n + ne : n + m]).reshape(-1, 3)
-            if not (np.abs(loc[:, 1:]).sum(axis=1) + loc[:, 0] / self.cfg.mu).max() <= eps:
-                return None
+        cone = cone_pinned if self._pinned else cone
+        if cone is not None and not _max(cone @ sol[n + ne : n + m]) <= eps:  # friction cones
+            return None
         return x
