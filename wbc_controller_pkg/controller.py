@@ -45,7 +45,9 @@ log = logging.getLogger(__name__)
 
 #: Ticks kept for the median / p99 of the tick cost.
 TIMING_WINDOW = 1000
-_sum = np.add.reduce  # without ndarray.sum's Python-level wrapper
+# reductions without the ndarray methods' Python-level wrappers
+_sum = np.add.reduce
+_max = np.maximum.reduce
 
 
 def smoothstep(x: float) -> float:
@@ -471,7 +473,7 @@ class WholeBodyController:
         buf = self._abs_tau
         np.abs(self.tau, out=buf)
         buf -= lim
-        if buf.max() > 1e-6:  # beyond the QP's tolerance
+        if _max(buf) > 1e-6:  # beyond the QP's tolerance
             st.torque_clips += 1
             np.clip(self.tau, -lim, lim, out=self.tau)
         st.hand_active = self._hand_on

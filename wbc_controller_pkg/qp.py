@@ -52,12 +52,6 @@ _max = np.maximum.reduce
 _min = np.minimum.reduce
 
 
-def _amax(x: np.ndarray) -> float:
-    """max |x_i| (NaN if any x_i is)."""
-    hi, lo = _max(x), _min(x)
-    return max(hi, -lo) if hi == hi and lo == lo else math.nan
-
-
 #: Stand-in for an unbounded inequality side, N or N m.
 BIG = 1e6
 
@@ -627,10 +621,10 @@ class ConsistentQP(_BaseQP):
             return None
         eps = self._eps
         res = rhs - K @ sol
-        if not _amax(res) <= eps:  # also refuses NaN
+        if not _max(np.abs(res)) <= eps:  # also refuses NaN
             # one step of iterative refinement (the 1e7 slack weight makes K ill-conditioned)
             sol += dgetrs(lu, piv, res)[0]
-            if not _amax(rhs - K @ sol) <= eps:
+            if not _max(np.abs(rhs - K @ sol)) <= eps:
                 return None
         x = sol[:n]
         Cx = np.dot(self.C, x, out=self._Cx)
