@@ -191,6 +191,7 @@ class WholeBodyController:
         self._err = np.zeros(self.na)
         self._abs_tau = np.zeros(self.na)
         self._diff = np.zeros(self.nv)
+        self._e = np.zeros(3)
         self._drift_contacts = (
             None if config.project_supports or self.hand is None else (self.hand,)
         )
@@ -441,15 +442,19 @@ class WholeBodyController:
         cfg = self.cfg
         if not (cfg.force_loop_enabled and self._hand_on and s > 0.0):
             return
-        hs = self.hand_slice
         fn_qp = float(self._hand_normal @ F_hand_qp)
         if fn_qp >= cfg.hand_force_max - 1e-6 or fn_qp <= 1e-6:
             return  # the QP's hand force is on a bound: freeze the integral (anti-windup)
-        e = s * self.F_desired[hs] - self.F_measured[hs]
+        e = np.multiply(self._F_desired_hand, s, out=self._e)
+        e -= self._F_measured_hand
         # an impact spike must not wind the integral up: the error is clipped to the bound
-        np.clip(e, -cfg.force_loop_limit, cfg.force_loop_limit, out=e)
-        self._xi += cfg.force_loop_ki * cfg.dt * e
-        np.clip(self._xi, -cfg.force_loop_limit, cfg.force_loop_limit, out=self._xi)
+        # (np.minimum / np.maximum: np.clip's Python-level dispatch costs more than the maths)
+        lim = cfg.force_loop_limit
+        np.minimum(np.maximum(e, -lim, out=e), lim, out=e)
+        e *= cfg.force_loop_ki * cfg.dt
+        xi = self._xi
+        xi += e
+        np.minimum(np.maximum(xi, -lim, out=xi), lim, out=xi)
 
     def _current_qp(self):
         return self._paper if self.mode == "paper" else self._consistent

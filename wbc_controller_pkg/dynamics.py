@@ -123,6 +123,7 @@ class RobotDynamics:
             for fid, s in zip(self.frame_ids, self.slices, strict=True)
         ]
         self._Minv = np.zeros((self.nv, self.nv))
+        self._drift_rows: dict[tuple[int, ...], list] = {}
 
     def joint_index(self, names: Sequence[str]) -> np.ndarray:
         """Indices into the 29 actuated joints (Pinocchio order) of ``names``."""
@@ -153,7 +154,13 @@ class RobotDynamics:
             jac = pin.getFrameJacobian(m, d, fid, lwa)
             J_rows[:] = jac if six else jac[:3]
         if drift:
-            rows = self._rows if drift_contacts is None else [self._rows[i] for i in drift_contacts]
+            rows = self._rows
+            if drift_contacts is not None:
+                rows = self._drift_rows.get(drift_contacts)
+                if rows is None:
+                    rows = self._drift_rows[drift_contacts] = [
+                        self._rows[i] for i in drift_contacts
+                    ]
             for fid, _, dJv_rows, six in rows:
                 acc = pin.getFrameClassicalAcceleration(m, d, fid, lwa)
                 dJv_rows[:] = acc.vector if six else acc.linear

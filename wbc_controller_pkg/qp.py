@@ -50,6 +50,7 @@ _WARM = proxsuite.proxqp.InitialGuess.WARM_START_WITH_PREVIOUS_RESULT
 # reductions without ndarray methods' Python-level wrappers
 _max = np.maximum.reduce
 _min = np.minimum.reduce
+_sum = np.add.reduce
 
 
 #: Stand-in for an unbounded inequality side, N or N m.
@@ -418,20 +419,22 @@ class ConsistentQP(_BaseQP):
         J = dyn.J[rows]
         L, info = dpotrf(M, lower=1, clean=0)
         MJt = dpotrs(L, J.T, lower=1)[0]  # M^-1 J^T
-        if info != 0 or not math.isfinite(MJt.sum()):
+        if info != 0 or not math.isfinite(_sum(MJt.reshape(-1))):
             out[:] = np.nan  # M not positive definite: let the QP gate fail safe
             return out
         G = J @ MJt
         k = G.shape[0]
         G_diag = G.reshape(-1)[:: k + 1]  # a view (G is a new contiguous array)
-        G_diag += 1e-9 * (1.0 + G_diag.sum() / k)
+        G_diag += 1e-9 * (1.0 + _sum(G_diag) / k)
         av = np.multiply(v, kv, out=self._av)
         av += a_d
         err = J @ av
         err += dyn.dJv[rows]
         if not project_supports:
             x = dposv(G, err)[1]
-            out[:] = a_d - hand_blend * (MJt @ x)
+            np.dot(MJt, x, out=out)  # a = a_d - s M^-1 J^T x
+            out *= -hand_blend
+            out += a_d
             return out
         if not use_hand:
             out[:] = a_d - MJt @ dposv(G, err)[1]
