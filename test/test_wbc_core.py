@@ -430,6 +430,17 @@ def test_active_set_step_refuses_non_finite_data(cfg):
     assert qp._active_set_step(qp.H, g) is None
     qp.u[qp._r_tau] = np.nan
     assert qp._active_set_step(qp.H, qp.g) is None
+    # through the controller: a non-finite force command reaches the QP, which falls back
+    n = np.asarray(cfg.contact(cfg.hand).normal)
+    wrench = {cfg.hand: np.r_[10.0 * n, np.zeros(3)]}
+    v = np.zeros(ctrl.nv)
+    for k in range(1, 50):
+        ctrl.update(0.001 * k, q, v, wrench)
+    assert ctrl.stats.fallbacks == 0 and ctrl.stats.hand_active
+    ctrl._xi[:] = np.nan
+    tau = ctrl.update(0.05, q, v, wrench)
+    assert ctrl.stats.fallbacks == 1 and ctrl.stats.qp_status == -2
+    assert np.all(np.isfinite(tau))
 
 
 def test_warm_solves_restart_from_the_configured_proximal_parameters(cfg):
