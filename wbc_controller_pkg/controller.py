@@ -45,6 +45,9 @@ log = logging.getLogger(__name__)
 
 #: Ticks kept for the median / p99 of the tick cost.
 TIMING_WINDOW = 1000
+# reductions without the ndarray methods' Python-level wrappers
+_sum = np.add.reduce
+_max = np.maximum.reduce
 
 
 def smoothstep(x: float) -> float:
@@ -81,13 +84,24 @@ class ControllerStats:
     dynamics_us: float = 0.0
     build_us: float = 0.0
     solve_us: float = 0.0
-    tracking_error_rms_rad: float = 0.0
-    tracking_error_max_rad: float = 0.0
+    #: q_s - q of the joints at the last tick, rad (the two tracking errors below derive from it)
+    tracking_error: np.ndarray = field(default_factory=lambda: np.zeros(0))
     trajectory_time_s: float = -1.0
     hand_active: bool = False
     hand_blend: float = 0.0
     force_integral: np.ndarray = field(default_factory=lambda: np.zeros(3))
     tick_history_us: np.ndarray = field(default_factory=lambda: np.zeros(TIMING_WINDOW))
+
+    @property
+    def tracking_error_rms_rad(self) -> float:
+        """RMS over the joints of the last tick's tracking error, rad."""
+        e = self.tracking_error
+        return math.sqrt(float(e @ e) / len(e)) if len(e) else 0.0
+
+    @property
+    def tracking_error_max_rad(self) -> float:
+        """Largest absolute joint tracking error of the last tick, rad."""
+        return float(np.abs(self.tracking_error).max()) if len(self.tracking_error) else 0.0
 
     def tick_percentiles(self) -> tuple[float, float]:
         """Median and p99 of the tick cost over the last window, microseconds."""
@@ -165,14 +179,37 @@ class WholeBodyController:
         self.F_measured = np.zeros(self.nf)
         self.a_d = np.zeros(self.nv)
         self.a_c = np.zeros(self.nv)
-        self._q_ref = np.zeros(dyn.nq)
-        self._v_ref = np.zeros(self.nv)
-        self._a_ref = np.zeros(self.nv)
+        # q_s (nq), v_s and a_s (nv) of Eq. 34 as rows of one array, so that the joint parts
+        # (columns 7:) are the (3, 29) view the reference samples into
+        self._ref = np.zeros((3, dyn.nq))
+        self._q_ref = self._ref[0]
+        self._v_ref = self._ref[1, 1:]
+        self._a_ref = self._ref[2, 1:]
         self._active = np.ones(self.nf, dtype=bool)
         self._w_paper = self.w_F.copy()
         self._log_w_inactive = math.log(config.w_inactive_force)
         self._err = np.zeros(self.na)
         self._abs_tau = np.zeros(self.na)
+        self._diff = np.zeros(self.nv)
+        self._e = np.zeros(3)
+        self._drift_contacts = (
+            None if config.project_supports or self.hand is None else (self.hand,)
+        )
+        # Per contact, for the measured wrenches: link, its rows of F_measured (a view), 6-D,
+        # link frame id, and whether the contact point differs from the link origin.
+        self._measure_rows = [
+            (
+                c.link,
+                self.F_measured[dyn.slices[i]],
+                c.dim == 6,
+                self._link_frame[i],
+                self._link_frame[i] != dyn.frame_ids[i],
+            )
+            for i, c in enumerate(config.contacts)
+        ]
+        self._F_measured_hand = self.F_measured[self.hand_slice] if self.hand is not None else None
+        self._F_cmd_hand = self.F_cmd[self.hand_slice] if self.hand is not None else None
+        self._F_desired_hand = self.F_desired[self.hand_slice] if self.hand is not None else None
         self.reference: JointReference | None = None
         self._pending: tuple[QuinticTrajectory, float | None] | None = None
         self.reset()
@@ -201,7 +238,8 @@ class WholeBodyController:
         self._hand_on = False
         self._below = 0
         self._xi = np.zeros(3)
-        self.stats = ControllerStats()
+        # stats' tracking error and force integral are the controller's buffers (no copies)
+        self.stats = ControllerStats(tracking_error=self._err, force_integral=self._xi)
         self.tau[:] = 0.0
 
     def set_mode(self, mode: str) -> None:
@@ -239,35 +277,38 @@ class WholeBodyController:
         them) and are rotated to world axes with the link's placement at the current q.
         """
         dyn = self.dyn
-        for i, c in enumerate(self.cfg.contacts):
-            s = dyn.slices[i]
-            w = measured.get(c.link) if measured else None
+        for i, (link, rows, six, link_frame, shifted) in enumerate(self._measure_rows):
+            w = measured.get(link) if measured else None
             if w is None:
-                self.F_measured[s] = 0.0
+                rows[:] = 0.0
                 continue
-            if c.dim == 3 and hasattr(w, "force_world"):  # the common case, no copy
-                self.F_measured[s] = w.force_world
-                continue
-            w = wrench_vector(w)
-            if local and not hasattr(measured.get(c.link), "force_world"):
-                R = dyn.data.oMf[self._link_frame[i]].rotation
-                w[:3] = R @ w[:3]
-                w[3:] = R @ w[3:]
-            if c.dim == 6 and self._link_frame[i] != dyn.frame_ids[i]:
+            if hasattr(w, "force_world"):  # a ContactWrench: world axes already, no copy
+                if not six:
+                    rows[:] = w.force_world
+                    continue
+                rows[:3] = w.force_world
+                rows[3:] = w.torque_world
+            else:
+                arr = wrench_vector(w)
+                if local:
+                    R = dyn.data.oMf[link_frame].rotation
+                    arr[:3] = R @ arr[:3]
+                    arr[3:] = R @ arr[3:]
+                rows[:] = arr[: rows.shape[0]]
+            if six and shifted:
                 # about the contact point p instead of the link origin o: tau_p = tau_o - r x f
-                r = dyn.oMc[i].translation - dyn.data.oMf[self._link_frame[i]].translation
-                f = w[:3]
-                w[3] -= r[1] * f[2] - r[2] * f[1]
-                w[4] -= r[2] * f[0] - r[0] * f[2]
-                w[5] -= r[0] * f[1] - r[1] * f[0]
-            self.F_measured[s] = w[: c.dim]
+                r = dyn.oMc[i].translation - dyn.data.oMf[link_frame].translation
+                f = rows[:3]
+                rows[3] -= r[1] * f[2] - r[2] * f[1]
+                rows[4] -= r[2] * f[0] - r[0] * f[2]
+                rows[5] -= r[0] * f[1] - r[1] * f[0]
 
     def _hand_state(self) -> float:
         """Update the hand contact's on/off state and ramp; return the blend s in [0, 1]."""
         if self.hand is None:
             return 0.0
         cfg = self.cfg
-        fn = float(self._hand_normal @ self.F_measured[self.hand_slice])
+        fn = float(self._hand_normal @ self._F_measured_hand)
         if not self._hand_on and fn > cfg.hand_on_threshold:
             self._hand_on = True
             self._below = 0
@@ -317,29 +358,24 @@ class WholeBodyController:
         t0 = time.perf_counter()
         cfg, dyn, st = self.cfg, self.dyn, self.stats
         if self.reference is None:
-            self.reference = JointReference(self.joint_names, q[7:])
+            self.reference = JointReference(self.joint_names, q[7:], out=self._ref[:, 7:])
             self._base_ref = q[:7].copy()
+            self._q_ref[:7] = self._base_ref
         if self._pending is not None:
             traj, start = self._pending
             self._pending = None
             self.reference.set_trajectory(traj, t if start is None else start)
-        qs, vs, as_ = self.reference.sample(t)
-        self._q_ref[:7] = self._base_ref
-        self._q_ref[7:] = qs
-        self._v_ref[NB:] = vs
-        self._a_ref[NB:] = as_
-        err = np.subtract(qs, q[7:], out=self._err)
-        st.tracking_error_rms_rad = math.sqrt(float(err @ err) / self.na)
-        st.tracking_error_max_rad = float(np.abs(err, out=err).max())
+        qs, vs, as_ = self.reference.sample(t)  # views of _q_ref[7:], _v_ref[6:], _a_ref[6:]
+        np.subtract(qs, q[7:], out=self._err)  # the stats' tracking error
         st.trajectory_time_s = self.reference.progress(t)
-        finite = math.isfinite(float(q.sum()) + float(v.sum()))
+        finite = math.isfinite(float(_sum(q)) + float(_sum(v)))
 
         if self.mode == "pd":
             pd_torque(q[7:], v[NB:], qs, vs, self.pd_kp, self.pd_kd, self.tau)
             if cfg.pd_gravity_compensation and finite:
                 self.tau += dyn.gravity(q)[NB:]
             st.qp_status, st.solve_us, st.dynamics_us = -1, 0.0, 0.0
-            ok = finite and bool(np.all(np.isfinite(self.tau)))
+            ok = finite and math.isfinite(float(self.tau.sum()))
             if finite:
                 dyn.update_kinematics(q)  # the contact frames, for the measured wrenches
             self._measured(measured_wrenches, wrench_frame == "local")
@@ -358,33 +394,37 @@ class WholeBodyController:
         projecting = self.mode == "consistent" and (
             cfg.project_supports or self._hand_phase > 0.0 or self._hand_on
         )
-        dyn.update(q, v, drift=projecting)
+        # without the supports, the projection reads the hand's drift only
+        dyn.update(q, v, drift=projecting, drift_contacts=self._drift_contacts)
         t_dyn = time.perf_counter() - td
         self._measured(measured_wrenches, wrench_frame == "local")
         s = self._hand_state()
         desired_acceleration(
-            dyn, q, v, self._q_ref, self._v_ref, self._a_ref, self.kp, self.kd, self.a_d
+            dyn, q, v, self._q_ref, self._v_ref, self._a_ref, self.kp, self.kd, self.a_d, self._diff
         )
 
-        self.F_cmd[:] = self.F_desired
+        F_cmd = self.F_cmd
+        F_cmd[:] = self.F_desired
         hs = self.hand_slice
         if self.mode == "paper":
             w = self.w_F
             if hs is not None:
-                self.F_cmd[hs] *= s
+                self._F_cmd_hand *= s
                 # the hand's weight goes from "pinned to zero" to w_F(d) geometrically with
                 # the blend, so the hand's entry into the QP does not make the torque jump
                 w = self._w_paper
                 w[:] = self.w_F
                 w[hs] = math.exp((1.0 - s) * self._log_w_inactive + s * math.log(w[hs][0]))
-            res = self._paper.solve(self.a_d, self.F_cmd, w, self._active)
+            res = self._paper.solve(self.a_d, F_cmd, w, self._active)
         else:
             qp = self._consistent
-            w = self.w_F_consistent
             if hs is not None:
-                self.F_cmd[hs] = s * self.F_desired[hs] + self._xi
-            qp.project(self.a_d, v, dyn.M, s, cfg.project_supports, out=self.a_c)
-            res = qp.solve(self.a_c, self.F_cmd, w, hand_active=self._hand_on or s > 0.0)
+                np.multiply(self._F_desired_hand, s, out=self._F_cmd_hand)
+                self._F_cmd_hand += self._xi
+            a = self.a_d
+            if cfg.project_supports or (hs is not None and s > 0.0):  # else a_c = a_d
+                a = qp.project(self.a_d, v, dyn.M, s, cfg.project_supports, out=self.a_c)
+            res = qp.solve(a, F_cmd, self.w_F_consistent, hand_active=self._hand_on or s > 0.0)
             if res is not None and hs is not None:
                 self._force_loop(s, res.F[hs])
         if res is None:
@@ -402,15 +442,19 @@ class WholeBodyController:
         cfg = self.cfg
         if not (cfg.force_loop_enabled and self._hand_on and s > 0.0):
             return
-        hs = self.hand_slice
         fn_qp = float(self._hand_normal @ F_hand_qp)
         if fn_qp >= cfg.hand_force_max - 1e-6 or fn_qp <= 1e-6:
             return  # the QP's hand force is on a bound: freeze the integral (anti-windup)
-        e = s * self.F_desired[hs] - self.F_measured[hs]
+        e = np.multiply(self._F_desired_hand, s, out=self._e)
+        e -= self._F_measured_hand
         # an impact spike must not wind the integral up: the error is clipped to the bound
-        np.clip(e, -cfg.force_loop_limit, cfg.force_loop_limit, out=e)
-        self._xi += cfg.force_loop_ki * cfg.dt * e
-        np.clip(self._xi, -cfg.force_loop_limit, cfg.force_loop_limit, out=self._xi)
+        # (np.minimum / np.maximum: np.clip's Python-level dispatch costs more than the maths)
+        lim = cfg.force_loop_limit
+        np.minimum(np.maximum(e, -lim, out=e), lim, out=e)
+        e *= cfg.force_loop_ki * cfg.dt
+        xi = self._xi
+        xi += e
+        np.minimum(np.maximum(xi, -lim, out=xi), lim, out=xi)
 
     def _current_qp(self):
         return self._paper if self.mode == "paper" else self._consistent
@@ -434,12 +478,11 @@ class WholeBodyController:
         buf = self._abs_tau
         np.abs(self.tau, out=buf)
         buf -= lim
-        if buf.max() > 1e-6:  # beyond the QP's tolerance
+        if _max(buf) > 1e-6:  # beyond the QP's tolerance
             st.torque_clips += 1
             np.clip(self.tau, -lim, lim, out=self.tau)
         st.hand_active = self._hand_on
         st.hand_blend = s
-        st.force_integral[:] = self._xi
         tick = (time.perf_counter() - t0) * 1e6
         st.tick_us = tick
         st.dynamics_us = dyn_us

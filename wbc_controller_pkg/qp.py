@@ -1,7 +1,11 @@
 """The whole-body QPs of PAPER.md §3 (Eqs. 29–44) and a physically consistent one beyond it.
 
 Both are ProxSuite dense QPs sized once and warm-started from the previous tick's result;
-every solve is gated on its status and on the finiteness of its result.
+every solve is gated on its status and on the finiteness of its result. The consistent QP
+first tries an active-set step (see ``ConsistentQP._active_set_step``): the KKT system of the
+last solution's active constraints, accepted only if it satisfies the QP's optimality
+conditions to ProxSuite's tolerance — the same optimum, without the solver's iterations; on
+the recorded wall contact it answers 99% of the ticks, ProxSuite the rest.
 
 ``PaperQP`` — exactly the paper: u = [tau; F_desired; F_other], the weighted cost of Eq. 29
 
@@ -32,11 +36,12 @@ Pure Python: no rclpy import.
 from __future__ import annotations
 
 import logging
+import math
 import time
 
 import numpy as np
 import proxsuite
-from scipy.linalg.lapack import dposv, dpotrf, dpotrs
+from scipy.linalg.lapack import dgesv, dgetrs, dposv, dpotrf, dpotrs
 
 from wbc_controller_pkg.config import ControllerConfig
 from wbc_controller_pkg.dynamics import NB, RobotDynamics
@@ -44,6 +49,14 @@ from wbc_controller_pkg.dynamics import NB, RobotDynamics
 log = logging.getLogger(__name__)
 
 _SOLVED = proxsuite.proxqp.QPSolverOutput.PROXQP_SOLVED
+_SOLVED_INT = int(_SOLVED.value)
+_WARM = proxsuite.proxqp.InitialGuess.WARM_START_WITH_PREVIOUS_RESULT
+# reductions without ndarray methods' Python-level wrappers
+_max = np.maximum.reduce
+_min = np.minimum.reduce
+_sum = np.add.reduce
+
+
 #: Stand-in for an unbounded inequality side, N or N m.
 BIG = 1e6
 
@@ -58,6 +71,7 @@ def desired_acceleration(
     kp: np.ndarray,
     kd: np.ndarray,
     out: np.ndarray,
+    work: np.ndarray | None = None,
 ) -> np.ndarray:
     """Eq. 34: ``a_d = a_s + K_D (v_s - v) + K_P (q_s (-) q)`` for base and joints.
 
@@ -72,8 +86,15 @@ def desired_acceleration(
         Gains, 1/s^2 and 1/s.
     out : ndarray, shape (nv,)
         Written with a_d and returned.
+    work : ndarray, shape (nv,), optional
+        Scratch buffer (the 1 kHz loop passes one: no temporaries).
     """
-    out[:] = a_ref + kd * (v_ref - v) + kp * dyn.difference(q, q_ref)
+    work = np.empty_like(out) if work is None else work
+    np.subtract(v_ref, v, out=out)
+    out *= kd
+    out += a_ref
+    np.multiply(kp, dyn.difference(q, q_ref), out=work)
+    out += work
     return out
 
 
@@ -101,7 +122,7 @@ def _make_qp(n: int, n_eq: int, n_in: int, cfg: ControllerConfig):
     s.max_iter = cfg.qp_max_iter
     s.max_iter_in = cfg.qp_max_iter  # a failing solve must stay cheap (default 1500 inner)
     s.verbose = False
-    s.initial_guess = proxsuite.proxqp.InitialGuess.WARM_START_WITH_PREVIOUS_RESULT
+    s.initial_guess = _WARM
     return qp
 
 
@@ -117,42 +138,58 @@ class _BaseQP:
         self.qp = None
         #: Solves that failed warm-started and were retried cold.
         self.cold_retries = 0
+        #: (mu_eq, mu_in) each warm-started solve restarts from; None keeps the last solve's.
+        self._warm_mu: tuple[float, float] | None = None
 
     def _gate(self, x: np.ndarray, status) -> bool:
         r = self.result
         r.status = int(status.value) if hasattr(status, "value") else int(status)
-        r.ok = bool(status == _SOLVED) and bool(np.all(np.isfinite(x)))
+        # a sum is finite only if every entry is (an overflow also fails, on the safe side)
+        r.ok = status == _SOLVED and math.isfinite(x.sum())
         return r.ok
+
+    def _finite_data(self, g: np.ndarray, b: np.ndarray, check=None) -> bool:
+        """False (status -2) unless g, b (and ``check``) are finite: with M and J (finite when
+        q is, checked by the caller) they carry every input of the QP."""
+        total = float(g.sum()) + float(b.sum())
+        if check is not None:
+            total += float(check.sum())
+        if math.isfinite(total):
+            return True
+        self.result.ok = False
+        self.result.status = -2
+        return False
 
     def _run(self, H, g, A, b, C, l, u) -> np.ndarray | None:
         """Init once, then update + warm-started solve; None if the data are not finite."""
         t0 = time.perf_counter()
-        # H, A, C derive from M and J, finite when q is (checked by the caller); g and b carry
-        # every other input.
-        if not (np.isfinite(g).all() and np.isfinite(b).all()):
-            self.result.ok = False
-            self.result.status = -2
+        if not self._finite_data(g, b):
             self.result.solve_us = (time.perf_counter() - t0) * 1e6
             return None
+        qp = self.qp
         warm = self._initialized
         if not warm:
-            self.qp.init(H, g, A, b, C, l, u)
+            qp.init(H, g, A, b, C, l, u)
             self._initialized = True
+        elif self._warm_mu is None:
+            qp.update(H, g, A, b, C, l, u)
         else:
-            self.qp.update(H, g, A, b, C, l, u)
-        self.qp.solve()
-        x = self.qp.results.x
-        ok = self._gate(x, self.qp.results.info.status)
+            qp.update(H, g, A, b, C, l, u, mu_eq=self._warm_mu[0], mu_in=self._warm_mu[1])
+        qp.solve()
+        res = qp.results
+        x = res.x
+        ok = self._gate(x, res.info.status)
         if not ok and warm:
             # A warm start far from the solution can end "primal infeasible" on a feasible
             # problem (FACTS.md): retry once from a cold start before falling back.
             self.cold_retries += 1
-            self.qp.init(H, g, A, b, C, l, u)
-            self.qp.solve()
-            x = self.qp.results.x
-            ok = self._gate(x, self.qp.results.info.status)
+            qp.init(H, g, A, b, C, l, u)
+            qp.solve()
+            res = qp.results
+            x = res.x
+            ok = self._gate(x, res.info.status)
+        self.result.iterations = res.info.iter
         self.result.solve_us = (time.perf_counter() - t0) * 1e6
-        self.result.iterations = int(self.qp.results.info.iter)
         if not ok:
             # Do not warm-start the next solve from a failed one.
             self._initialized = False
@@ -229,6 +266,13 @@ class ConsistentQP(_BaseQP):
     - inequalities per contact (5 rows: normal bounds and a 4-sided friction pyramid on the
       force), per foot 4 centre-of-pressure rows, and 29 torque-limit rows on tau;
     - cost ``sum w_i |F_i - F_i^ref|^2 + w_tau |tau|^2 + w_delta |delta|^2``.
+
+    Solved each tick by the active-set step when it certifies the optimum, else by ProxSuite
+    (warm-started, restarting from the proximal parameters ``qp.warm_mu_eq / warm_mu_in``);
+    the maths is the QP's either way: the step's solution meets the EoM base rows, the
+    stationarity and the active rows to eps_abs, every inequality to eps_abs and has
+    multipliers of the right signs (the KKT conditions, which for this convex QP define its
+    optimum).
     """
 
     def __init__(self, dyn: RobotDynamics, cfg: ControllerConfig, hand: str | None) -> None:
@@ -246,19 +290,22 @@ class ConsistentQP(_BaseQP):
         self.A = np.zeros((NB, self.n))
         self.b = np.zeros(NB)
         self.C = np.zeros((self.n_in, self.n))
-        self.l = np.zeros(self.n_in)
-        self.u = np.zeros(self.n_in)
+        self._lu = np.zeros((2, self.n_in))  # [l; u]: a bound is one flat index into it
+        self.l, self.u = self._lu
+        self._lu_flat = self._lu.reshape(-1)
         self.hand = None if hand is None else [c.link for c in contacts].index(hand)
         self.tau_min = -dyn.effort_limit
         self.tau_max = dyn.effort_limit.copy()
         mu = cfg.mu
         # Friction rows (world frame, constant: contact normals are fixed in the world).
+        self._frames = []  # per contact: rows n, t1, t2 (world)
         for i, c in enumerate(contacts):
             s = dyn.slices[i]
             n = np.asarray(c.normal)
             t1 = np.cross(n, [1.0, 0.0, 0.0] if abs(n[0]) < 0.9 else [0.0, 1.0, 0.0])
             t1 /= np.linalg.norm(t1)
             t2 = np.cross(n, t1)
+            self._frames.append(np.array([n, t1, t2]))
             r = 5 * i
             self.C[r, s.start : s.start + 3] = n
             self.l[r], self.u[r] = 0.0, BIG
@@ -278,24 +325,48 @@ class ConsistentQP(_BaseQP):
             rows[2] = [0, sz, -y1, 1, 0, 0]  # tau_sx - y_max f_z <= 0
             rows[3] = [0, -sz, y0, -1, 0, 0]  # y_min f_z - tau_sx <= 0
             self._cop_local.append(rows)
-        self._cop_local = np.array(self._cop_local).reshape(len(self.feet), 4, 6)
-        self._cop_world = np.zeros_like(self._cop_local)
-        self._RT = np.zeros((len(self.feet), 6, 6))
-        # index arrays of the CoP block of each foot in C (rows r0 + 4k.., its 6 columns)
+        nfeet = len(self.feet)
+        # as (foot, row, force/torque, axis): a world row is the local one times R^T per block
+        self._cop_local = np.array(self._cop_local).reshape(nfeet, 4, 2, 3)
         r0 = self.n_fric
-        rows = np.array([[r0 + 4 * k + j for j in range(4)] for k in range(len(self.feet))])
-        cols = np.array([np.arange(dyn.slices[i].start, dyn.slices[i].stop) for i in self.feet])
-        self._cop_rows = rows.reshape(len(self.feet), 4, 1)
-        self._cop_cols = cols.reshape(len(self.feet), 1, 6)
+        # the CoP block of each foot in C (rows r0 + 4k .. r0 + 4k + 3, its 6 columns), viewed
+        # with the same (row, force/torque, axis) shape: written in place each tick
+        self._cop_blocks = []
+        for k, i in enumerate(self.feet):
+            s = dyn.slices[i]
+            block = self.C[r0 + 4 * k : r0 + 4 * k + 4, s.start : s.stop].reshape(4, 2, 3)
+            assert np.shares_memory(block, self.C)
+            self._cop_blocks.append(block)
+        # with Pinocchio's own placements (dyn._alias), each foot's R^T is a live view
+        self._foot_R = (
+            [
+                (self._cop_local[k], dyn.oMc[i].rotation.T, self._cop_blocks[k])
+                for k, i in enumerate(self.feet)
+            ]
+            if dyn._alias
+            else None
+        )
         self.l[r0 : r0 + self.n_cop] = -BIG
         self.u[r0 : r0 + self.n_cop] = 0.0
-        self._r_tau = self.n_fric + self.n_cop
-        self.G = self.C[self._r_tau :]  # tau = tau0 + G x: the torque-limit rows, a view
+        self._r_tau = rt = self.n_fric + self.n_cop
+        self.G = self.C[rt:]  # tau = tau0 + G x: the torque-limit rows, a view
+        self._G_F = self.G[:, :nf]
+        self._G_delta = self.G[:, nf:]
+        self._A_F = self.A[:, :nf]
+        self._A_delta = self.A[:, nf:]
+        self._l_tau = self.l[rt:]
+        self._u_tau = self.u[rt:]
         self._w_src = None
-        self._w = np.zeros(self.n)
-        self._w[nf:] = cfg.w_base_slack
-        self._F_ref = np.zeros(self.n)
-        self._b_full = np.zeros(nv)
+        self._w2 = np.full(self.n, 2.0 * cfg.w_base_slack)  # 2 w per variable
+        self._w2F = np.zeros(nf)
+        self._b_full = np.zeros(nv)  # M a + h: the base rows are b (a view), tau0 the rest
+        self.b = self._b_full[:NB]
+        self._tau0 = self._b_full[NB:]
+        self._H_diag = self.H.reshape(-1)[:: self.n + 1]  # a view of H's diagonal
+        assert np.shares_memory(self._H_diag, self.H)
+        self._hand_row = None if self.hand is None else 5 * self.hand
+        self._wt = 2.0 * cfg.w_torque
+        self._warm_mu = (cfg.qp_warm_mu_eq, cfg.qp_warm_mu_in)
         # Row sets of the consistency projection: supports (every contact but the hand, which
         # must be the last contact) and all.
         if self.hand is not None and self.hand != len(contacts) - 1:
@@ -303,8 +374,29 @@ class ConsistentQP(_BaseQP):
         ns = dyn.slices[self.hand].start if self.hand is not None else nf
         self.rows_sup = slice(0, ns)
         self.rows_all = slice(0, nf)
-        self._diag = np.diag_indices(self.n)
         self.slack = np.zeros(NB)
+        self._av = np.zeros(nv)
+        # The active-set step (see solve): the working set of the last solution and the KKT
+        # buffers per working-set size.
+        self._eps = cfg.qp_eps_abs
+        self._ws: tuple[np.ndarray, ...] | None = None
+        self._ws_new = False
+        self._kkt: dict[tuple[int, int], tuple[np.ndarray, np.ndarray, np.ndarray]] = {}
+        # Point contacts whose force is at the apex of their pyramid (F_i = 0: the hand before
+        # contact, a support that lifts): their 4-5 active rows are degenerate there. The step
+        # states F_i = 0 instead (3 rows, multipliers lambda_i) and checks that lambda_i is in
+        # the cone the rows' normals generate: |lambda.t1| + |lambda.t2| <= -lambda.n / mu, or
+        # anything when the normal bounds are [0, 0] (the pinned hand: the cone is R^3).
+        self._point_contacts = [
+            (i, np.arange(5 * i, 5 * i + 5), np.arange(dyn.slices[i].start, dyn.slices[i].stop))
+            for i, c in enumerate(contacts)
+            if c.dim == 3
+        ]
+        self._pinned = False
+        self._Cx = np.zeros(self.n_in)
+        #: Solves done by the active-set step, and by ProxSuite.
+        self.active_set_solves = 0
+        self.proxsuite_solves = 0
 
     def project(
         self,
@@ -338,15 +430,22 @@ class ConsistentQP(_BaseQP):
         J = dyn.J[rows]
         L, info = dpotrf(M, lower=1, clean=0)
         MJt = dpotrs(L, J.T, lower=1)[0]  # M^-1 J^T
-        if info != 0 or not np.isfinite(MJt).all():
+        if info != 0 or not math.isfinite(_sum(MJt.reshape(-1))):
             out[:] = np.nan  # M not positive definite: let the QP gate fail safe
             return out
         G = J @ MJt
-        G[np.diag_indices_from(G)] += 1e-9 * (1.0 + np.trace(G) / G.shape[0])
-        err = J @ (a_d + kv * v) + dyn.dJv[rows]
+        k = G.shape[0]
+        G_diag = G.reshape(-1)[:: k + 1]  # a view (G is a new contiguous array)
+        G_diag += 1e-9 * (1.0 + _sum(G_diag) / k)
+        av = np.multiply(v, kv, out=self._av)
+        av += a_d
+        err = J @ av
+        err += dyn.dJv[rows]
         if not project_supports:
             x = dposv(G, err)[1]
-            out[:] = a_d - hand_blend * (MJt @ x)
+            np.dot(MJt, x, out=out)  # a = a_d - s M^-1 J^T x
+            out *= -hand_blend
+            out += a_d
             return out
         if not use_hand:
             out[:] = a_d - MJt @ dposv(G, err)[1]
@@ -375,52 +474,180 @@ class ConsistentQP(_BaseQP):
             Weight per wrench component.
         hand_active : bool
             False pins the hand's force to zero (its normal bounds become [0, 0]).
+
+        Notes
+        -----
+        Every array below is preallocated; the constant rows of C (friction pyramids) are
+        written once, the others in place: the torque rows G through views, the CoP rows of
+        each foot as its local rows times R^T.
         """
-        dyn, nf, cfg = self.dyn, self.nf, self.cfg
+        dyn, nf = self.dyn, self.nf
         J, M = dyn.J, dyn.M
-        b = self._b_full
-        np.dot(M, a, out=b)
-        b += dyn.h
-        tau0 = b[NB:]
-        G = self.G  # a view of the torque rows of C
-        np.negative(J[:, NB:].T, out=G[:, :nf])
-        G[:, nf:] = M[NB:, :NB]
+        b_full, tau0, G = self._b_full, self._tau0, self.G
+        np.dot(M, a, out=b_full)
+        b_full += dyn.h  # b = b_full[:6], tau0 = b_full[6:]
+        np.negative(J[:, NB:].T, out=self._G_F)
+        self._G_delta[:] = M[NB:, :NB]
         if w_F is not self._w_src:
-            self._w[:nf] = w_F
+            np.multiply(w_F, 2.0, out=self._w2[:nf])
             self._w_src = w_F
-        self._F_ref[:nf] = F_ref
-        wt = 2.0 * cfg.w_torque
-        np.matmul(G.T, G, out=self.H)
-        self.H *= wt
-        self.H[self._diag] += 2.0 * self._w
-        np.multiply(self._w, self._F_ref, out=self.g)
-        self.g *= -2.0
-        self.g += wt * (G.T @ tau0)
-        self.A[:, :nf] = J[:, :NB].T
-        self.A[:, nf:] = M[:NB, :NB]
-        self.A[:, nf:] *= -1.0
-        self.b[:] = b[:NB]
-        # CoP rows in the world frame: local rows times blockdiag(R^T, R^T), all feet at once.
-        if self.feet:
-            RT6 = self._RT
-            for k, i in enumerate(self.feet):
-                RT = dyn.oMc[i].rotation.T
-                RT6[k, :3, :3] = RT
-                RT6[k, 3:, 3:] = RT
-            np.matmul(self._cop_local, RT6, out=self._cop_world)
-            self.C[self._cop_rows, self._cop_cols] = self._cop_world
-        rt = self._r_tau
-        np.subtract(self.tau_min, tau0, out=self.l[rt:])
-        np.subtract(self.tau_max, tau0, out=self.u[rt:])
-        if self.hand is not None:
-            self.u[5 * self.hand] = cfg.hand_force_max if hand_active else 0.0
-        x = self._run(self.H, self.g, self.A, self.b, self.C, self.l, self.u)
+        w2 = self._w2
+        wt = self._wt
+        H, g = self.H, self.g
+        # H = 2 w_tau G^T G + diag(2 w), g = 2 w_tau G^T tau0 - 2 w F_ref
+        np.matmul(G.T, G, out=H)
+        H *= wt
+        self._H_diag += w2
+        np.dot(G.T, tau0, out=g)
+        g *= wt
+        w2F = np.multiply(w2[:nf], F_ref, out=self._w2F)
+        g[:nf] -= w2F
+        # base rows of the EoM: J_b^T F - M_bb delta = b
+        self._A_F[:] = J[:, :NB].T
+        np.negative(M[:NB, :NB], out=self._A_delta)
+        # CoP rows in the world frame: per foot, its local rows times blockdiag(R^T, R^T)
+        if self._foot_R is None:  # Pinocchio's placements are copies: fetch them
+            for i, local, block in zip(self.feet, self._cop_local, self._cop_blocks, strict=True):
+                np.matmul(local, dyn.oMc[i].rotation.T, out=block)
+        else:
+            for local, RT, block in self._foot_R:
+                np.matmul(local, RT, out=block)
+        np.subtract(self.tau_min, tau0, out=self._l_tau)
+        np.subtract(self.tau_max, tau0, out=self._u_tau)
+        if self._hand_row is not None:
+            self.u[self._hand_row] = self.cfg.hand_force_max if hand_active else 0.0
+            self._pinned = not hand_active
+        x = self._solve(H, g, tau0)
         if x is None:
             return None
         r = self.result
         r.F[:] = x[:nf]
-        self.slack[:] = x[nf:]
-        r.tau[:] = tau0 + G @ x
+        slack = self.slack
+        slack[:] = x[nf:]
+        np.dot(G, x, out=r.tau)
+        r.tau += tau0
         r.a[:] = a
-        r.a[:NB] += x[nf:]
+        r.a[:NB] += slack
         return r
+
+    def _solve(self, H: np.ndarray, g: np.ndarray, tau0: np.ndarray) -> np.ndarray | None:
+        """The optimum x (n,), by the active-set step if it certifies one, else by ProxSuite
+        warm-started from the last solution; None if neither gives one (status set)."""
+        t0 = time.perf_counter()
+        r = self.result
+        # the step refuses non-finite data by itself (every test below fails on a NaN)
+        x = self._active_set_step(H, g) if self._ws is not None else None
+        if x is not None:
+            self.active_set_solves += 1
+            r.ok, r.status, r.iterations = True, _SOLVED_INT, 0
+            r.solve_us = (time.perf_counter() - t0) * 1e6
+            return x
+        if not self._finite_data(g, self.b, tau0):
+            r.solve_us = (time.perf_counter() - t0) * 1e6
+            return None
+        # ProxSuite warm-starts from its own last result: giving it the last active-set
+        # solution instead saved nothing on the recorded wall contact and failed a far jump
+        x = self._run(H, g, self.A, self.b, self.C, self.l, self.u)
+        self.proxsuite_solves += 1
+        if x is None:
+            self._ws = None
+            return None
+        self._set_working_set(self.qp.results.z, x)
+        r.solve_us = (time.perf_counter() - t0) * 1e6
+        return x
+
+    def _set_working_set(self, z: np.ndarray, x: np.ndarray) -> None:
+        """Working set of the solution (x, z): the rows with a non-zero multiplier (z > 0 on
+        the upper bound), but the rows of point contacts at their apex, which become
+        F_i = 0 (see ``_point_contacts``)."""
+        active = np.abs(z) > 1e-9
+        apex = []
+        for i, rows5, cols in self._point_contacts:
+            if np.abs(x[cols]).max() <= 1e-6:
+                active[rows5] = False
+                apex.append((i, cols))
+        rows = np.flatnonzero(active)
+        upper = z[rows] > 0.0
+        take = rows + self.n_in * upper  # flat index of the active bound in [l; u]
+        P = np.zeros((3 * len(apex), self.n))
+        # lambda in the cone <=> (+-t1 +-t2 + n / mu) . lambda <= 0, the 4 rows per contact
+        corners = np.array([[1.0 / self.cfg.mu, a, b] for a in (1.0, -1.0) for b in (1.0, -1.0)])
+        cone = np.zeros((4 * len(apex), 3 * len(apex)))
+        cone_pinned = cone.copy()  # the same without the hand (pinned: its cone is R^3)
+        for j, (i, cols) in enumerate(apex):
+            P[3 * j : 3 * j + 3, cols] = np.eye(3)
+            rows4 = corners @ self._frames[i]  # frames: rows n, t1, t2
+            cone[4 * j : 4 * j + 4, 3 * j : 3 * j + 3] = rows4
+            if i != self.hand:
+                cone_pinned[4 * j : 4 * j + 4, 3 * j : 3 * j + 3] = rows4
+        self._ws = (
+            rows,
+            take,
+            np.where(upper, 1.0, -1.0),
+            P,
+            cone if cone.any() else None,
+            cone_pinned if cone_pinned.any() else None,
+        )
+        self._ws_new = True
+
+    def _active_set_step(self, H: np.ndarray, g: np.ndarray) -> np.ndarray | None:
+        """The optimum if the last working set W is still the optimal active set, else None.
+
+        Solves the QP with W's rows as equalities, i.e. the KKT system
+
+            [H    A^T  P^T  C_W^T] [x  ]   [-g ]
+            [A    0    0    0    ] [y  ]   [ b ]
+            [P    0    0    0    ] [lam] = [ 0 ]      (P x = 0: contacts at their apex)
+            [C_W  0    0    0    ] [z_W]   [d_W]      (d_W: the active bounds),
+
+        and accepts the solution only if it is the optimum of the full QP to the solver's
+        tolerance eps_abs: the KKT residual (stationarity, the EoM base rows, the active rows)
+        <= eps, every row of C within [l - eps, u + eps], the multipliers of the sign of
+        their bound (z_i >= -eps at an upper bound, <= eps at a lower one) and each apex
+        multiplier in its friction cone. These are the optimality conditions of the convex QP:
+        the solution is the one ProxSuite converges to, without its iterations. Singular
+        systems (degenerate working sets) are refused.
+        """
+        rows, take, sign, P, cone, cone_pinned = self._ws
+        n, ne, k, npin = self.n, NB, len(rows), P.shape[0]
+        m = ne + npin  # rows with multipliers of either sign: the EoM and the apex pins
+        buf = self._kkt.get((k, npin))
+        if buf is None:
+            N = n + m + k
+            buf = self._kkt[(k, npin)] = (np.zeros((N, N)), np.zeros(N))
+            self._ws_new = True
+        K, rhs = buf
+        if self._ws_new:  # the pin rows are constant while the working set is
+            K[n + ne : n + m, :n] = P
+            K[:n, n + ne : n + m] = P.T
+            self._ws_new = False
+        K[:n, :n] = H
+        K[n : n + ne, :n] = self.A
+        K[:n, n : n + ne] = self.A.T
+        CW = K[n + m :, :n]
+        CW[:] = self.C[rows]
+        K[:n, n + m :] = CW.T
+        np.negative(g, out=rhs[:n])
+        rhs[n : n + ne] = self.b
+        rhs[n + m :] = self._lu_flat[take]
+        lu, piv, sol, info = dgesv(K, rhs)
+        if info != 0:
+            return None
+        eps = self._eps
+        res = rhs - K @ sol
+        if not _max(np.abs(res)) <= eps:  # also refuses NaN
+            # one step of iterative refinement (the 1e7 slack weight makes K ill-conditioned)
+            sol += dgetrs(lu, piv, res)[0]
+            if not _max(np.abs(rhs - K @ sol)) <= eps:
+                return None
+        x = sol[:n]
+        Cx = np.dot(self.C, x, out=self._Cx)
+        # written so that a NaN fails each test
+        if not (_max(Cx - self.u) <= eps and _max(self.l - Cx) <= eps):
+            return None
+        if k and not _min(sol[n + m :] * sign) >= -eps:  # multiplier signs
+            return None
+        cone = cone_pinned if self._pinned else cone
+        if cone is not None and not _max(cone @ sol[n + ne : n + m]) <= eps:  # friction cones
+            return None
+        return x
