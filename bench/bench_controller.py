@@ -8,6 +8,8 @@ step, or ProxSuite update + solve), then the wall-clock real-time factor of the 
 bare physics step is timed in the same run as the baseline (the machine is shared and noisy:
 compare ratios). ``consistent_wall`` is the consistent controller through the wall-contact
 scenario (reach, touch, press 10 N; 7.5 s), its ticks taken while the hand is in contact.
+``consistent_proxsuite`` is the consistent controller with ``qp.active_set_step`` off: every
+tick solved by ProxSuite (the cost of the solver alone, for comparison).
 
 Writes results/bench/controller.json. Usage: ``python bench/bench_controller.py [--seconds 3]``
 """
@@ -18,6 +20,7 @@ import argparse
 import json
 import os
 import time
+from dataclasses import replace
 from pathlib import Path
 
 os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
@@ -41,10 +44,11 @@ def stats(x: np.ndarray) -> dict[str, float]:
     }
 
 
-def run(mode: str, seconds: float, wall_contact: bool = False) -> dict:
+def run(mode: str, seconds: float, wall_contact: bool = False, active_set: bool = True) -> dict:
     world = make_world()
     world.reset()
-    ctrl = WholeBodyController(load_controller_config().with_mode(mode))
+    cfg = replace(load_controller_config().with_mode(mode), qp_active_set_step=active_set)
+    ctrl = WholeBodyController(cfg)
     traj, reach_start = None, 0.5
     if wall_contact:
         seconds = 7.5
@@ -104,6 +108,7 @@ def main() -> None:
     args = ap.parse_args()
     results = {mode: run(mode, args.seconds) for mode in ("paper", "consistent", "pd")}
     results["consistent_wall"] = run("consistent", args.seconds, wall_contact=True)
+    results["consistent_proxsuite"] = run("consistent", args.seconds, active_set=False)
     results["closed_loop_rtf"] = results["consistent"]["closed_loop_rtf"]
     results["goal"] = {
         "consistent_tick_us_median": GOAL_MEDIAN_US,
@@ -112,14 +117,14 @@ def main() -> None:
     OUT.parent.mkdir(parents=True, exist_ok=True)
     OUT.write_text(json.dumps(results, indent=2))
     print(
-        f"{'formulation':<16} {'tick med':>9} {'p99':>8} {'max':>8} | {'dyn med':>8} "
+        f"{'formulation':<20} {'tick med':>9} {'p99':>8} {'max':>8} | {'dyn med':>8} "
         f"{'build med':>9} {'solve med':>9} {'solve p99':>9} {'iter':>5} {'step%':>5} | "
         f"{'sim step':>8} {'RTF':>5} {'fb':>3}"
     )
-    for mode in ("paper", "consistent", "pd", "consistent_wall"):
+    for mode in ("paper", "consistent", "pd", "consistent_wall", "consistent_proxsuite"):
         r = results[mode]
         print(
-            f"{mode:<16} {r['tick_us_median']:9.1f} {r['tick_us_p99']:8.1f} "
+            f"{mode:<20} {r['tick_us_median']:9.1f} {r['tick_us_p99']:8.1f} "
             f"{r['tick_us_max']:8.1f} | "
             f"{r['dynamics_us']['median']:8.1f} {r['qp_build_us']['median']:9.1f} "
             f"{r['qp_solve_us']['median']:9.1f} {r['qp_solve_us']['p99']:9.1f} "

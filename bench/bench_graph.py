@@ -12,9 +12,10 @@ the world by 1 ms) and, once every node is ready, watches it for ``WINDOW`` s of
   spent in the window divided by the 1 ms steps simulated: where the 2 cores go, and a
   figure that holds when other load shares the machine (the RTF does not).
 
-The same is measured without the recorder in the same run (``rtf_no_recorder``): the ratio
-is the recorder's cost on these 2 shared cores. Writes ``results/bench/graph.json`` (and the
-nodes' logs to ``results/bench/graph_logs/``).
+The same is measured without the recorder (``rtf_no_recorder``: the ratio is the recorder's
+cost on these 2 shared cores) and with the recorder but without the bring-up's CPU placement
+(``rtf_unpinned``, see :mod:`primitive_wbc.bringup`), in the same run. Writes
+``results/bench/graph.json`` (and the nodes' logs to ``results/bench/graph_logs/``).
 
 Until ``torque_controller`` exists, ``--controller echo`` runs the sim bridge's echo PD
 controller in its place (no diagnostics: RTF from ``/clock``, no tick numbers).
@@ -108,9 +109,15 @@ def watch(graph: Graph, window: float, use_clock: bool) -> dict:
 
 
 def run(
-    controller: str, record: bool, window: float, tmp: Path, domain: int, skip: list[str]
+    controller: str,
+    record: bool,
+    window: float,
+    tmp: Path,
+    domain: int,
+    skip: list[str],
+    pin: bool = True,
 ) -> dict:
-    specs = default_specs(tmp / "bags", f"graph_{int(record)}", record=record)
+    specs = default_specs(tmp / "bags", f"graph_{int(record)}_{int(pin)}", record=record, pin=pin)
     specs = [s for s in specs if s.name not in skip]
     if controller == "echo":
         specs = [s for s in specs if s.name != "torque_controller"]
@@ -125,9 +132,9 @@ def run(
     graph = Graph(
         specs=specs,
         bag_dir=tmp / "bags",
-        bag_name=f"graph_{int(record)}",
+        bag_name=f"graph_{int(record)}_{int(pin)}",
         domain_id=domain,
-        log_dir=LOGS / f"record_{int(record)}",
+        log_dir=LOGS / f"record_{int(record)}_pin_{int(pin)}",
         ready_timeout=120,
     )
     t0 = time.monotonic()
@@ -158,6 +165,7 @@ def main() -> None:
         base = os.getpid() % 50 + 1
         with_rec = run(controller, True, opts.window, Path(tmp), base, opts.skip)
         without = run(controller, False, opts.window, Path(tmp), base + 50, opts.skip)
+        unpinned = run(controller, True, opts.window, Path(tmp), base + 25, opts.skip, pin=False)
     doc = {
         "controller": controller,
         "skipped": opts.skip,
@@ -166,18 +174,21 @@ def main() -> None:
         "tick_us_p99": with_rec.get("tick_us_p99"),
         "rtf_no_recorder": without["rtf"],
         "recorder_rtf_ratio": with_rec["rtf"] / without["rtf"],
+        "rtf_unpinned": unpinned["rtf"],
         "with_recorder": with_rec,
         "without_recorder": without,
+        "with_recorder_unpinned": unpinned,
     }
     print(f"whole graph in lock-step at 1 kHz, controller = {controller}, {opts.window:.0f} s")
     print(f"{'':>18} {'rtf':>6} {'tick p99 us':>12} {'start s':>8}")
-    for label, r in (("with recorder", with_rec), ("without recorder", without)):
+    rows = (("with recorder", with_rec), ("without recorder", without), ("unpinned", unpinned))
+    for label, r in rows:
         tick = r.get("tick_us_p99")
         tick_s = f"{tick:12.0f}" if tick is not None else f"{'-':>12}"
         print(f"{label:>18} {r['rtf']:6.2f} {tick_s} {r['startup_s']:8.1f}")
     print(f"recorder cost: rtf x {doc['recorder_rtf_ratio']:.2f}")
     print("CPU per 1 ms step, us (user + system):")
-    for label, r in (("with recorder", with_rec), ("without recorder", without)):
+    for label, r in rows:
         per = "  ".join(f"{n} {us:.0f}" for n, us in r["cpu_us_per_step"].items())
         total = sum(r["cpu_us_per_step"].values())
         print(f"{label:>18}  {per}  | total {total:.0f}")

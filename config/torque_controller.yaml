@@ -43,6 +43,10 @@ torque_controller:
       # Restarting at these: 2 iterations, the solution unchanged to 1e-7.
       warm_mu_eq: 1.0e-5
       warm_mu_in: 1.0e-4
+      # consistent: first re-solve the last solution's active set (one KKT solve) and keep
+      # it only if it meets the QP's optimality conditions to eps_abs; ProxSuite otherwise
+      # (false: ProxSuite every tick, the same optimum at ~1.4x the tick cost).
+      active_set_step: true
     safe:
       damping: 2.0  # N m s/rad, fallback torque = gravity compensation - damping * v
     # Contacts: feet are 6-D wrenches with a centre-of-pressure rectangle (sole plane

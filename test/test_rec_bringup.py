@@ -10,6 +10,7 @@ errors for a node that dies and for one that never becomes ready.
 from __future__ import annotations
 
 import json
+import os
 import sys
 import textwrap
 import time
@@ -86,6 +87,7 @@ def test_graph_up_and_down_with_bag(tmp_path):
             publishers=("/talker/count", "/clock"),
             services=("/talker/trigger",),
             recorded=("/talker/count", "/clock"),
+            cpus=(0,),
         ),
         NodeSpec("stubborn", (PY, "-c", STUBBORN), stop_timeout=1.0),
     ]
@@ -99,6 +101,11 @@ def test_graph_up_and_down_with_bag(tmp_path):
         time.sleep(1.0)  # ~200 messages
         assert all(p.popen.poll() is None for p in graph.procs)
         procs = {p.spec.name: p.popen for p in graph.procs}
+        # the talker was placed on CPU 0, with every thread it started (rclpy's, DDS's)
+        tids = [int(t) for t in os.listdir(f"/proc/{procs['talker'].pid}/task")]
+        assert len(tids) > 1
+        assert all(os.sched_getaffinity(t) == {0} for t in tids)
+        assert os.sched_getaffinity(procs["stubborn"].pid) == os.sched_getaffinity(0)
     assert time.monotonic() - t0 < 60
     assert procs[RECORDER].returncode == 0  # closed cleanly after everyone else
     assert procs["talker"].returncode == 0
@@ -144,6 +151,13 @@ def test_default_specs_use_console_scripts_and_configs(tmp_path):
         assert by_name[name].command[0].endswith("/" + name)
         assert "--ros-args" in by_name[name].command
     assert "use_sim_time:=true" in by_name["primitive_server"].command
+    # the lock-step pair shares one CPU, the rest run on the others
+    cpus = sorted(os.sched_getaffinity(0))
+    if len(cpus) >= 2:
+        assert by_name["sim_bridge"].cpus == by_name["torque_controller"].cpus == (cpus[0],)
+        assert by_name[RECORDER].cpus == by_name["primitive_server"].cpus == tuple(cpus[1:])
+    unpinned = default_specs(tmp_path, "run1", pin=False)
+    assert all(s.cpus is None for s in unpinned)
     assert "use_sim_time:=true" not in by_name["sim_bridge"].command  # it publishes /clock
     # the controller's time is the stamp of the state it answers (primitive_wbc.topics)
     assert "use_sim_time:=true" not in by_name["torque_controller"].command

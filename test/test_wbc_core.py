@@ -462,3 +462,25 @@ def test_warm_solves_restart_from_the_configured_proximal_parameters(cfg):
         iterations.append(ctrl.stats.qp_iterations)
     assert ctrl.stats.fallbacks == 0
     assert max(iterations) <= 10 and np.mean(iterations) <= 5, iterations
+
+
+def test_measured_wrenches_as_one_array_equal_the_mapping(cfg):
+    """The node's fast form (an (n_contacts, 6) array, link frames) gives the same F_measured
+    and torque as a mapping link -> wrench; neither changes the caller's arrays."""
+    a = WholeBodyController(cfg.with_mode("consistent"))
+    b = WholeBodyController(cfg.with_mode("consistent"))
+    q = seated_q(a)
+    rng = np.random.default_rng(7)
+    v = rng.normal(0.0, 0.05, a.nv)
+    W = rng.normal(0.0, 20.0, (len(cfg.contacts), 6))
+    mapping = {c.link: W[i].copy() for i, c in enumerate(cfg.contacts)}
+    for frame in ("local", "world"):
+        tau_a = a.update(0.0, q, v, W, wrench_frame=frame).copy()
+        tau_b = b.update(0.0, q, v, mapping, wrench_frame=frame)
+        np.testing.assert_allclose(a.F_measured, b.F_measured, atol=1e-12)
+        np.testing.assert_allclose(tau_a, tau_b, atol=1e-9)
+    assert np.abs(a.F_measured).max() > 1.0  # the wrenches did arrive
+    for i, c in enumerate(cfg.contacts):  # inputs untouched (rotated copies, not in place)
+        np.testing.assert_array_equal(mapping[c.link], W[i])
+    with pytest.raises(ValueError, match="shape"):
+        a.update(0.001, q, v, W[:-1])

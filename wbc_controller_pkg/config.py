@@ -93,6 +93,7 @@ class ControllerConfig:
     qp_max_iter: int = 100
     qp_warm_mu_eq: float = 1e-5
     qp_warm_mu_in: float = 1e-4
+    qp_active_set_step: bool = True
     safe_damping: float = 2.0
     contacts: tuple[ContactConfig, ...] = field(default_factory=tuple)
     hand: str = "right_hand_contact"
@@ -199,6 +200,7 @@ class ControllerConfig:
             qp_max_iter=int(qp.get("max_iter", 100)),
             qp_warm_mu_eq=float(qp.get("warm_mu_eq", 1e-5)),
             qp_warm_mu_in=float(qp.get("warm_mu_in", 1e-4)),
+            qp_active_set_step=bool(qp.get("active_set_step", True)),
             safe_damping=float(p.get("safe", {}).get("damping", 2.0)),
             contacts=tuple(contacts),
             hand=str(c.get("hand", "")),

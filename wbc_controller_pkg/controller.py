@@ -63,7 +63,7 @@ def wrench_vector(w: Any) -> np.ndarray:
         return np.zeros(6)
     if hasattr(w, "force_world"):
         return np.concatenate([np.asarray(w.force_world, float), np.asarray(w.torque_world, float)])
-    arr = np.asarray(w, dtype=float).reshape(-1)
+    arr = np.array(w, dtype=float).reshape(-1)  # a copy: callers rotate it in place
     if arr.shape == (3,):
         return np.concatenate([arr, np.zeros(3)])
     if arr.shape != (6,):
@@ -207,6 +207,15 @@ class WholeBodyController:
             )
             for i, c in enumerate(config.contacts)
         ]
+        # The array form of the measured wrenches ((n_contacts, 6), link frames, contact order):
+        # one batched rotation to world axes, then F_measured = world.ravel()[take].
+        nc = len(config.contacts)
+        self._R_links = np.zeros((nc, 3, 3))
+        self._w_world = np.zeros((nc, 3, 2))
+        self._measure_take = np.concatenate(
+            [6 * i + np.arange(c.dim) for i, c in enumerate(config.contacts)]
+        )
+        self._shifted = [i for i, row in enumerate(self._measure_rows) if row[2] and row[4]]
         self._F_measured_hand = self.F_measured[self.hand_slice] if self.hand is not None else None
         self._F_cmd_hand = self.F_cmd[self.hand_slice] if self.hand is not None else None
         self._F_desired_hand = self.F_desired[self.hand_slice] if self.hand is not None else None
@@ -273,10 +282,13 @@ class WholeBodyController:
     def _measured(self, measured: Mapping[str, Any] | None, local: bool = False) -> None:
         """Measured wrenches -> F_measured (about each contact point, world axes).
 
-        ``local``: the arrays are in the link frame (as ``/contact_wrench/<link>`` carries
+        ``local``: the arrays are in the link frame (as ``/robot_state``'s contacts carry
         them) and are rotated to world axes with the link's placement at the current q.
         """
         dyn = self.dyn
+        if isinstance(measured, np.ndarray):
+            self._measured_array(measured, local)
+            return
         for i, (link, rows, six, link_frame, shifted) in enumerate(self._measure_rows):
             w = measured.get(link) if measured else None
             if w is None:
@@ -302,6 +314,31 @@ class WholeBodyController:
                 rows[3] -= r[1] * f[2] - r[2] * f[1]
                 rows[4] -= r[2] * f[0] - r[0] * f[2]
                 rows[5] -= r[0] * f[1] - r[1] * f[0]
+
+    def _measured_array(self, W: np.ndarray, local: bool) -> None:
+        """``_measured`` for an array (n_contacts, 6) in contact order (rows of zeros for
+        contacts without a measurement)."""
+        nc = len(self._measure_rows)
+        if W.shape != (nc, 6):
+            raise ValueError(f"measured wrenches must have shape ({nc}, 6), got {W.shape}")
+        oMf = self.dyn.data.oMf
+        if local:
+            R = self._R_links
+            for i, row in enumerate(self._measure_rows):
+                R[i] = oMf[row[3]].rotation
+            # columns: force, torque (each R @ x of the link-frame vector)
+            np.matmul(R, W.reshape(nc, 2, 3).transpose(0, 2, 1), out=self._w_world)
+            world = self._w_world.transpose(0, 2, 1).reshape(-1)
+        else:
+            world = W.reshape(-1)
+        self.F_measured[:] = world[self._measure_take]
+        for i in self._shifted:  # about the contact point p, not the link origin o
+            rows, link_frame = self._measure_rows[i][1], self._measure_rows[i][3]
+            r = self.dyn.oMc[i].translation - oMf[link_frame].translation
+            f = rows[:3]
+            rows[3] -= r[1] * f[2] - r[2] * f[1]
+            rows[4] -= r[2] * f[0] - r[0] * f[2]
+            rows[5] -= r[0] * f[1] - r[1] * f[0]
 
     def _hand_state(self) -> float:
         """Update the hand contact's on/off state and ramp; return the blend s in [0, 1]."""
@@ -343,12 +380,14 @@ class WholeBodyController:
             Pelvis position (m), quaternion x, y, z, w and 29 joint angles (rad), Pinocchio order.
         v : ndarray, shape (35,)
             Pelvis linear/angular velocity in the pelvis frame and 29 joint rates.
-        measured_wrenches : mapping link -> wrench, optional
+        measured_wrenches : mapping link -> wrench, or ndarray (n_contacts, 6), optional
             Measured wrench on each contact link: a ContactWrench (``force_world``,
-            ``torque_world`` about the link origin) or an array (6,) of the same.
+            ``torque_world`` about the link origin) or an array (6,) of the same; or all of
+            them as one array, a row [force, torque] per configured contact, in
+            ``config.contacts`` order (zeros: no measurement) — the fast form.
         wrench_frame : str
             ``"world"`` (default) or ``"local"``: arrays are in the link frame (the
-            ``/contact_wrench/<link>`` topics), still about the link origin.
+            ``contacts`` of ``/robot_state``), still about the link origin.
 
         Returns
         -------

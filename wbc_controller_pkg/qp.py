@@ -536,7 +536,8 @@ class ConsistentQP(_BaseQP):
         t0 = time.perf_counter()
         r = self.result
         # the step refuses non-finite data by itself (every test below fails on a NaN)
-        x = self._active_set_step(H, g) if self._ws is not None else None
+        use_step = self._ws is not None and self.cfg.qp_active_set_step
+        x = self._active_set_step(H, g) if use_step else None
         if x is not None:
             self.active_set_solves += 1
             r.ok, r.status, r.iterations = True, _SOLVED_INT, 0

@@ -90,8 +90,10 @@ class TorqueControllerNode(Node):
         self._perm: np.ndarray | None = None
         self._state_reader = CdrReader(cdr.ROBOT_STATE)
         self._layout: tuple | None = None  # (joint names, contact names) of self._perm/_rows
-        self._wrench_rows: list[tuple[int, np.ndarray]] = []  # (row in msg, our buffer)
-        self._wrench = {c.link: np.zeros(6) for c in self.cfg.contacts}
+        #: measured wrenches, a row per configured contact (link frame), filled from the
+        #: message's rows ``_rows_msg`` into ours ``_rows_ours``
+        self._wrench = np.zeros((len(self.cfg.contacts), 6))
+        self._rows_msg = self._rows_ours = np.zeros(0, dtype=int)
         self._last_key = None
         self._last_sent_wall = 0.0
         self._next_diag = 0.0
@@ -171,9 +173,7 @@ class TorqueControllerNode(Node):
         self.v[:6] = views["base.twist"]
         self.q[7:][self._perm] = views["joint_state.position"]
         self.v[6:][self._perm] = views["joint_state.velocity"]
-        rows = views["contacts.wrenches"]
-        for i, w in self._wrench_rows:
-            w[:] = rows[i]
+        self._wrench[self._rows_ours] = views["contacts.wrenches"][self._rows_msg]
         t = key[0] + 1e-9 * key[1]
         tau = self.ctrl.update(t, self.q, self.v, self._wrench, wrench_frame="local")
         self.cmd.set_stamp(*key)
@@ -203,8 +203,11 @@ class TorqueControllerNode(Node):
             return "joint_state needs a position and a velocity per name"
         self._perm = perm
         index = {name: i for i, name in enumerate(links)}
-        self._wrench_rows = [(index[k], w) for k, w in self._wrench.items() if k in index]
-        missing = [k for k in self._wrench if k not in index]
+        ours = [c.link for c in self.cfg.contacts]
+        self._rows_ours = np.array([i for i, k in enumerate(ours) if k in index], dtype=int)
+        self._rows_msg = np.array([index[k] for k in ours if k in index], dtype=int)
+        self._wrench[:] = 0.0
+        missing = [k for k in ours if k not in index]
         if missing:
             self.get_logger().warning(f"/robot_state has no contact wrench for {missing}")
         return None
