@@ -12,3 +12,4 @@ recorder:
     drain_quiet: 0.3         # s without messages before the bag closes after SIGINT
     drain_max: 5.0           # s at most of draining (for publishers that keep going)
     executor: events         # events (rclpy EventsExecutor) or single
+    stamp_topics: /robot_state  # header stamps that advance the sim time (with /clock)

@@ -8,6 +8,7 @@ sim_bridge:
     damping_gain: 2.0          # N m s/rad, the safe torque is -damping_gain * joint rate
     idle_publish_period: 0.1   # s (wall), lockstep: re-publish the state while waiting
     standard_topics_every: 10  # /joint_states, /base_state every n-th step (100 Hz)
+    clock_every: 10            # /clock every n-th step (100 Hz; /robot_state: every step)
     frame_id: world
     scene:
       dt: 0.001                # s, physics step (1 kHz)

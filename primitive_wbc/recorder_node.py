@@ -18,15 +18,16 @@ install without rosbag2:
   ``/robot_description`` and ``/reference_trajectory`` are received even when published before
   the recorder came up), keep-last with a large ``depth`` so a burst at 1 kHz waits in the
   reader's queue instead of being dropped.
-- Stamps each message with the latest ``/clock`` received (sim time, ns) as ``log_time``
-  (0 before the first ``/clock``, as rosbag2 with ``--use-sim-time``); a ``/clock`` message is
-  stamped with its own time. "Received" means taken by the executor: when the recorder is
-  behind (2 busy cores), rclpy's EventsExecutor takes a burst of one topic before the
-  ``/clock`` messages queued meanwhile, and that burst is stamped early. Measured in a
-  bring-up with sim_bridge: 98 % of ``/joint_states`` stamped exactly with their
-  ``header.stamp``, 1 % more than 44 ms early, the worst 92 ms early. (Exact stamps need each
-  message's receive time, which EventsExecutor does not pass to callbacks; the
-  SingleThreadedExecutor does, but costs 3x the CPU per message, more than a core here.)
+- Stamps each message with the latest sim time received (ns) as ``log_time`` (0 before the
+  first, as rosbag2 with ``--use-sim-time``): that of ``/clock``, or the header stamp of a
+  ``stamp_topics`` message (``/robot_state``: sim_bridge publishes it every step at the sim
+  time of its stamp, ``/clock`` only every 10th step); such a message and a ``/clock``
+  message are stamped with their own time. "Received" means taken by the executor: when
+  the recorder is behind (2 busy cores), rclpy's EventsExecutor takes a burst of one topic
+  before the messages of the others queued meanwhile, and a burst of another topic is then
+  stamped early. (Exact stamps for every topic need each message's receive time, which
+  EventsExecutor does not pass to callbacks; the SingleThreadedExecutor does, but costs 3x
+  the CPU per message, more than a core here.)
 - Answers ``/recorder/counts`` (std_srvs/Trigger: JSON counts per topic in ``message``), so
   the bring-up can wait until every node's topics actually reach the bag.
 - On SIGINT / SIGTERM: keeps taking messages until its queues have been empty for
@@ -37,7 +38,8 @@ install without rosbag2:
 Parameters: ``bag_dir`` (default ``bags``), ``bag_name`` (default ``run_<UTC date_time>``),
 ``include``, ``exclude``, ``depth``, ``discovery_period``, ``compression``, ``drain_quiet``,
 ``drain_max``,
-``executor`` (``events``: rclpy's EventsExecutor, ~2x cheaper per message here; ``single``).
+``executor`` (``events``: rclpy's EventsExecutor, ~2x cheaper per message here; ``single``),
+``stamp_topics``.
 """
 
 from __future__ import annotations
@@ -87,6 +89,11 @@ PARAMETERS = {
     "drain_quiet": (0.3, "s without messages before the bag is closed after SIGINT"),
     "drain_max": (5.0, "s at most of draining after SIGINT (publishers still running)"),
     "executor": ("events", "events (rclpy EventsExecutor) or single (SingleThreadedExecutor)"),
+    "stamp_topics": (
+        "/robot_state",
+        "topics (comma-separated) whose header stamp is the sim time they were published at: "
+        "it advances the sim time of the stamps as /clock does",
+    ),
 }
 
 
@@ -146,6 +153,7 @@ class RecorderNode(Node):
             raise ValueError(f"depth must be >= 1, got {self.depth}")
         self.bag = BagWriter(Path(p["bag_dir"]) / name, compression=p["compression"])
         self.clock_ns = 0
+        self.stamp_topics = {t.strip() for t in p["stamp_topics"].split(",") if t.strip()}
         self.received = 0
         self._subs: dict[str, object] = {}
         self._types: dict[str, str] = {}
@@ -251,6 +259,12 @@ class RecorderNode(Node):
                 if topic not in bag_topics:
                     self._register(topic)
                 self.bag.write(topic, data, self.clock_ns)
+
+            if topic in self.stamp_topics:
+
+                def callback(data: bytes, topic: str = topic, write=callback) -> None:
+                    self.clock_ns = clock_stamp_ns(data)  # the Header's stamp leads the CDR
+                    write(data, topic)
 
         self._types[topic] = type_name
         self._qos[topic] = (reliable, latched)

@@ -63,6 +63,7 @@ _DESCRIPTIONS = {
     "damping_gain": "N m s/rad, safe torque = -d * joint rate, d <= damping_gain per joint",
     "idle_publish_period": "s of wall time between re-publications while waiting (lockstep)",
     "standard_topics_every": "publish /joint_states and /base_state every n-th step",
+    "clock_every": "publish /clock every n-th step (its stamps: sim time)",
     "frame_id": "world frame name",
 }
 
@@ -98,6 +99,9 @@ class SimBridge(Node):
         self.standard_every = int(p["standard_topics_every"])
         if self.standard_every < 1:
             raise ValueError(f"standard_topics_every must be >= 1, got {self.standard_every}")
+        self.clock_every = int(p["clock_every"])
+        if self.clock_every < 1:
+            raise ValueError(f"clock_every must be >= 1, got {self.clock_every}")
         self._last_published_step = -1
         self.frame_id = str(p["frame_id"])
         self.scene = SceneConfig.from_params(p["scene"])
@@ -254,9 +258,9 @@ class SimBridge(Node):
         self._wrench_rows = self._raw_state.views["wrenches"].reshape(nc, 6)
 
     def publish_state(self) -> None:
-        """Publish the current state: ``/clock``, ``/robot_state`` and, every
-        ``standard_topics_every`` steps (and whenever the world is idle), ``/base_state``
-        and ``/joint_states`` (last).
+        """Publish the current state: ``/robot_state``; every ``clock_every`` steps
+        ``/clock`` (first) and every ``standard_topics_every`` steps ``/base_state`` and
+        ``/joint_states`` (last); all of them whenever the world idles.
 
         Everything is computed and written into the serialized templates first, then the
         messages go out back to back (a subscriber woken by the first finds the rest).
@@ -274,11 +278,13 @@ class SimBridge(Node):
         views["position"][:] = q[7:]
         views["velocity"][:] = v[6:]
         views["effort"][:] = w.applied_torque
-        self._raw_clock.set_stamp(sec, nanosec)
-        # the standard topics at their rate, and with every idle re-publication
-        standard = w.steps % self.standard_every == 0 or w.steps == self._last_published_step
-        self._pub_clock.publish(self._raw_clock.data())
+        # /clock and the standard topics at their rates, and with every idle re-publication
+        idle = w.steps == self._last_published_step
+        if w.steps % self.clock_every == 0 or idle:
+            self._raw_clock.set_stamp(sec, nanosec)
+            self._pub_clock.publish(self._raw_clock.data())
         self._pub_state.publish(state.data())
+        standard = w.steps % self.standard_every == 0 or idle
         if standard:
             odom, js = self._raw_odom, self._raw_js
             odom.set_stamp(sec, nanosec)

@@ -120,7 +120,7 @@ def test_bag_has_every_topic_of_the_run_with_consistent_counts(run):
     assert np.allclose(np.diff(steps), 1_000_000)
     # the standard /joint_states every 10th step (config/sim_bridge.yaml), and when idle
     assert {s for s in steps if s % 10_000_000 == 0} <= standard <= set(steps)
-    assert counts[topics.CLOCK] >= len(steps)
+    assert counts[topics.CLOCK] >= len(steps) // 10  # /clock every 10th step
     assert counts[topics.SYNTHESIZE + "/_service_event"] >= 2  # request and response
     # the executed trajectory is the one the server answered
     assert trajectory is not None

@@ -54,21 +54,28 @@ def test_lockstep_graph_recording(tmp_path):
         if s.sec or s.nanosec:
             stamps[m.channel.topic].add(s.sec * 10**9 + s.nanosec)
     per_step = {t: len(v) for t, v in stamps.items()}
-    # /clock and /robot_state every step, the standard topics every 10th (and when idle)
-    steps_seen = stamps[topics.CLOCK]
-    assert stamps[topics.ROBOT_STATE] == steps_seen, per_step
+    # /robot_state every step; /clock and the standard topics every 10th (and when idle)
+    steps_seen = stamps[topics.ROBOT_STATE]
     tenth = {s for s in steps_seen if s % 10_000_000 == 0}
-    for t in (topics.JOINT_STATES, topics.BASE_STATE):
+    for t in (topics.CLOCK, topics.JOINT_STATES, topics.BASE_STATE):
         assert tenth <= stamps[t] <= steps_seen, (t, per_step)
     assert all(counts[t] >= per_step[t] for t in sim_topics)
+    # each step once, 1 ms apart (stamps from 1 ms on; 0 = the start)
+    assert sorted(steps_seen) == [k * 1_000_000 for k in range(1, len(steps_seen) + 1)]
+    # the bag's log times are sim time: each /robot_state is stamped with its own stamp
+    exact = total = 0
+    for m in read_ros2_messages(str(mcap_path), topics=[topics.ROBOT_STATE]):
+        s = m.ros_msg.header.stamp
+        exact += m.log_time_ns == s.sec * 10**9 + s.nanosec
+        total += 1
+    assert exact == total
     clock = [
         m.ros_msg.clock.sec * 10**9 + m.ros_msg.clock.nanosec
         for m in read_ros2_messages(str(mcap_path), topics=[topics.CLOCK])
     ]
-    steps = np.diff(clock)
-    assert set(np.unique(steps)) <= {0, 1_000_000}  # 1 ms per step; 0 = idle re-publication
+    assert set(np.unique(np.diff(clock))) <= {0, 10_000_000}  # 0 = idle re-publication
     n_commands = counts[topics.JOINT_COMMAND]
-    steps = clock[-1] // 1_000_000
+    steps = len(steps_seen)
     assert steps > 300  # the ping-pong ran
     # Every command that stepped the world is in the bag. The bring-up holds the world
     # paused until the controller's commands reach the recorder: those (~10 per s, answers to

@@ -248,10 +248,12 @@ def test_lockstep_n_commands_give_n_steps(bridge):
     stamps = [stamp_ns(m.header.stamp) for m in client.joint_states[n_js:]]
     new = sorted(set(stamps) - {start})
     assert new == [start + k * 1_000_000 for k in range(1, n_steps + 51)]
-    # /clock: monotonic, 1 ms per step
+    # /clock: monotonic, every 10th step (config/sim_bridge.yaml: clock_every)
     clock = np.array(client.clock[n_clock:])
     assert np.all(np.diff(clock) >= 0)
-    assert set(np.diff(np.unique(clock))) == {1_000_000}
+    assert load_params("sim_bridge")["clock_every"] == 10
+    assert set(np.unique(clock)) >= {t for t in new if (t // 1_000_000) % 10 == 0}
+    assert set(np.diff(np.unique(clock))) == {10_000_000}
     # wrenches: one message per step, a wrench per contact link
     msgs = client.wrenches[n_w:]
     assert {stamp_ns(m.header.stamp) for m in msgs} >= set(new)
