@@ -7,6 +7,8 @@ torque_controller:
     # contact-consistent accelerations, closed force loop | pd: the Eq. 45 baseline
     mode: consistent
     dt: 0.001  # control period, s
+    # s of sim time between diagnostics (20 Hz: one costs ~0.2 ms to build and send)
+    diagnostics_period: 0.05
     # Eq. 34 gains on the reference, acceleration level: Kp 1/s^2, Kd 1/s
     gains:
       joint_kp: 400.0

@@ -75,13 +75,13 @@ class TorqueControllerNode(Node):
     def __init__(self) -> None:
         super().__init__("torque_controller")
         defaults = flatten(load_params("torque_controller"))
-        defaults.setdefault("diagnostics_period", 0.02)
+        defaults.setdefault("diagnostics_period", 0.05)
         for name, value in defaults.items():
             self.declare_parameter(name, value)
         params = unflatten({n: self.get_parameter(n).value for n in defaults})
         self.cfg = ControllerConfig.from_params(params)
         self.ctrl = WholeBodyController(self.cfg)
-        self.diagnostics_period = float(params.get("diagnostics_period", 0.02))
+        self.diagnostics_period = float(params.get("diagnostics_period", 0.05))
         self.joint_names = list(self.ctrl.joint_names)
         nq, nv = self.ctrl.dyn.nq, self.ctrl.dyn.nv
         self.q = np.zeros(nq)
