@@ -850,14 +850,26 @@ class SimWorld:
             Number of contact points per contact link.
         """
         cid, body = self._cid, self.body
+        points = [
+            cp  # not self-collision (disabled by default), on a contact link
+            for cp in pb.getContactPoints(bodyA=body, **cid)
+            if cp[2] != body and cp[3] in self._contact_row
+        ]
+        # the frames of the links in contact, in one call (the base's from its pose)
+        in_contact = sorted({cp[3] for cp in points})
+        links = [k for k in in_contact if k >= 0]
+        origins = {}
+        if links:
+            states = pb.getLinkStates(body, links, computeForwardKinematics=1, **cid)
+            origins = {k: (ls[4], ls[5]) for k, ls in zip(links, states, strict=True)}
+        if in_contact and in_contact[0] < 0:
+            origins[-1] = self._link_origin(-1)
         acc: dict[int, list[float]] = {}
-        for cp in pb.getContactPoints(bodyA=body, **cid):
+        for cp in points:
             link = cp[3]
-            if cp[2] == body or link not in self._contact_row:
-                continue  # self-collision (disabled by default) or not a contact link
             a = acc.get(link)
             if a is None:
-                (ox, oy, oz), orn = self._link_origin(link)
+                (ox, oy, oz), orn = origins[link]
                 a = acc[link] = [0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0, ox, oy, oz, orn]
             fx, fy, fz = _contact_force(cp)
             px, py, pz = cp[6]
