@@ -6,11 +6,12 @@ Rows
   with the configured collision set-up (reduced hulls, colliding links) and, as the
   baseline of the same run, with the original meshes on every link.
 - step + publish: the node's ``tick()`` in this process (step, state read, contact
-  wrenches, the 9 messages of a step), no subscriber.
+  wrenches, the messages of a step: ``/robot_state`` every step, ``/clock`` and the standard
+  topics every 10th), no subscriber.
 - lock-step: the bridge process against the minimal echo controller
   (``sim_bridge_pkg.echo_controller``) in another process; real-time factor at 1 kHz =
   sim time / wall time. Baseline of the same run: the same ping-pong with a "null bridge"
-  that publishes the same 9 messages per command without physics (the messaging floor).
+  that publishes the same messages per command without physics (the messaging floor).
 
 Usage: ``.venv/bin/python bench/bench_sim_bridge.py [--steps 5000]``; writes
 ``results/bench/sim_bridge.json``. Numbers are noisy on the shared 2-core machine: compare
@@ -237,7 +238,7 @@ def main() -> None:
         ("physics step (configured)", step["configured"]),
         ("physics step (original meshes, all links)", step["full_meshes_all_links"]),
         ("step + publish (node tick)", tick["step_publish"]),
-        ("publish only (9 messages)", tick["publish_only"]),
+        ("publish only (state read + messages)", tick["publish_only"]),
     ]
     print(f"{'cost per 1 ms step':45s} {'median us':>10s} {'p99 us':>10s} {'max us':>10s}")
     for name, s in rows:
