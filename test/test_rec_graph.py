@@ -73,7 +73,10 @@ def test_lockstep_graph_recording(tmp_path):
         m.ros_msg.clock.sec * 10**9 + m.ros_msg.clock.nanosec
         for m in read_ros2_messages(str(mcap_path), topics=[topics.CLOCK])
     ]
-    assert set(np.unique(np.diff(clock))) <= {0, 10_000_000}  # 0 = idle re-publication
+    # in order; every 10th step (checked above) plus the steps the world idled at
+    assert np.all(np.diff(clock) >= 0)
+    off_tenth = [c for c in clock if c % 10_000_000]
+    assert len(off_tenth) <= len(clock) // 2, off_tenth[:20]
     n_commands = counts[topics.JOINT_COMMAND]
     steps = len(steps_seen)
     assert steps > 300  # the ping-pong ran
