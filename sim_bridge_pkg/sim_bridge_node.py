@@ -213,11 +213,8 @@ class SimBridge(Node):
             return [p.x, p.y, p.z, o.x, o.y, o.z, o.w]
 
         def twist6(twist):
-            return [twist.linear.x, twist.linear.y, twist.linear.z] + [
-                twist.angular.x,
-                twist.angular.y,
-                twist.angular.z,
-            ]
+            lin, ang = twist.linear, twist.angular
+            return [lin.x, lin.y, lin.z, ang.x, ang.y, ang.z]
 
         def wrenches6(wrenches):
             return [
