@@ -72,6 +72,8 @@ class QuinticTrajectory:
         if len(self.names) != p.shape[1]:
             raise ValueError("names and position columns disagree")
         self.times = t
+        #: the knots (K, n): rad, rad/s, rad/s^2 (what a JointTrajectory message carries)
+        self.positions, self.velocities, self.accelerations = p, v, a
         self.n = p.shape[1]
         self._p0, self._p1 = p[0].copy(), p[-1].copy()
         # Coefficients c[k, i, :] of x(s) = sum_i c_i s^i on segment k, s = t - t_k.
