@@ -33,13 +33,12 @@ log = logging.getLogger(__name__)
 
 @dataclass(frozen=True)
 class RunTrace:
-    """Time series of one run, sim time."""
+    """Time series of one run, one sample per recorded ``/robot_state``, sim time order."""
 
     t: np.ndarray  # (K,) s
     force_wall: np.ndarray  # (K, 3) N, hand force in the wall's frame (normal first)
     joint_names: list[str]
-    joint_t: np.ndarray  # (J,) s
-    joint_q: np.ndarray  # (J, 29) rad
+    q: np.ndarray  # (K, 36) Pinocchio configuration: base pose (m, quaternion), joints (rad)
 
 
 def _stamp_s(header) -> float:
@@ -63,44 +62,35 @@ def read_run(bag_dir: Path | str, hand_link: str = robot.HAND_CONTACT_LINK) -> R
     files = sorted(bag_dir.glob("*.mcap")) if bag_dir.is_dir() else [bag_dir]
     if not files or not files[0].is_file():
         raise FileNotFoundError(f"no .mcap file in {bag_dir}")
-    states = 0
-    names: list[str] | None = None
-    t_out, f_out, joints = [], [], []
     model = robot.load_pinocchio_model()
     data = model.createData()
     fid = model.getFrameId(hand_link)
     order = None
-    q = np.zeros(model.nq)
+    t, qs, forces = [], [], []
     for m in read_ros2_messages(str(files[0]), topics=[topics.ROBOT_STATE]):
         msg = m.ros_msg
-        states += 1
-        if names is None:
+        if order is None:
             names = list(msg.joint_state.name)
             order = [names.index(n) for n in robot.joint_names(model)]
         contacts = list(msg.contacts.names)
         if hand_link not in contacts:
             raise ValueError(f"{topics.ROBOT_STATE} has no wrench for {hand_link!r}: {contacts}")
-        stamp = _stamp_s(msg.header)
         p, o = msg.base.pose.pose.position, msg.base.pose.pose.orientation
-        q[:7] = (p.x, p.y, p.z, o.x, o.y, o.z, o.w)
-        q[7:] = np.asarray(msg.joint_state.position, dtype=float)[order]
+        q = np.r_[p.x, p.y, p.z, o.x, o.y, o.z, o.w, np.asarray(msg.joint_state.position)[order]]
         f = msg.contacts.wrenches[contacts.index(hand_link)].force
         pin.framesForwardKinematics(model, data, q)
         f_world = data.oMf[fid].rotation @ np.array([f.x, f.y, f.z])  # link -> world axes
-        t_out.append(stamp)
-        f_out.append(R_WALL_WORLD @ f_world)
-        joints.append((stamp, q[7:].copy()))
-    if not states:
+        t.append(_stamp_s(msg.header))
+        qs.append(q)
+        forces.append(R_WALL_WORLD @ f_world)
+    if not t:
         raise ValueError(f"{files[0]}: no {topics.ROBOT_STATE} messages")
-    joints.sort(key=lambda row: row[0])
-    jt = np.array([t for t, _ in joints])
-    jq = np.array([qj for _, qj in joints])
+    by_time = np.argsort(t, kind="stable")
     return RunTrace(
-        t=np.array(t_out),
-        force_wall=np.array(f_out).reshape(-1, 3),
+        t=np.asarray(t)[by_time],
+        force_wall=np.asarray(forces)[by_time],
         joint_names=robot.joint_names(model),
-        joint_t=jt,
-        joint_q=jq,
+        q=np.asarray(qs)[by_time],
     )
 
 

@@ -163,6 +163,7 @@ def test_replay_reproduces_the_recorded_joint_states(run, tmp_path):
 
 
 def test_report_reads_the_recorded_run(run):
+    from primitive_wbc import robot
     from primitive_wbc.report import read_run
 
     bag, _ = run
@@ -171,5 +172,6 @@ def test_report_reads_the_recorded_run(run):
     # one sample per recorded /robot_state; the hand force in the wall frame, finite
     assert len(trace.t) == counts[topics.ROBOT_STATE] > 500
     assert trace.force_wall.shape == (len(trace.t), 3) and np.isfinite(trace.force_wall).all()
-    assert trace.joint_q.shape == (len(trace.t), 29)
-    assert np.all(np.diff(trace.joint_t) >= 0)
+    assert trace.q.shape == (len(trace.t), 36)  # base pose and 29 joints
+    assert trace.joint_names == robot.joint_names(robot.load_pinocchio_model())
+    assert np.all(np.diff(trace.t) >= 0)

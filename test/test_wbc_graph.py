@@ -85,24 +85,12 @@ def _run(graph: Graph, sim_s: float, trajectory=None) -> None:
 
 
 def _robot_states(bag) -> tuple[np.ndarray, np.ndarray]:
-    """(t (K,), q (K, 36)) of every /robot_state in the bag (Pinocchio order)."""
-    from mcap_ros2.reader import read_ros2_messages
+    """(t (K,), q (K, 36)) of every step in the bag, from :func:`primitive_wbc.report.read_run`."""
+    from primitive_wbc.report import read_run
 
-    from primitive_wbc import robot
-
-    names = robot.joint_names(robot.load_pinocchio_model())
-    ts, qs, order = [], [], None
-    for m in read_ros2_messages(str(next(bag.glob("*.mcap"))), topics=[topics.ROBOT_STATE]):
-        msg = m.ros_msg
-        if order is None:
-            order = [list(msg.joint_state.name).index(n) for n in names]
-        p, o = msg.base.pose.pose.position, msg.base.pose.pose.orientation
-        joints = np.asarray(msg.joint_state.position)[order]
-        qs.append(np.r_[p.x, p.y, p.z, o.x, o.y, o.z, o.w, joints])
-        ts.append(msg.header.stamp.sec + 1e-9 * msg.header.stamp.nanosec)
-    t, q = np.array(ts), np.array(qs)
-    keep = np.r_[True, np.diff(t) > 0]  # the idle re-publications repeat a state
-    return t[keep], q[keep]
+    trace = read_run(bag)
+    keep = np.r_[True, np.diff(trace.t) > 0]  # the idle re-publications repeat a state
+    return trace.t[keep], trace.q[keep]
 
 
 def _diagnostics_fallbacks(bag) -> int:
