@@ -38,15 +38,10 @@ ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 LOGS = ROOT / "results" / "bench" / "graph_logs"  # the nodes' logs of the last run
 
+from bench.bench_recorder import cpu_seconds  # noqa: E402
 from primitive_wbc import topics  # noqa: E402
 from primitive_wbc.bringup import Graph, NodeSpec, default_specs  # noqa: E402
 from primitive_wbc.recording import read_summary  # noqa: E402
-
-
-def _cpu_s(pid: int) -> float:
-    """User + system CPU time of a process, s."""
-    fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
-    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
 
 
 def watch(graph: Graph, window: float, use_clock: bool) -> dict:
@@ -89,9 +84,9 @@ def watch(graph: Graph, window: float, use_clock: bool) -> dict:
         while time.perf_counter() < t_end:
             executor.spin_once(timeout_sec=0.05)
             if samples and not cpu0:
-                cpu0 = {p.spec.name: _cpu_s(p.popen.pid) for p in graph.procs}
+                cpu0 = {p.spec.name: cpu_seconds(p.popen.pid) for p in graph.procs}
             graph.check_alive()
-        cpu1 = {p.spec.name: _cpu_s(p.popen.pid) for p in graph.procs}
+        cpu1 = {p.spec.name: cpu_seconds(p.popen.pid) for p in graph.procs}
     finally:
         node.destroy_node()
         rclpy.try_shutdown(context=ctx)
