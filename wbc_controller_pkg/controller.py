@@ -289,7 +289,7 @@ class WholeBodyController:
         if isinstance(measured, np.ndarray):
             self._measured_array(measured, local)
             return
-        for i, (link, rows, six, link_frame, shifted) in enumerate(self._measure_rows):
+        for link, rows, six, link_frame, _ in self._measure_rows:
             w = measured.get(link) if measured else None
             if w is None:
                 rows[:] = 0.0
@@ -307,13 +307,7 @@ class WholeBodyController:
                     arr[:3] = R @ arr[:3]
                     arr[3:] = R @ arr[3:]
                 rows[:] = arr[: rows.shape[0]]
-            if six and shifted:
-                # about the contact point p instead of the link origin o: tau_p = tau_o - r x f
-                r = dyn.oMc[i].translation - dyn.data.oMf[link_frame].translation
-                f = rows[:3]
-                rows[3] -= r[1] * f[2] - r[2] * f[1]
-                rows[4] -= r[2] * f[0] - r[0] * f[2]
-                rows[5] -= r[0] * f[1] - r[1] * f[0]
+        self._shift_to_contact_points()
 
     def _measured_array(self, W: np.ndarray, local: bool) -> None:
         """``_measured`` for an array (n_contacts, 6) in contact order (rows of zeros for
@@ -332,7 +326,13 @@ class WholeBodyController:
         else:
             world = W.reshape(-1)
         self.F_measured[:] = world[self._measure_take]
-        for i in self._shifted:  # about the contact point p, not the link origin o
+        self._shift_to_contact_points()
+
+    def _shift_to_contact_points(self) -> None:
+        """Moments of the 6-D measured wrenches about the contact point p instead of the link
+        origin o: tau_p = tau_o - r x f, r = p - o."""
+        oMf = self.dyn.data.oMf
+        for i in self._shifted:
             rows, link_frame = self._measure_rows[i][1], self._measure_rows[i][3]
             r = self.dyn.oMc[i].translation - oMf[link_frame].translation
             f = rows[:3]
