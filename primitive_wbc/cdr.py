@@ -32,6 +32,9 @@ import numpy as np
 from rclpy.serialization import deserialize_message, serialize_message
 
 _SEC, _NANOSEC = 0x5EC0_5EC1, 0x0A5E_C0A5  # sentinel stamp (sec + k for the k-th stamp)
+_ORIGIN = 4  # CDR alignment is counted from the end of the encapsulation header
+_U32 = struct.Struct("<I")
+_STAMP = struct.Struct("<iI")
 
 
 class RawMessage:
@@ -120,9 +123,6 @@ def _find_once(raw: bytes, pattern: bytes) -> int:
 
 # ---- taking: views on received CDR bytes ---------------------------------------------------
 
-_ORIGIN = 4  # CDR alignment is counted from the end of the encapsulation header
-_U32 = struct.Struct("<I")
-_STAMP = struct.Struct("<iI")
 
 #: Field kinds of a reader schema: (kind, name, width).
 #: ``header``: std_msgs/Header; ``string``: one string (fixed); ``strings``: string[] (fixed,
@@ -195,7 +195,7 @@ class CdrReader:
 
     def __init__(self, schema: Sequence[Field]) -> None:
         self.schema = tuple(schema)
-        #: the ``strings`` fields of the last layout, by name (new lists when they change)
+        #: the ``strings`` fields of the last layout, by name (a new dict at each parse)
         self.strings: dict[str, list[str]] = {}
         self._size = -1
         self._fixed: list[tuple[int, int, bytes]] = []

@@ -254,17 +254,15 @@ class RecorderNode(Node):
         else:
             bag_topics = self.bag.topics
 
-            def callback(data: bytes, topic: str = topic) -> None:
+            def callback(
+                data: bytes, topic: str = topic, stamps: bool = topic in self.stamp_topics
+            ) -> None:
+                if stamps:  # its Header's stamp (first in the CDR) is the sim time now
+                    self.clock_ns = clock_stamp_ns(data)
                 self.received += 1
                 if topic not in bag_topics:
                     self._register(topic)
                 self.bag.write(topic, data, self.clock_ns)
-
-            if topic in self.stamp_topics:
-
-                def callback(data: bytes, topic: str = topic, write=callback) -> None:
-                    self.clock_ns = clock_stamp_ns(data)  # the Header's stamp leads the CDR
-                    write(data, topic)
 
         self._types[topic] = type_name
         self._qos[topic] = (reliable, latched)

@@ -192,19 +192,21 @@ class SimBridge(Node):
 
         def field(path):
             def get(msg):
-                for part in path.split("."):
+                for part in filter(None, path.split(".")):  # "" is the message itself
                     msg = getattr(msg, part)
                 return msg
 
             return get
 
-        def first(path):  # sets the first float64 of the block at ``path``
+        def first(path):  # sets the float64 at ``path``, or element 0 of the float64[] there
+            parent, _, leaf = path.rpartition(".")
+
             def setter(msg, value):
-                target = field(path)(msg)
-                if hasattr(target, "__setitem__"):  # a float64[]
-                    target[0] = value
-                else:  # a Pose (position.x), a Twist (linear.x)
-                    (target.position if hasattr(target, "position") else target.linear).x = value
+                owner = field(parent)(msg)
+                if isinstance(getattr(owner, leaf), float):
+                    setattr(owner, leaf, value)
+                else:
+                    getattr(owner, leaf)[0] = value
 
             return setter
 
@@ -232,8 +234,8 @@ class SimBridge(Node):
         def base_blocks(prefix):
             pose, twist = prefix + "pose.pose", prefix + "twist.twist"
             return {
-                "pose": (first(pose), lambda m: pose7(field(pose)(m)), 7),
-                "twist": (first(twist), lambda m: twist6(field(twist)(m)), 6),
+                "pose": (first(pose + ".position.x"), lambda m: pose7(field(pose)(m)), 7),
+                "twist": (first(twist + ".linear.x"), lambda m: twist6(field(twist)(m)), 6),
             }
 
         self._raw_clock = RawMessage(Clock(), "clock", {})

@@ -89,7 +89,7 @@ class TorqueControllerNode(Node):
         self.v = np.zeros(nv)
         self._perm: np.ndarray | None = None
         self._state_reader = CdrReader(cdr.ROBOT_STATE)
-        self._layout: tuple | None = None  # (joint names, contact names) of self._perm/_rows
+        self._layout: dict | None = None  # the reader's names self._perm and _rows are for
         #: measured wrenches, a row per configured contact (link frame), filled from the
         #: message's rows ``_rows_msg`` into ours ``_rows_ours``
         self._wrench = np.zeros((len(self.cfg.contacts), 6))
@@ -159,16 +159,14 @@ class TorqueControllerNode(Node):
         except ValueError as e:
             self.get_logger().error(f"/robot_state: {e}", throttle_duration_sec=1.0)
             return
-        strings = self._state_reader.strings
-        layout = (strings["joint_state.name"], strings["contacts.names"])
-        known = self._layout
-        if known is None or layout[0] is not known[0] or layout[1] is not known[1]:
+        strings = self._state_reader.strings  # a new dict whenever the reader re-parsed
+        if strings is not self._layout:
             self._layout = None
-            error = self._set_layout(*layout, views)
+            error = self._set_layout(strings["joint_state.name"], strings["contacts.names"], views)
             if error:
                 self.get_logger().error(f"/robot_state: {error}", throttle_duration_sec=1.0)
                 return
-            self._layout = layout
+            self._layout = strings
         self.q[:7] = views["base.pose"]
         self.v[:6] = views["base.twist"]
         self.q[7:][self._perm] = views["joint_state.position"]
