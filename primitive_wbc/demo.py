@@ -65,7 +65,9 @@ def wall_targets(press_depth: float = 0.01) -> list[Target]:
     return [Target("low", (x, y, figures.LOW_Z)), Target("high", (x, y, figures.HIGH_Z))]
 
 
-def _specs(bag_dir: Path, bag_name: str, mode: str, extra_mass: float):
+def experiment_specs(bag_dir: Path, bag_name: str, mode: str, extra_mass: float = 0.0):
+    """The graph of one run: :func:`bringup.default_specs` with the controller in ``mode``
+    and, if ``extra_mass`` (kg), the robot's torso that much heavier in the simulation only."""
     specs = default_specs(bag_dir, bag_name)
     out = []
     for s in specs:
@@ -102,7 +104,7 @@ def run_touch(
     from primitive_wbc_interfaces.srv import Synthesize
 
     bag_name = f"{target.name}_{mode}_{time.strftime('%Y%m%d_%H%M%S', time.gmtime())}"
-    specs = _specs(bag_dir, bag_name, mode, extra_mass)
+    specs = experiment_specs(bag_dir, bag_name, mode, extra_mass)
     graph = Graph(specs=specs, bag_dir=bag_dir, bag_name=bag_name, log_dir=log_dir / bag_name)
     wall0 = time.monotonic()
     with graph:

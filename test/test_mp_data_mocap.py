@@ -11,6 +11,7 @@ import pytest
 
 from motion_primitive_pkg import mocap
 from motion_primitive_pkg.mocap import KP
+from motion_primitive_pkg.retarget import LIMB_CHILDREN
 
 needs_holosoma = pytest.mark.skipif(
     not mocap.holosoma_available(),
@@ -116,16 +117,9 @@ def test_climb_sequences_are_a_rigid_human(climbs):
         lengths = seq.segment_lengths()
         # A mocap skeleton: constant limb segments (the 8 Hz low-pass bends them < 1 cm;
         # neck -> shoulder spans the clavicle joint and is not rigid).
-        for name in (
-            "right_elbow",
-            "right_wrist",
-            "left_elbow",
-            "left_wrist",
-            "right_knee",
-            "right_ankle",
-            "left_knee",
-            "left_ankle",
-        ):
+        # These are the limbs whose direction the retargeting keeps.
+        assert len(LIMB_CHILDREN) == 8
+        for name in LIMB_CHILDREN:
             assert np.ptp(lengths[name]) < 0.01, (seq.name, name)
         assert 0.2 < np.median(lengths["right_wrist"]) < 0.35  # forearm
         head_height = seq.keypoint("neck")[:, 2] - seq.keypoint("right_ankle")[:, 2]

@@ -14,13 +14,12 @@ The same scenarios run in-process in test_wbc_closed_loop.py and bench_wall_cont
 from __future__ import annotations
 
 import time
-from dataclasses import replace
 
 import numpy as np
 import pytest
 
 from primitive_wbc import topics
-from primitive_wbc.bringup import Graph, default_specs
+from primitive_wbc.bringup import Graph
 
 pytest.importorskip("pybullet")
 
@@ -30,15 +29,14 @@ REACH_START_S = 0.5  # s
 
 
 def _graph(tmp_path, name: str, mode: str, extra_mass: float = 0.0) -> Graph:
-    specs = []
-    for s in default_specs(tmp_path / "bags", name):
-        if s.name == "primitive_server":
-            continue
-        if s.name == "torque_controller":
-            s = replace(s, command=(*s.command, "-p", f"mode:={mode}"))
-        if s.name == "sim_bridge" and extra_mass:
-            s = replace(s, command=(*s.command, "-p", f"scene.extra_mass.torso_link:={extra_mass}"))
-        specs.append(s)
+    """The demo's graph of one run, without primitive_server (the test sends the motion)."""
+    from primitive_wbc.demo import experiment_specs
+
+    specs = [
+        s
+        for s in experiment_specs(tmp_path / "bags", name, mode, extra_mass)
+        if s.name != "primitive_server"
+    ]
     return Graph(
         specs=specs,
         bag_dir=tmp_path / "bags",
