@@ -176,7 +176,15 @@ ROBOT_STATE = (
 
 
 def read_stamp(data: bytes) -> tuple[int, int]:
-    """(sec, nanosec) of a serialized message that starts with a Header (or a Time)."""
+    """(sec, nanosec) of a serialized message that starts with a Header (or a Time).
+
+    Raises
+    ------
+    ValueError
+        Shorter than an encapsulation header and a stamp.
+    """
+    if len(data) < _ORIGIN + 8:
+        raise ValueError(f"truncated message ({len(data)} bytes)")
     return _STAMP.unpack_from(data, _ORIGIN)
 
 

@@ -18,10 +18,12 @@ from rclpy.qos import QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import JointState
 
 from primitive_wbc import topics
+from primitive_wbc.cdr import read_stamp
 from primitive_wbc.ros_env import isolated_ros_env, stop_process
 from primitive_wbc_interfaces.msg import ControllerDiagnostics, RobotState
 
 SIM_TIME = 1.5  # s of sim time to run
+BAD_STAMP_S = 999  # s, the stamp of the malformed-input test's states
 WALL_LIMIT = 90.0  # s
 
 
@@ -41,19 +43,23 @@ class Listener(Node):
         super().__init__("wbc_node_test")
         qos = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE)
         self.stamps: list[int] = []
-        self.last_state: JointState | None = None
         self.diags: list[ControllerDiagnostics] = []
         self.commands: list[JointState] = []
-        self.create_subscription(RobotState, topics.ROBOT_STATE, self.state_callback, qos)
+        # raw: the malformed-input test publishes bytes that are no RobotState
+        self.create_subscription(RobotState, topics.ROBOT_STATE, self.state_callback, qos, raw=True)
         self.create_subscription(JointState, topics.JOINT_COMMAND, self.cmd_callback, qos)
         self.create_subscription(
             ControllerDiagnostics, topics.CONTROLLER_DIAGNOSTICS, self.diag_callback, 10
         )
         self.set_params = self.create_client(SetParameters, "/torque_controller/set_parameters")
 
-    def state_callback(self, msg: RobotState) -> None:
-        self.stamps.append(msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec)
-        self.last_state = msg.joint_state
+    def state_callback(self, data: bytes) -> None:
+        try:
+            sec, nanosec = read_stamp(data)
+        except ValueError:
+            return  # the malformed-input test's bytes
+        if sec != BAD_STAMP_S:
+            self.stamps.append(sec * 1_000_000_000 + nanosec)
 
     def cmd_callback(self, msg: JointState) -> None:
         self.commands.append(msg)
@@ -151,3 +157,36 @@ def test_desired_wrench_changes_at_run_time(graph):
     fut = node.set_params.call_async(bad)
     assert spin_until(ex, fut.done, 10.0)
     assert not fut.result().results[0].successful
+
+
+def test_malformed_robot_state_is_dropped_control_goes_on(graph):
+    """Bytes that are no RobotState, and a RobotState of unknown joints, are logged and
+    dropped; the controller keeps answering the bridge."""
+    from rclpy.serialization import serialize_message
+
+    node, ex, logdir = graph
+    pub = node.create_publisher(
+        RobotState,
+        topics.ROBOT_STATE,
+        QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE),
+    )
+    # matched with the controller (and this test's own listener)
+    assert spin_until(ex, lambda: pub.get_subscription_count() >= 2, 10.0)
+    stranger = RobotState()
+    stranger.header.stamp.sec = BAD_STAMP_S
+    stranger.joint_state.name = ["no_such_joint"]
+    stranger.joint_state.position = stranger.joint_state.velocity = [0.0]
+    valid = serialize_message(stranger)
+    for data in (b"\x00\x01\x00", b"\x00\x00" + valid[2:], valid):
+        pub.publish(data)
+        spin_until(ex, lambda: False, 1.2)  # the node logs an error at most once a second
+    assert spin_until(ex, lambda: node.diags, WALL_LIMIT)
+    ticks = node.diags[-1].ticks
+    assert spin_until(ex, lambda: node.diags[-1].ticks > ticks + 200, 30.0)
+    d = node.diags[-1]
+    assert d.fallbacks == 0 and d.qp_status == 0
+    node.destroy_publisher(pub)
+    text = (logdir / "ctrl.log").read_text()
+    assert "/robot_state: truncated message" in text
+    assert "/robot_state: not little-endian" in text
+    assert "/robot_state: unknown joints" in text

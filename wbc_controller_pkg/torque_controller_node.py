@@ -148,13 +148,14 @@ class TorqueControllerNode(Node):
         )
 
     def robot_state_callback(self, data: bytes) -> None:
-        """RobotState (CDR): one control step per new stamp."""
-        key = read_stamp(data)
-        if key == self._last_key:
-            if time.monotonic() - self._last_sent_wall > RESEND_AFTER_S:
-                self._publish()
-            return
+        """RobotState (CDR): one control step per new stamp; a malformed one is logged and
+        dropped (no command: the bridge steps on commands only)."""
         try:
+            key = read_stamp(data)
+            if key == self._last_key:
+                if time.monotonic() - self._last_sent_wall > RESEND_AFTER_S:
+                    self._publish()
+                return
             views = self._state_reader.read(data)
         except ValueError as e:
             self.get_logger().error(f"/robot_state: {e}", throttle_duration_sec=1.0)
