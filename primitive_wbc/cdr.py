@@ -48,10 +48,11 @@ class RawMessage:
     stamp_paths : str or sequence of str
         Attribute path(s) of the ``builtin_interfaces/Time`` fields to patch
         (``"header.stamp"``); :meth:`set_stamp` writes all of them.
-    blocks : dict[str, tuple[callable, callable, int]]
-        name -> (set_first(msg, value), get_all(msg) -> sequence of floats, length). Each
-        block is ``length`` consecutive float64 values in the CDR stream (a Point and a
-        Quaternion, a Vector3 pair, a float64[] sequence).
+    blocks : dict[str, tuple[callable, callable, int]] or (..., int, str)
+        name -> (set_first(msg, value), get_all(msg) -> sequence of numbers, length[, dtype]).
+        Each block is ``length`` consecutive values of ``dtype`` (default ``"<f8"``; also
+        ``"<i4"``, ``"<u4"``, ``"<i8"``, ``"<u8"``) in the CDR stream (a Point and a
+        Quaternion, a Vector3 pair, a float64[] sequence, a Time's sec and nanosec).
     """
 
     def __init__(self, template, stamp_paths: str | Sequence[str], blocks: dict):
@@ -60,8 +61,9 @@ class RawMessage:
         for k, path in enumerate(paths):
             stamp = _resolve(template, path)
             stamp.sec, stamp.nanosec = _SEC + k, _NANOSEC
-        for k, (set_first, _, _) in enumerate(blocks.values()):
-            set_first(template, _sentinel(k))
+        blocks = {name: _block(spec) for name, spec in blocks.items()}
+        for k, (set_first, _, _, dtype) in enumerate(blocks.values()):
+            set_first(template, _sentinel(k, dtype))
         raw = serialize_message(template)
         if raw[:2] != b"\x00\x01":
             raise RuntimeError("expected little-endian CDR (encapsulation 0x0001)")
@@ -70,9 +72,10 @@ class RawMessage:
             _find_once(raw, struct.pack("<iI", _SEC + k, _NANOSEC)) for k in range(len(paths))
         ]
         self.views: dict[str, np.ndarray] = {}
-        for k, (name, (_, _, length)) in enumerate(blocks.items()):
-            offset = _find_once(raw, struct.pack("<d", _sentinel(k)))
-            self.views[name] = np.frombuffer(self.buffer, dtype="<f8", count=length, offset=offset)
+        for k, (name, (_, _, length, dtype)) in enumerate(blocks.items()):
+            pattern = np.array([_sentinel(k, dtype)], dtype=dtype).tobytes()
+            offset = _find_once(raw, pattern)
+            self.views[name] = np.frombuffer(self.buffer, dtype=dtype, count=length, offset=offset)
         self._check(paths, blocks)
         self.set_stamp(0, 0)
         for view in self.views.values():
@@ -82,7 +85,10 @@ class RawMessage:
         rng = np.random.default_rng(0)
         expected = {}
         for name, view in self.views.items():
-            expected[name] = rng.normal(size=view.shape)
+            if view.dtype.kind == "f":
+                expected[name] = rng.normal(size=view.shape)
+            else:
+                expected[name] = rng.integers(0, 1000, size=view.shape).astype(view.dtype)
             view[:] = expected[name]
         self.set_stamp(12345, 678)
         msg = deserialize_message(bytes(self.buffer), self.msg_type)
@@ -90,8 +96,8 @@ class RawMessage:
             stamp = _resolve(msg, path)
             if (stamp.sec, stamp.nanosec) != (12345, 678):
                 raise RuntimeError(f"{self.msg_type.__name__}: stamp layout check failed")
-        for name, (_, get_all, _) in blocks.items():
-            if not np.array_equal(np.asarray(get_all(msg), dtype=float), expected[name]):
+        for name, (_, get_all, _, dtype) in blocks.items():
+            if not np.array_equal(np.asarray(get_all(msg), dtype=dtype), expected[name]):
                 raise RuntimeError(f"{self.msg_type.__name__}: layout check failed for {name}")
 
     def set_stamp(self, sec: int, nanosec: int) -> None:
@@ -104,8 +110,27 @@ class RawMessage:
         return bytes(self.buffer)
 
 
-def _sentinel(k: int) -> float:
-    return 1.2345678901234567e-300 * (k + 3)
+def _block(spec: tuple) -> tuple:
+    """(set_first, get_all, length, dtype) of a block given with or without its dtype."""
+    if len(spec) == 3:
+        return (*spec, "<f8")
+    set_first, get_all, length, dtype = spec
+    if np.dtype(dtype).str not in _DTYPES:
+        raise ValueError(f"block dtype {dtype!r} is not one of {sorted(_DTYPES)}")
+    return set_first, get_all, length, np.dtype(dtype).str
+
+
+#: dtypes a block may have: CDR's little-endian float64 and integers of 4 and 8 bytes
+_DTYPES = {"<f8", "<i4", "<u4", "<i8", "<u8"}
+
+
+def _sentinel(k: int, dtype: str = "<f8"):
+    """A value of ``dtype`` that no real message holds, one per block index k."""
+    if np.dtype(dtype).kind == "f":
+        return 1.2345678901234567e-300 * (k + 3)
+    if np.dtype(dtype).itemsize == 4:
+        return 0x2A5E_0000 + k  # int32 and uint32 alike
+    return 0x2A5E_C0DE_0000_0000 + k
 
 
 def _resolve(msg, path: str):
@@ -128,7 +153,9 @@ def _find_once(raw: bytes, pattern: bytes) -> int:
 #: ``header``: std_msgs/Header; ``string``: one string (fixed); ``strings``: string[] (fixed,
 #: kept as a list under ``name``); ``f64``: ``width`` float64s (a Pose, a covariance: view
 #: ``name`` unless None); ``f64seq``: a sequence of items of ``width`` float64s each (a
-#: float64[], a Wrench[]: view ``name``, shape (count,) or (count, width)).
+#: float64[], a Wrench[]: view ``name``, shape (count,) or (count, width)); ``i4``, ``u4``,
+#: ``i8``, ``u8``: ``width`` little-endian integers of that kind (a Time is ``i4`` of 2: sec
+#: and nanosec, the nanosec read as int32: it is < 1e9).
 Field = tuple[str, "str | None", int]
 
 
@@ -152,6 +179,16 @@ def f64seq(name: str, width: int = 1) -> Field:
     return ("f64seq", name, width)
 
 
+def integers(name: str | None, kind: str, count: int = 1) -> Field:
+    """``count`` integers of ``kind`` (``"i4"``, ``"u4"``, ``"i8"``, ``"u8"``)."""
+    if kind not in _INT_KINDS:
+        raise ValueError(f"integer kind must be one of {sorted(_INT_KINDS)}, got {kind!r}")
+    return (kind, name, count)
+
+
+_INT_KINDS = {"i4", "u4", "i8", "u8"}
+
+
 def nested(prefix: str, schema: Sequence[Field]) -> list[Field]:
     """A message field: the schema of its type with names prefixed ``prefix + "."``."""
     return [(k, None if n is None else f"{prefix}.{n}", w) for k, n, w in schema]
@@ -167,11 +204,19 @@ JOINT_STATE = (
 #: pose = position (3) + orientation (4); twist = linear (3) + angular (3)
 ODOMETRY = (header(), string(), f64("pose", 7), f64(None, 36), f64("twist", 6), f64(None, 36))
 CONTACT_WRENCHES = (header(), strings("names"), f64seq("wrenches", 6))
+#: primitive_wbc_interfaces/LoopStatus: command_stamp (sec, nanosec), delay_steps, counts
+LOOP_STATUS = (
+    integers("command_stamp", "i4", 2),
+    integers("delay_steps", "i4"),
+    integers("ignored_commands", "u8"),
+    integers("rejected_commands", "u8"),
+)
 ROBOT_STATE = (
     header(),
     *nested("joint_state", JOINT_STATE),
     *nested("base", ODOMETRY),
     *nested("contacts", CONTACT_WRENCHES),
+    *nested("loop", LOOP_STATUS),
 )
 
 
@@ -207,7 +252,7 @@ class CdrReader:
         self.strings: dict[str, list[str]] = {}
         self._size = -1
         self._fixed: list[tuple[int, int, bytes]] = []
-        self._blocks: list[tuple[str, int, int, int]] = []  # name, offset, count, width
+        self._blocks: list[tuple[str, int, int, int, str]] = []  # name, offset, count, width, dtype
 
     def read(self, data: bytes) -> dict[str, np.ndarray]:
         """Views (read-only, on ``data``) of the named float64 blocks.
@@ -220,8 +265,8 @@ class CdrReader:
         if len(data) != self._size or any(data[a:b] != span for a, b, span in self._fixed):
             self._parse(data)
         out = {}
-        for name, offset, count, width in self._blocks:
-            view = np.frombuffer(data, dtype="<f8", count=count * width, offset=offset)
+        for name, offset, count, width, dtype in self._blocks:
+            view = np.frombuffer(data, dtype=dtype, count=count * width, offset=offset)
             out[name] = view.reshape(count, width) if width > 1 else view
         return out
 
@@ -230,7 +275,7 @@ class CdrReader:
             raise ValueError(f"not little-endian plain CDR (encapsulation {bytes(data[:2]).hex()})")
         n = len(data)
         fixed: list[tuple[int, int]] = []  # byte ranges that fix the layout
-        blocks: list[tuple[str, int, int, int]] = []
+        blocks: list[tuple[str, int, int, int, str]] = []
         strs: dict[str, list[str]] = {}
 
         def u32(pos: int) -> tuple[int, int]:
@@ -247,14 +292,15 @@ class CdrReader:
             fixed.append((pos, pos + length))
             return bytes(data[pos : pos + length - 1]).decode(), pos + length
 
-        def doubles(pos: int, name: str | None, count: int, width: int) -> int:
+        def numbers(pos: int, name: str | None, count: int, width: int, dtype="<f8") -> int:
+            size = int(dtype[2])
             if count:
-                pos = _align(pos, 8)
-            end = pos + 8 * count * width
+                pos = _align(pos, size)
+            end = pos + size * count * width
             if end > n:
                 raise ValueError("truncated message")
             if name is not None:
-                blocks.append((name, pos, count, width))
+                blocks.append((name, pos, count, width, dtype))
             return end
 
         pos = _ORIGIN
@@ -272,10 +318,12 @@ class CdrReader:
                     names.append(s)
                 strs[name] = names
             elif kind == "f64":
-                pos = doubles(pos, name, width, 1)
+                pos = numbers(pos, name, width, 1)
             elif kind == "f64seq":
                 count, pos = u32(pos)
-                pos = doubles(pos, name, count, width)
+                pos = numbers(pos, name, count, width)
+            elif kind in _INT_KINDS:
+                pos = numbers(pos, name, width, 1, "<" + kind)
             else:
                 raise ValueError(f"unknown field kind {kind!r}")
         # merge adjacent fixed ranges, keep their bytes

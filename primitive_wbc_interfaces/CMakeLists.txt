@@ -15,6 +15,7 @@ rosidl_generate_interfaces(${PROJECT_NAME}
   "msg/ContactDiagnostics.msg"
   "msg/ControllerDiagnostics.msg"
   "msg/ContactWrenches.msg"
+  "msg/LoopStatus.msg"
   "msg/RobotState.msg"
   "srv/Synthesize.srv"
   "srv/Recognize.srv"

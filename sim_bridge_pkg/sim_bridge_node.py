@@ -12,23 +12,36 @@ Subscribes ``/joint_commands`` (sensor_msgs/JointState, ``effort`` in N m by ``n
 29 joints, any order). Services ``/sim_bridge/reset`` (std_srvs/Trigger: back to the seated
 posture, sim time 0) and ``/sim_bridge/pause`` (std_srvs/SetBool, true = pause).
 
-Stepping modes (parameter ``step_mode``)
-----------------------------------------
-- ``lockstep``: every ``/joint_commands`` message received advances the world by one step
-  (1 ms) and publishes the new state; the initial state is published at start, and the
-  current state is re-published every ``idle_publish_period`` s of wall time while no
-  command arrives, so a controller that starts late still gets the ping-pong going.
-  A rejected command also advances the world (the controller ticked): with the previous
-  valid command, which stays in force.
-- ``realtime``: free-running, one step per ``dt`` of wall time (1 kHz).
+Lock-step protocol: a command names the state it answers
+-------------------------------------------------------
+A ``/joint_commands`` message answers the state whose stamp its ``header.stamp`` carries
+(the controller copies the stamp of the ``/robot_state`` it computed the torque from). The
+bridge keeps the pairing, not a message count:
+
+- ``lockstep``: the world steps exactly once per state, with the first valid command that
+  answers the current state; until one arrives it waits (no command, no step: there is no
+  timeout in sim time). A command for any other state (late, a duplicate of one already
+  applied, from a stray publisher: a zero or foreign stamp) or an invalid one is counted,
+  ignored and never steps the world. While no command comes, the current state is
+  re-published every ``idle_publish_period`` s of wall time (a controller that starts late,
+  or lost a command, answers it). Pause holds a valid answer until resume; reset starts
+  again at state 0, and commands for the states before it are then stale.
+- ``realtime``: free-running, one step per ``dt`` of wall time (1 kHz). Each step applies
+  the newest valid command whose age (the steps since the state it answers) is at most
+  ``command_timeout``; an older one is not applied: the safe torque instead.
+
+Every ``/robot_state`` carries in ``loop`` (primitive_wbc_interfaces/LoopStatus) the stamp
+of the command applied in the step that led to it, the delay in steps between the state
+that command answered and the step it was applied in (0 in lock-step; -1: no command, the
+safe torque), and the counts of ignored and rejected commands. From a bag, the delay of
+every step can be reconstructed from these stamps and checked against ``/joint_commands``.
 
 Safety: a command with unknown or duplicate joint names, a wrong length or a non-finite
-value is rejected with a logged error (throttled) and the previous valid command stays in
-force. If no valid command arrived for ``command_timeout`` s (wall time in real-time mode,
-sim time in lock-step mode; also before the first command), the torque becomes the safe
-damping ``tau = -d * joint rate`` (``d = damping_gain``, capped per joint at half the
-stable explicit gain ``m_eff / dt``: G1's wrists and ankles are light), logged once until
-commands resume.
+value is rejected with a logged error (throttled) and never applied. In real-time mode,
+while no command young enough is in force (also before the first), the torque is the safe
+damping ``tau = -d * joint rate`` (``d = damping_gain``, capped per joint at half the stable
+explicit gain ``m_eff / dt``: G1's wrists and ankles are light), logged once until commands
+resume.
 """
 
 from __future__ import annotations
@@ -50,7 +63,7 @@ from std_srvs.srv import SetBool, Trigger
 
 from primitive_wbc import cdr, robot, topics
 from primitive_wbc import params as wbc_params
-from primitive_wbc.cdr import CdrReader, RawMessage
+from primitive_wbc.cdr import CdrReader, RawMessage, read_stamp
 from primitive_wbc.node_utils import LATCHED_QOS, STREAM_QOS, spin_node
 from primitive_wbc_interfaces.msg import ContactWrenches, RobotState
 from sim_bridge_pkg.simulator import SceneConfig, SimWorld, safe_damping_gains
@@ -58,8 +71,10 @@ from sim_bridge_pkg.simulator import SceneConfig, SimWorld, safe_damping_gains
 NODE_NAME = "sim_bridge"
 
 _DESCRIPTIONS = {
-    "step_mode": "lockstep (one 1 ms step per /joint_commands) or realtime (1 kHz wall clock)",
-    "command_timeout": "s without a valid command before the safe damping torque",
+    "step_mode": "lockstep (one 1 ms step per state, with the command answering it) or "
+    "realtime (1 kHz wall clock)",
+    "command_timeout": "s, realtime: largest age of a command (since the state it answers) "
+    "that is still applied; older: the safe damping torque",
     "damping_gain": "N m s/rad, safe torque = -d * joint rate, d <= damping_gain per joint",
     "idle_publish_period": "s of wall time between re-publications while waiting (lockstep)",
     "standard_topics_every": "publish /joint_states and /base_state every n-th step",
@@ -94,6 +109,8 @@ class SimBridge(Node):
         if self.step_mode not in ("lockstep", "realtime"):
             raise ValueError(f"step_mode must be lockstep or realtime, got {self.step_mode!r}")
         self.command_timeout = float(p["command_timeout"])
+        if not self.command_timeout > 0.0:
+            raise ValueError(f"command_timeout must be > 0 s, got {self.command_timeout}")
         self.damping_gain = float(p["damping_gain"])
         self.idle_publish_period = float(p["idle_publish_period"])
         self.standard_every = int(p["standard_topics_every"])
@@ -109,7 +126,8 @@ class SimBridge(Node):
         self.world = SimWorld(self.scene)
         w = self.world
         self.nj = len(w.joint_names)
-        self._timeout_steps = int(round(self.command_timeout / w.dt))
+        #: realtime: the oldest command still applied, steps since the state it answers
+        self._max_age_steps = max(int(round(self.command_timeout / w.dt)), 1)
         self._dt_ns = int(round(w.dt * 1e9))
         self._joint_index = {n: k for k, n in enumerate(w.joint_names)}
         self._q = np.zeros(w.nq)
@@ -126,11 +144,17 @@ class SimBridge(Node):
         self._cached_perm: np.ndarray | None = None
         self.paused = False
         self.n_commands = 0
+        #: commands that stepped nothing (other state, duplicate, invalid) and the invalid ones
+        self.n_ignored = 0
         self.n_rejected = 0
         self.n_timeouts = 0
         self._timed_out = False
-        self._last_valid_wall = time.monotonic()
-        self._last_valid_step = 0
+        #: the state a valid command in ``_cmd`` answers (its step index), -1: none yet
+        self._cmd_step = -1
+        #: lockstep: a valid answer to the current state is in ``_cmd`` (stepped unless paused)
+        self._answered = False
+        #: the largest delay (steps) of an applied command since start (0 in lock-step)
+        self.max_delay_steps = 0
         self._last_publish_wall = 0.0
         self._rejection_log: dict[str, tuple[float, int]] = {}
         self._stats_every = 5000  # steps between timing reports
@@ -252,8 +276,31 @@ class SimBridge(Node):
             lambda m: wrenches6(m.contacts.wrenches),
             6 * nc,
         )
+        blocks["loop.command_stamp"] = (
+            lambda m, value: setattr(m.loop.command_stamp, "sec", value),
+            lambda m: [m.loop.command_stamp.sec, m.loop.command_stamp.nanosec],
+            2,
+            "<i4",
+        )
+        for name, dtype in (
+            ("delay_steps", "<i4"),
+            ("ignored_commands", "<u8"),
+            ("rejected_commands", "<u8"),
+        ):
+            blocks[f"loop.{name}"] = (
+                lambda m, value, n=name: setattr(m.loop, n, value),
+                lambda m, n=name: [getattr(m.loop, n)],
+                1,
+                dtype,
+            )
         stamps = [f"{p}header.stamp" for p in ("", "joint_state.", "base.", "contacts.")]
         self._raw_state = RawMessage(state, stamps, blocks)
+        views = self._raw_state.views
+        self._loop_stamp = views["loop.command_stamp"]
+        self._loop_delay = views["loop.delay_steps"]
+        self._loop_ignored = views["loop.ignored_commands"]
+        self._loop_rejected = views["loop.rejected_commands"]
+        self._loop_delay[0] = -1  # the initial state: no command applied
         self._wrench_rows = self._raw_state.views["wrenches"].reshape(nc, 6)
 
     def publish_state(self) -> None:
@@ -277,6 +324,8 @@ class SimBridge(Node):
         views["position"][:] = q[7:]
         views["velocity"][:] = v[6:]
         views["effort"][:] = w.applied_torque
+        self._loop_ignored[0] = self.n_ignored
+        self._loop_rejected[0] = self.n_rejected
         # /clock and the standard topics at their rates, and with every idle re-publication
         idle = w.steps == self._last_published_step
         if w.steps % self.clock_every == 0 or idle:
@@ -328,20 +377,42 @@ class SimBridge(Node):
         return None
 
     def joint_commands_callback(self, data: bytes) -> None:
-        """Validate and store a torque command (CDR); in lock-step mode, step once."""
+        """A torque command (CDR) answering the state its stamp names (module docstring)."""
         self.n_commands += 1
+        try:
+            sec, nanosec = read_stamp(data)
+        except ValueError as e:
+            self._ignore(("malformed", f"rejected /joint_commands: not a valid JointState ({e})"))
+            return
+        answered_ns = sec * 1_000_000_000 + nanosec
+        step, rest = divmod(answered_ns, self._dt_ns)
+        if self.step_mode == "lockstep":
+            # the first valid answer to the current state, nothing else
+            if self._answered or rest or step != self.world.steps:
+                self._ignore()
+                return
+        elif rest or step > self.world.steps or step <= self._cmd_step:
+            self._ignore()  # realtime: answers no state yet, or no newer than the one in force
+            return
         error = self._parse_command(data)
-        if error is None:
-            self._last_valid_wall = time.monotonic()
-            self._last_valid_step = self.world.steps
-            if self._timed_out:
-                self._timed_out = False
-                self.get_logger().info("valid /joint_commands again: torque control resumed")
-        else:
+        if error is not None:
+            self._ignore(error)
+            return
+        self._cmd_step = step
+        if self._timed_out:
+            self._timed_out = False
+            self.get_logger().info("valid /joint_commands again: torque control resumed")
+        if self.step_mode == "lockstep":
+            self._answered = True
+            if not self.paused:
+                self.tick()
+
+    def _ignore(self, error: tuple[str, str] | None = None) -> None:
+        """Count a command that steps nothing; log it if it was invalid (``error``)."""
+        self.n_ignored += 1
+        if error is not None:
             self.n_rejected += 1
             self._log_rejection(*error)
-        if self.step_mode == "lockstep" and not self.paused:
-            self.tick()
 
     def _log_rejection(self, kind: str, error: str) -> None:
         """Log a rejected command, at most once per second per kind of error."""
@@ -351,32 +422,37 @@ class SimBridge(Node):
             self._rejection_log[kind] = (last, suppressed + 1)
             return
         more = f"; {suppressed} more like it in the last second" if suppressed else ""
-        self.get_logger().error(f"{error} (previous valid command stays in force{more})")
+        self.get_logger().error(f"{error} (not applied{more})")
         self._rejection_log[kind] = (now, 0)
 
-    def _command_expired(self) -> bool:
-        if self.step_mode == "lockstep":
-            return self.world.steps - self._last_valid_step > self._timeout_steps
-        return time.monotonic() - self._last_valid_wall > self.command_timeout
-
     def tick(self) -> None:
-        """One physics step with the command in force (or the safe damping), then publish."""
+        """One physics step with the command in force (realtime: if young enough, else the
+        safe damping), then publish the new state with its loop status."""
         t0 = time.perf_counter()
         if self._stats_steps == 0:  # a timing window starts at its first step
             self._stats_wall = t0
-        if self._command_expired():
+        w = self.world
+        delay = w.steps - self._cmd_step
+        if self._cmd_step >= 0 and delay <= self._max_age_steps:
+            w.step(self._cmd)
+            self._loop_stamp[:] = divmod(self._cmd_step * self._dt_ns, 1_000_000_000)
+            if delay > self.max_delay_steps:
+                self.max_delay_steps = delay
+        else:  # realtime only: lock-step steps with a fresh answer
             if not self._timed_out:
                 self._timed_out = True
                 self.n_timeouts += 1
                 self.get_logger().warning(
-                    f"no valid /joint_commands for more than {self.command_timeout} s: "
+                    f"no valid /joint_commands younger than {self.command_timeout} s: "
                     f"safe damping torque (-d x joint rate, d <= {self.damping_gain} N m s/rad)"
                 )
             np.multiply(self._v[6:], self.damping, out=self._damping)
             np.negative(self._damping, out=self._damping)
-            self.world.step(self._damping)
-        else:
-            self.world.step(self._cmd)
+            w.step(self._damping)
+            self._loop_stamp[:] = 0
+            delay = -1
+        self._loop_delay[0] = delay
+        self._answered = False
         t1 = time.perf_counter()
         self.publish_state()
         t2 = time.perf_counter()
@@ -395,7 +471,8 @@ class SimBridge(Node):
             f"t = {self.world.time:.3f} s: real-time factor {n * self.world.dt / wall:.2f}, "
             f"step + publish {1e6 * self._stats_busy / n:.0f} us/step "
             f"(physics {1e6 * self._stats_physics / n:.0f}), "
-            f"{self.n_rejected} commands rejected, {self.n_timeouts} timeouts"
+            f"{self.n_ignored} commands ignored ({self.n_rejected} invalid), "
+            f"largest delay {self.max_delay_steps} steps, {self.n_timeouts} timeouts"
         )
         self._stats_wall, self._stats_busy, self._stats_steps = now, 0.0, 0
         self._stats_physics = 0.0
@@ -403,12 +480,15 @@ class SimBridge(Node):
     # ---- services -----------------------------------------------------------------------
 
     def reset_callback(self, request, response):
-        """Back to the initial posture at sim time 0; command cleared (zero torque)."""
+        """Back to the initial posture at sim time 0; no command in force (commands for the
+        states before the reset are stale: they answer no state of the new run)."""
         self.world.reset()
         self._cmd[:] = 0.0
+        self._cmd_step = -1
+        self._answered = False
         self._timed_out = False
-        self._last_valid_step = 0
-        self._last_valid_wall = time.monotonic()
+        self._loop_stamp[:] = 0
+        self._loop_delay[0] = -1
         self.publish_state()
         response.success = True
         response.message = "scene reset: initial posture, sim time 0"
@@ -416,12 +496,14 @@ class SimBridge(Node):
         return response
 
     def pause_callback(self, request, response):
-        """Pause (true) or resume (false) stepping."""
+        """Pause (true) or resume (false) stepping; lock-step: a valid answer to the current
+        state that arrived while paused is applied at resume."""
         self.paused = bool(request.data)
-        self._last_valid_wall = time.monotonic()
         response.success = True
         response.message = "paused" if self.paused else "running"
         self.get_logger().info(f"sim_bridge {response.message} at t = {self.world.time:.3f} s")
+        if not self.paused and self.step_mode == "lockstep" and self._answered:
+            self.tick()
         return response
 
     # ---- loop ---------------------------------------------------------------------------
@@ -445,6 +527,9 @@ class SimBridge(Node):
                 next_tick = now + dt
                 executor.spin_once(timeout_sec=dt)
                 continue
+            # behind schedule the branch above is never taken: take what has arrived (a
+            # command, a service call) before every step, or a late loop starves them
+            executor.spin_once(timeout_sec=0.0)
             self.tick()
             next_tick += dt
             if now - next_tick > 0.05:  # more than 50 ms behind: drop the backlog

@@ -1,8 +1,8 @@
 """Node tests of sim_bridge on a real rclpy graph: the bridge runs in its own process.
 
-Lock-step bridge (command_timeout 0.02 s of sim time, so the timeout is reachable in a
-few commands, started once per module), a real-time bridge and one with the standing
-scene's parameter file, each with ``python -m sim_bridge_pkg.sim_bridge_node`` on a DDS
+Lock-step bridge (started once per module; a command answers the state whose stamp it
+carries, see :mod:`sim_bridge_pkg.sim_bridge_node`), a real-time bridge and one with the
+standing scene's parameter file, each with ``python -m sim_bridge_pkg.sim_bridge_node`` on a DDS
 domain of its own (localhost only) that no other participant uses when the test starts:
 other test runs on the machine may start bridges too.
 """
@@ -36,7 +36,8 @@ from primitive_wbc.ros_env import isolated_ros_env, stop_process
 from primitive_wbc_interfaces.msg import ContactWrenches, RobotState
 from sim_bridge_pkg.simulator import load_scene_config
 
-TIMEOUT = 0.02  # s of sim time (lock-step bridge)
+TIMEOUT = 0.2  # s, the real-time bridge's largest command age (200 steps: the test's
+# Python client answers a 1 kHz stream late on a loaded machine, by a measured delay)
 DAMPING = 2.0  # N m s/rad (config default)
 SCENE = load_scene_config()
 JOINTS = robot.joint_names(robot.load_pinocchio_model())
@@ -67,6 +68,7 @@ class Client(Node):
         qos = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE)
         # from /robot_state, every step: its joint state, base odometry and contact wrenches
         self.joint_states: list[JointState] = []
+        self.loop: list = []  # LoopStatus of every state
         self.base: list[Odometry] = []
         self.base_by_stamp: dict[int, Odometry] = {}
         self.wrenches: list[ContactWrenches] = []
@@ -86,6 +88,7 @@ class Client(Node):
 
     def state_callback(self, m: RobotState):
         self.joint_states.append(m.joint_state)
+        self.loop.append(m.loop)
         self.base.append(m.base)
         self.base_by_stamp[stamp_ns(m.header.stamp)] = m.base
         self.wrenches.append(m.contacts)
@@ -104,8 +107,11 @@ class Client(Node):
     def latest_stamp(self) -> int:
         return stamp_ns(self.joint_states[-1].header.stamp)
 
-    def command(self, effort, names=None) -> None:
+    def command(self, effort, names=None, stamp_ns: int | None = None) -> None:
+        """Publish a command answering the state ``stamp_ns`` (default: the latest one)."""
         msg = JointState()
+        stamp = self.latest_stamp() if stamp_ns is None else stamp_ns
+        msg.header.stamp.sec, msg.header.stamp.nanosec = divmod(stamp, 1_000_000_000)
         msg.name = list(JOINTS if names is None else names)
         msg.effort = [float(e) for e in effort]
         self.cmd_pub.publish(msg)
@@ -117,6 +123,10 @@ class Client(Node):
         assert self.spin_until(lambda: self.latest_stamp() > before, timeout), "no step"
         js = self.joint_states[-1]
         return js
+
+    def settle(self, seconds: float = 0.3) -> None:
+        """Spin for ``seconds``: whatever is in flight arrives."""
+        self.spin_until(lambda: False, timeout=seconds)
 
     def call(self, client, request, timeout: float = 10.0):
         assert client.wait_for_service(timeout_sec=timeout)
@@ -237,17 +247,33 @@ def test_lockstep_n_commands_give_n_steps(bridge):
     for _ in range(n_steps):  # ping-pong
         js = client.step(hold_torque(js))
     assert client.latest_stamp() == start + n_steps * 1_000_000
-    # a burst: N commands without waiting are N steps as well
+    # every command answered the state before it: delay 0, nothing ignored
+    loop = client.loop[-1]
+    assert loop.delay_steps == 0
+    assert stamp_ns(loop.command_stamp) == client.latest_stamp() - 1_000_000
+    # a burst: 50 answers to the same state are one step; the other 49 are ignored
+    ignored = loop.ignored_commands
     for _ in range(50):
         client.command(np.zeros(29))
-    end = start + (n_steps + 50) * 1_000_000
+    end = start + (n_steps + 1) * 1_000_000
     assert client.spin_until(lambda: client.latest_stamp() >= end)
-    client.spin_until(lambda: False, timeout=0.3)  # nothing more arrives
+    client.settle()  # nothing more arrives
     assert client.latest_stamp() == end
+    # commands for any other state step nothing: late, zero, future, between two steps
+    for stamp in (end - 1_000_000, 0, end + 1_000_000, end + 500_000, end - 7_000_000):
+        client.command(np.zeros(29), stamp_ns=stamp)
+    client.settle()
+    assert client.latest_stamp() == end
+    client.step(np.zeros(29))  # the counts arrive with the next state
+    assert client.loop[-1].ignored_commands == ignored + 49 + 5
+    assert client.loop[-1].rejected_commands == loop.rejected_commands
+    assert client.loop[-1].delay_steps == 0
+    n_steps += 2
+    end = start + n_steps * 1_000_000
     # every step published once (the idle re-publication may repeat the last state only)
     stamps = [stamp_ns(m.header.stamp) for m in client.joint_states[n_js:]]
     new = sorted(set(stamps) - {start})
-    assert new == [start + k * 1_000_000 for k in range(1, n_steps + 51)]
+    assert new == [start + k * 1_000_000 for k in range(1, n_steps + 1)]
     # /clock: monotonic, every 10th step (config/sim_bridge.yaml: clock_every)
     clock = np.array(client.clock[n_clock:])
     assert np.all(np.diff(clock) >= 0)
@@ -370,17 +396,23 @@ def test_bad_commands_rejected_node_stays_up(bridge):
         (nan, None),  # non-finite
         (np.full(29, np.inf), None),
     ]
-    for effort, names in bad:
-        js = client.step(effort, names)  # lock-step: still one step, previous command in force
-        np.testing.assert_allclose(js.effort, good, atol=1e-12)
-    # bytes that are no JointState (the bridge reads commands raw): rejected, one step
-    valid = serialize_message(JointState(name=list(JOINTS), effort=[0.0] * 29))
-    for garbage in (valid[:-40], valid[:2] + b"\xff" * (len(valid) - 2)):
-        before = client.latest_stamp()
+    rejected = client.loop[-1].rejected_commands
+    before = client.latest_stamp()
+    for effort, names in bad:  # each answers the current state, none is applied
+        client.command(effort, names)
+    # bytes that are no JointState (the bridge reads commands raw): rejected
+    msg = JointState(name=list(JOINTS), effort=[0.0] * 29)
+    msg.header.stamp.sec, msg.header.stamp.nanosec = divmod(before, 1_000_000_000)
+    valid = serialize_message(msg)
+    # (but the first, with the stamp of the current state: they answer it)
+    for garbage in (valid[:6], valid[:-40], valid[:12] + b"\xff" * (len(valid) - 12)):
         client.cmd_pub.publish(garbage)
-        assert client.spin_until(lambda before=before: client.latest_stamp() > before)
-        np.testing.assert_allclose(client.joint_states[-1].effort, good, atol=1e-12)
+    client.settle()
+    assert client.latest_stamp() == before  # lock-step: no valid answer, no step
     assert proc.poll() is None
+    js = client.step(good)  # the first valid answer steps, with its own torque
+    np.testing.assert_allclose(js.effort, good, atol=1e-12)
+    assert client.loop[-1].rejected_commands == rejected + len(bad) + 3
     # by name, any order: a permuted valid command is applied joint by joint
     perm = np.random.default_rng(3).permutation(29)
     js = client.step(-good[perm], [JOINTS[k] for k in perm])
@@ -391,28 +423,27 @@ def test_bad_commands_rejected_node_stays_up(bridge):
     assert "rejected /joint_commands: not a valid JointState" in text
 
 
-def test_timeout_switches_to_damping(bridge):
+def test_lockstep_waits_for_a_valid_answer(bridge):
+    """No timeout in lock-step: without a valid answer the world waits (it never steps on
+    its own, with a stale command or a safe torque), however long and whatever arrives."""
     client, proc, log = bridge
     client.call(client.reset_cli, Trigger.Request())
     assert client.spin_until(lambda: client.latest_stamp() == 0)
     good = np.full(29, 0.5)
     client.step(good)
-    bad = ["nope"] * 29
-    n_timeout = int(round(TIMEOUT / SCENE.dt))
-    history = []
-    for _ in range(n_timeout + 10):
-        history.append(client.step(good, bad))
-    # until the timeout the last valid command stays; after it, damping -d * qdot
-    for k, js in enumerate(history):
-        if k + 1 <= n_timeout:
-            np.testing.assert_allclose(js.effort, good, atol=1e-12)
-        else:
-            prev = history[k - 1]
-            np.testing.assert_allclose(js.effort, damping_torque(prev), atol=1e-9)
-    js = client.step(good)  # valid again: torque control resumes
+    t = client.latest_stamp()
+    n_published = len(client.joint_states)
+    for _ in range(60):
+        client.command(good, ["nope"] * 29)  # invalid answers to the current state
+        client.command(good, stamp_ns=t - 1_000_000)  # valid, for the state before
+    client.settle(0.5)
+    assert client.latest_stamp() == t
+    # only idle re-publications of the same state (every idle_publish_period of wall time)
+    assert {stamp_ns(js.header.stamp) for js in client.joint_states[n_published:]} <= {t}
+    js = client.step(good)
     np.testing.assert_allclose(js.effort, good, atol=1e-12)
-    text = log.read_text()
-    assert "safe damping torque" in text and "torque control resumed" in text
+    assert client.loop[-1].delay_steps == 0
+    assert "safe damping torque" not in log.read_text()
 
 
 def test_pause_and_reset_services(bridge):
@@ -422,48 +453,89 @@ def test_pause_and_reset_services(bridge):
     assert t > 0
     res = client.call(client.pause_cli, SetBool.Request(data=True))
     assert res.success
+    first = np.full(29, 0.25)
+    client.command(first)  # the answer to the current state: held while paused
     for _ in range(5):
-        client.command(np.zeros(29))
-    client.spin_until(lambda: False, timeout=0.3)
+        client.command(np.zeros(29))  # more answers to the same state: ignored
+    client.settle()
     assert client.latest_stamp() == t  # paused: commands do not step
     assert client.call(client.pause_cli, SetBool.Request(data=False)).success
-    client.step(np.zeros(29))
+    # resume: exactly one step, with the first answer
+    assert client.spin_until(lambda: client.latest_stamp() == t + 1_000_000)
+    client.settle()
     assert client.latest_stamp() == t + 1_000_000
+    np.testing.assert_allclose(client.joint_states[-1].effort, first, atol=1e-12)
+    assert stamp_ns(client.loop[-1].command_stamp) == t
+    late = client.latest_stamp()
     res = client.call(client.reset_cli, Trigger.Request())
     assert res.success
     assert client.spin_until(lambda: client.latest_stamp() == 0)
     np.testing.assert_allclose(
         client.joint_states[-1].position, robot.posture_vector(JOINTS, SCENE.posture), atol=1e-9
     )
-    del js
+    assert client.loop[-1].delay_steps == -1  # the reset state: no command applied
+    # a command for a state before the reset answers no state of the new run
+    client.command(np.zeros(29), stamp_ns=late)
+    client.settle()
+    assert client.latest_stamp() == 0
+    js = client.step(np.zeros(29))
+    assert stamp_ns(js.header.stamp) == 1_000_000 and client.loop[-1].delay_steps == 0
 
 
-def test_realtime_mode_rate_and_timeout(graph, tmp_path):
-    """Free-running bridge: /clock advances at 1 kHz at most real time; without any command
-    it applies the damping torque after command_timeout (wall time)."""
+def test_realtime_mode_rate_and_command_age(graph, tmp_path):
+    """Free-running bridge: /clock advances at 1 kHz at most real time. Each step applies
+    the newest command answering a state at most command_timeout old, and says which (its
+    stamp) and how late (delay in steps); without one, the damping torque (delay -1)."""
     log = tmp_path / "sim_bridge_rt.log"
     context, domain = graph  # its own domain: the module's lock-step bridge is still running
     client = Client("sim_bridge_rt_client", context=context)
-    proc = start_bridge(log, "step_mode:=realtime", "command_timeout:=0.2", domain_id=domain)
+    proc = start_bridge(log, "step_mode:=realtime", f"command_timeout:={TIMEOUT}", domain_id=domain)
     try:
         assert client.spin_until(lambda: len(client.clock) > 0, timeout=60.0), log.read_text()
         t0_wall, t0_sim = time.monotonic(), client.clock[-1]
-        client.spin_until(lambda: False, timeout=2.0)
+        client.settle(1.0)  # no command yet: damping
+        sent: dict[int, np.ndarray] = {}  # answered stamp -> effort
+        deadline = time.monotonic() + 1.0
+        answered = -1
+        while time.monotonic() < deadline:  # answer the states as they come
+            client.exe.spin_once(timeout_sec=0.01)
+            stamp = client.latest_stamp()
+            if stamp != answered:
+                effort = 0.2 * np.sin(np.arange(29) + stamp * 1e-6)  # N m, one per state
+                client.command(effort, stamp_ns=stamp)
+                sent[stamp] = effort
+                answered = stamp
+        client.command(np.zeros(29), stamp_ns=client.latest_stamp() + 10**9)  # a future state
+        client.settle(1.0)  # and then nothing: damping again after command_timeout
         wall = time.monotonic() - t0_wall
         sim = (client.clock[-1] - t0_sim) * 1e-9
         rtf = sim / wall
         assert 0.1 < rtf < 1.05, rtf  # never faster than real time (a loaded machine: slower)
         stamps = np.array([stamp_ns(m.header.stamp) for m in client.joint_states])
         assert np.all(np.diff(stamps) > 0)
-        # damping: effort of step k = -d * velocity after step k-1
-        by_stamp = {stamp_ns(m.header.stamp): m for m in client.joint_states}
-        checked = 0
-        for s, m in by_stamp.items():
-            prev = by_stamp.get(s - 1_000_000)
-            if prev is not None and s * 1e-9 > 0.25:  # damping from 0.2 s (wall) on
-                np.testing.assert_allclose(m.effort, damping_torque(prev), atol=1e-9)
-                checked += 1
-        assert checked > 50, checked
+        by_stamp = {
+            stamp_ns(m.header.stamp): (m, lp)
+            for m, lp in zip(client.joint_states, client.loop, strict=True)
+        }
+        max_age = int(round(TIMEOUT / SCENE.dt))
+        applied = damped = 0
+        for s_ns, (m, lp) in by_stamp.items():
+            prev = by_stamp.get(s_ns - 1_000_000)
+            if prev is None:
+                continue
+            if lp.delay_steps < 0:  # the safe torque: -d * velocity after step k-1
+                assert stamp_ns(lp.command_stamp) == 0
+                np.testing.assert_allclose(m.effort, damping_torque(prev[0]), atol=1e-9)
+                damped += 1
+                continue
+            cmd = stamp_ns(lp.command_stamp)
+            assert cmd in sent, "applied a command nobody sent"
+            assert (s_ns - 1_000_000 - cmd) // 1_000_000 == lp.delay_steps <= max_age
+            np.testing.assert_allclose(m.effort, sent[cmd], atol=1e-12)
+            applied += 1
+        assert applied > 50 and damped > 50, (applied, damped)
+        assert by_stamp[stamps[-1]][1].delay_steps == -1  # the last: none young enough
+        assert by_stamp[stamps[-1]][1].ignored_commands >= 1  # the future one
         assert "safe damping torque" in log.read_text()
     finally:
         client.destroy_node()

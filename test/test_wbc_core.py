@@ -230,7 +230,8 @@ def test_fallback_on_forced_failure(cfg, mode):
     tau = ctrl.update(0.0, q, v).copy()
     assert ctrl.stats.fallbacks == 1
     assert ctrl.stats.qp_status != 0
-    safe = ctrl.dyn.gravity(q)[NB:] - cfg.safe_damping * v[NB:]
+    # gravity compensation + the Eq. 45 PD to the posture of the first failed tick (= q)
+    safe = ctrl.dyn.gravity(q)[NB:] - ctrl.pd_kd * v[NB:]
     np.testing.assert_allclose(tau, np.clip(safe, -ctrl.dyn.effort_limit, ctrl.dyn.effort_limit))
     # a non-finite state never reaches the solver: zero torque, counted
     v[3] = np.nan

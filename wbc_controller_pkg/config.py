@@ -94,7 +94,7 @@ class ControllerConfig:
     qp_warm_mu_eq: float = 1e-5
     qp_warm_mu_in: float = 1e-4
     qp_active_set_step: bool = True
-    safe_damping: float = 2.0
+    safe_reanchor_ticks: int = 5
     contacts: tuple[ContactConfig, ...] = field(default_factory=tuple)
     hand: str = "right_hand_contact"
     mu: float = 0.7
@@ -201,7 +201,7 @@ class ControllerConfig:
             qp_warm_mu_eq=float(qp.get("warm_mu_eq", 1e-5)),
             qp_warm_mu_in=float(qp.get("warm_mu_in", 1e-4)),
             qp_active_set_step=bool(qp.get("active_set_step", True)),
-            safe_damping=float(p.get("safe", {}).get("damping", 2.0)),
+            safe_reanchor_ticks=int(p.get("safe", {}).get("reanchor_ticks", 5)),
             contacts=tuple(contacts),
             hand=str(c.get("hand", "")),
             mu=float(c.get("mu", 0.7)),

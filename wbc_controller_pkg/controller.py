@@ -14,6 +14,17 @@ falls four times faster when not; the blend ``s = smoothstep(p)`` scales the han
 force and (consistent) its row of the consistency projection, so neither the torque nor the
 force command jumps at the switch.
 
+Failed solves and recovery
+--------------------------
+A tick whose QP fails (a status other than solved, or non-finite data) applies the fallback
+torque ``tau = g(q) + Kp (q_hold - q) - Kd v`` (gravity compensation plus the Eq. 45 joint
+PD, inertia-capped gains, to the posture measured at the first failed tick of the streak):
+the robot stays where it is, it is not merely damped. The failed solver is cold-started on
+the next tick (no warm start and no working set from a failed solve). After
+``safe_reanchor_ticks`` failed ticks in a row the reference is re-anchored at the measured
+posture and base pose (the motion is dropped, logged): a reference the QP cannot follow from
+where the robot now is would otherwise keep every later solve failing.
+
 Closed force loop (consistent, beyond the paper's feed-forward)
 ---------------------------------------------------------------
 ``F_cmd = s F_d + xi``, ``d xi / dt = k_i (s F_d - F_measured)`` while touching, each axis
@@ -77,6 +88,12 @@ class ControllerStats:
 
     ticks: int = 0
     fallbacks: int = 0
+    #: failed ticks in a row now, the longest such streak, streaks that ended in a solve
+    fallback_streak: int = 0
+    fallback_streak_max: int = 0
+    recoveries: int = 0
+    #: references re-anchored at the measured posture after a streak of failures
+    reanchors: int = 0
     torque_clips: int = 0
     qp_status: int = -1
     qp_iterations: int = 0
@@ -192,6 +209,7 @@ class WholeBodyController:
         self._abs_tau = np.zeros(self.na)
         self._diff = np.zeros(self.nv)
         self._e = np.zeros(3)
+        self._q_hold = np.zeros(self.na)  # the fallback's posture (first failed tick)
         self._drift_contacts = (
             None if config.project_supports or self.hand is None else (self.hand,)
         )
@@ -275,7 +293,18 @@ class WholeBodyController:
         return out
 
     def set_trajectory(self, trajectory: QuinticTrajectory, start_time: float | None = None):
-        """Track ``trajectory`` from ``start_time`` (s; None: the next update's time)."""
+        """Track ``trajectory`` from ``start_time`` (s; None: the next update's time).
+
+        Raises
+        ------
+        ValueError
+            The trajectory names a joint the robot does not have (checked here, before it
+            is stored: the tick never raises on it).
+        """
+        known = set(self.joint_names)
+        unknown = [n for n in trajectory.names if n not in known]
+        if unknown:
+            raise ValueError(f"trajectory names unknown joints: {unknown}")
         self._pending = (trajectory, start_time)
 
     # ------------------------------------------------------------------ the tick
@@ -474,6 +503,10 @@ class WholeBodyController:
             self.F_qp[:] = res.F
             st.qp_status = res.status
             st.qp_iterations = res.iterations
+            if st.fallback_streak:
+                st.recoveries += 1
+                log.info("QP solved again after %d failed ticks", st.fallback_streak)
+                st.fallback_streak = 0
         st.solve_us = self._current_qp().result.solve_us
         return self._finish(t0, t_dyn * 1e6, s)
 
@@ -499,17 +532,43 @@ class WholeBodyController:
         return self._paper if self.mode == "paper" else self._consistent
 
     def _fallback(self, q: np.ndarray, v: np.ndarray, finite: bool) -> None:
-        """Safe torque: gravity compensation minus joint damping (zero if the state is bad)."""
-        self.stats.fallbacks += 1
+        """Safe torque (module docstring): gravity compensation plus joint PD to the posture
+        of the streak's first failed tick; zero if the state is not finite. Re-anchors the
+        reference after ``safe_reanchor_ticks`` failures in a row."""
+        st = self.stats
+        st.fallbacks += 1
+        if st.fallback_streak == 0 and finite:
+            self._q_hold[:] = q[7:]
+        st.fallback_streak += 1
+        st.fallback_streak_max = max(st.fallback_streak_max, st.fallback_streak)
         if finite:
-            self.tau[:] = self.dyn.gravity(q)[NB:] - self.cfg.safe_damping * v[NB:]
+            pd_torque(q[7:], v[NB:], self._q_hold, 0.0, self.pd_kp, self.pd_kd, self.tau)
+            self.tau += self.dyn.gravity(q)[NB:]
         else:
             self.tau[:] = 0.0
         if not np.all(np.isfinite(self.tau)):
             self.tau[:] = 0.0
         self.F_qp[:] = np.nan
-        if self.stats.fallbacks <= 10 or self.stats.fallbacks % 1000 == 0:
-            log.warning("QP fallback #%d (status %s)", self.stats.fallbacks, self.stats.qp_status)
+        if st.fallbacks <= 10 or st.fallbacks % 1000 == 0:
+            log.warning("QP fallback #%d (status %s)", st.fallbacks, st.qp_status)
+        if finite and st.fallback_streak == self.cfg.safe_reanchor_ticks:
+            self.reanchor(q)
+
+    def reanchor(self, q: np.ndarray) -> None:
+        """Hold the measured posture and base pose ``q`` (36,): the reference's trajectory is
+        dropped, the hand's force loop restarts."""
+        st = self.stats
+        st.reanchors += 1
+        if self.reference is not None:
+            self.reference.set_hold(q[7:])
+        self._pending = None
+        self._base_ref = q[:7].copy()
+        self._q_ref[:7] = self._base_ref
+        self._xi[:] = 0.0
+        log.warning(
+            "reference re-anchored at the measured posture after %d failed ticks",
+            st.fallback_streak,
+        )
 
     def _finish(self, t0: float, dyn_us: float, s: float) -> np.ndarray:
         st = self.stats

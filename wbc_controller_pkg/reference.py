@@ -68,6 +68,8 @@ class QuinticTrajectory:
         a = _estimate_derivative(t, v) if accelerations is None else np.asarray(accelerations)
         if v.shape != p.shape or a.shape != p.shape:
             raise ValueError("velocities/accelerations must have the shape of positions")
+        if not (np.all(np.isfinite(v)) and np.all(np.isfinite(a))):
+            raise ValueError("trajectory velocities and accelerations must be finite")
         self.names = list(names) if names is not None else [f"j{i}" for i in range(p.shape[1])]
         if len(self.names) != p.shape[1]:
             raise ValueError("names and position columns disagree")

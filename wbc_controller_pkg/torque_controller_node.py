@@ -3,9 +3,13 @@
 Lock-step with ``sim_bridge``: every ``/robot_state`` (RobotState: joints, base, contact
 wrenches of one step) with a new stamp runs one control step
 (:meth:`WholeBodyController.update`; contacts matched by link name), then publishes
-``/joint_commands`` (effort by name) with the state's stamp. A state the bridge re-publishes
-while it waits (same stamp) is answered with the same command again if ours is more than
-50 ms overdue (a command lost at discovery would otherwise deadlock the ping-pong).
+``/joint_commands`` (effort by name) whose header stamp is the state's: the command names
+the state it answers, and the bridge steps once per state with the first valid answer
+(:mod:`sim_bridge_pkg.sim_bridge_node`). A state the bridge re-publishes while it waits
+(same stamp) is answered with the same command again if ours is more than 50 ms overdue (a
+command lost at discovery); the bridge ignores the copy if it has stepped already. A stamp
+older than the last one means the simulation was reset: the controller forgets its
+reference and holds the measured posture (it never replays a motion of the old run).
 ``/reference_trajectory`` (JointTrajectory, transient local) is tracked from its header
 stamp (zero: from the next tick); before one arrives the controller holds the posture of its
 first state. ``/torque_controller/diagnostics`` (ControllerDiagnostics) goes out every
@@ -96,6 +100,12 @@ class TorqueControllerNode(Node):
         self._rows_msg = self._rows_ours = np.zeros(0, dtype=int)
         self._last_key = None
         self._last_sent_wall = 0.0
+        #: the bridge's loop status of the last state (LoopStatus), the largest delay seen
+        self.command_delay_steps = -1
+        self.command_delay_steps_max = -1
+        self.ignored_commands = 0
+        self.rejected_commands = 0
+        self.states_not_answered = 0
         self._next_diag = 0.0
         self.n_ticks = 0
 
@@ -153,6 +163,7 @@ class TorqueControllerNode(Node):
         try:
             key = read_stamp(data)
             if key == self._last_key:
+                self.states_not_answered += 1
                 if time.monotonic() - self._last_sent_wall > RESEND_AFTER_S:
                     self._publish()
                 return
@@ -160,6 +171,13 @@ class TorqueControllerNode(Node):
         except ValueError as e:
             self.get_logger().error(f"/robot_state: {e}", throttle_duration_sec=1.0)
             return
+        if self._last_key is not None and key < self._last_key:
+            self.get_logger().warning(
+                f"/robot_state went back in time ({self._last_key[0]}.{self._last_key[1]:09d} "
+                f"-> {key[0]}.{key[1]:09d} s): simulation reset, holding the measured posture"
+            )
+            self.ctrl.reset()
+            self._next_diag = 0.0
         strings = self._state_reader.strings  # a new dict whenever the reader re-parsed
         if strings is not self._layout:
             self._layout = None
@@ -173,6 +191,12 @@ class TorqueControllerNode(Node):
         self.q[7:][self._perm] = views["joint_state.position"]
         self.v[6:][self._perm] = views["joint_state.velocity"]
         self._wrench[self._rows_ours] = views["contacts.wrenches"][self._rows_msg]
+        delay = int(views["loop.delay_steps"][0])
+        self.command_delay_steps = delay
+        if delay > self.command_delay_steps_max:
+            self.command_delay_steps_max = delay
+        self.ignored_commands = int(views["loop.ignored_commands"][0])
+        self.rejected_commands = int(views["loop.rejected_commands"][0])
         t = key[0] + 1e-9 * key[1]
         tau = self.ctrl.update(t, self.q, self.v, self._wrench, wrench_frame="local")
         self.cmd.set_stamp(*key)
@@ -231,6 +255,14 @@ class TorqueControllerNode(Node):
         d.tracking_error_rms_rad = float(st.tracking_error_rms_rad)
         d.tracking_error_max_rad = float(st.tracking_error_max_rad)
         d.trajectory_time_s = float(st.trajectory_time_s)
+        d.command_delay_steps = self.command_delay_steps
+        d.command_delay_steps_max = self.command_delay_steps_max
+        d.ignored_commands = self.ignored_commands
+        d.rejected_commands = self.rejected_commands
+        d.states_not_answered = self.states_not_answered
+        d.recoveries = int(st.recoveries)
+        d.fallback_streak_max = int(st.fallback_streak_max)
+        d.reanchors = int(st.reanchors)
         for c in self.ctrl.contact_report():
             cd = ContactDiagnostics()
             cd.name = c["name"]

@@ -24,4 +24,22 @@ float64 tracking_error_max_rad
 # Reference trajectory progress, s (negative: holding the initial posture).
 float64 trajectory_time_s
 
+# Lock-step integrity, from sim_bridge's LoopStatus of the states answered: the delay in steps
+# between the state a torque was computed from and the step it was applied in, for the last
+# state and the largest since start (0 in lock-step; -1: the bridge applied its safe torque);
+# the bridge's counts of commands ignored (they stepped nothing) and rejected (invalid).
+int32 command_delay_steps
+int32 command_delay_steps_max
+uint64 ignored_commands
+uint64 rejected_commands
+# States received and not answered: a stamp answered already (the bridge re-publishing
+# while it waits), or older than the last one without a reset.
+uint64 states_not_answered
+
+# QP failures recovered from (a streak of fallbacks that ended), the longest streak (ticks),
+# and references re-anchored at the measured posture after a failure.
+uint64 recoveries
+uint32 fallback_streak_max
+uint64 reanchors
+
 ContactDiagnostics[] contacts

@@ -11,3 +11,5 @@ sensor_msgs/JointState joint_state
 nav_msgs/Odometry base
 # every contact link's wrench, link frame, about the link origin (N, N m)
 ContactWrenches contacts
+# the command applied in the step that led to this state (lock-step pairing, staleness)
+LoopStatus loop
