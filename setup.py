@@ -44,6 +44,7 @@ setup(
             "primitive_wbc_record = primitive_wbc.recorder_node:main",
             "primitive_wbc_replay = primitive_wbc.replay:main",
             "primitive_wbc_bag_info = primitive_wbc.bag_info:main",
+            "primitive_wbc_loop_check = primitive_wbc.loop_check:main",
             # the main job
             "primitive_wbc_demo = primitive_wbc.demo:main",
         ],

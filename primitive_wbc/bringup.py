@@ -248,6 +248,11 @@ class Graph:
         s between SIGINT and SIGTERM for each node (3x for the recorder).
     hold
         Pause the lock-step world during the start-up (see :meth:`start`).
+    release
+        With ``hold``: release the world at the end of :meth:`start` (default). False keeps
+        it held until :meth:`release_world`: a caller that must deliver something before sim time
+        starts (a trajectory with an absolute start time, for runs that are a function of
+        their inputs) does so, then releases.
 
     Attributes
     ----------
@@ -266,8 +271,10 @@ class Graph:
     ready_timeout: float = 60.0
     stop_timeout: float = 10.0
     hold: bool = True
+    release: bool = True
     env: dict = field(default_factory=dict, init=False)
     procs: list[_Proc] = field(default_factory=list, init=False)
+    _held: bool = field(default=False, init=False, repr=False)
 
     def __post_init__(self) -> None:
         if self.bag_name is None:
@@ -318,9 +325,16 @@ class Graph:
             if self.hold and topics.SIM_PAUSE in spec.services and i < len(self.specs) - 1:
                 self._set_pause(True)
                 held = True
-        if held and not (stop_requested is not None and stop_requested()):
-            self._set_pause(False)
+        self._held = held
+        if held and self.release and not (stop_requested is not None and stop_requested()):
+            self.release_world()
         return self
+
+    def release_world(self) -> None:
+        """Let the lock-step world move (if :meth:`start` held it and it is still held)."""
+        if self._held:
+            self._set_pause(False)
+            self._held = False
 
     def _set_pause(self, pause: bool) -> None:
         """Call ``/sim_bridge/pause`` (std_srvs/SetBool) from a probe process."""

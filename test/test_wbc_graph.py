@@ -7,79 +7,49 @@ from its bag with the independent ``mcap`` reader.
   ``/reference_trajectory``, as a primitive's motion would be) with the 10 N desired hand
   force: the consistent controller holds it; with the torso 3 kg heavier in the simulation
   only, still within 0.5 %.
+- Every run's bag shows, read independently (:mod:`primitive_wbc.loop_check`), that each
+  step applied the controller's answer to the state before it: delay 0 everywhere.
+- Same inputs, same run: the scripted reach quiet and with every CPU busy gives
+  bit-identical ``/robot_state`` series.
+
+Under load (the check the README's testing section describes): run this module while two
+``python -c 'while True: pass'`` processes keep both cores busy; it must pass the same.
 
 The same scenarios run in-process in test_wbc_closed_loop.py and bench_wall_contact.py.
 """
 
 from __future__ import annotations
 
-import time
-
 import numpy as np
 import pytest
 
 from primitive_wbc import topics
-from primitive_wbc.bringup import Graph
+from primitive_wbc.graph_runs import busy_load, reach_trajectory, run_scripted, scripted_graph
+from primitive_wbc.loop_check import check_bag, compare_states, state_series
 
 pytest.importorskip("pybullet")
 
 HOLD_S = 10.0  # s of sim time, posture hold
 REACH_S = 7.5  # s of sim time, the scripted reach and press (as scenarios.run_wall_contact)
-REACH_START_S = 0.5  # s
+SAME_RUN_S = 2.0  # s of sim time, the same-inputs-same-run check (the reach is under way)
 
 
-def _graph(tmp_path, name: str, mode: str, extra_mass: float = 0.0) -> Graph:
-    """The demo's graph of one run, without primitive_server (the test sends the motion)."""
-    from primitive_wbc.demo import experiment_specs
-
-    specs = [
-        s
-        for s in experiment_specs(tmp_path / "bags", name, mode, extra_mass)
-        if s.name != "primitive_server"
-    ]
-    return Graph(
-        specs=specs,
-        bag_dir=tmp_path / "bags",
-        bag_name=name,
-        log_dir=tmp_path / f"logs_{name}",
-        ready_timeout=120,
+def _graph(tmp_path, name: str, mode: str, extra_mass: float = 0.0):
+    return scripted_graph(
+        tmp_path / "bags", name, mode, extra_mass, log_dir=tmp_path / f"logs_{name}"
     )
 
 
-def _run(graph: Graph, sim_s: float, trajectory=None) -> None:
-    """With the graph up: publish ``trajectory`` (latched), wait until sim time ``sim_s``."""
-    import rclpy
-    from rclpy.context import Context
-    from rclpy.executors import SingleThreadedExecutor
-    from rosgraph_msgs.msg import Clock
+def _run(graph, sim_s: float, trajectory=None) -> None:
+    run_scripted(graph, sim_s, trajectory)
 
-    from primitive_wbc.node_utils import LATCHED_QOS
 
-    ctx = Context()
-    rclpy.init(context=ctx, domain_id=graph.domain_id)
-    node = rclpy.create_node("wbc_graph_test", context=ctx)
-    try:
-        if trajectory is not None:
-            from trajectory_msgs.msg import JointTrajectory
-
-            pub = node.create_publisher(JointTrajectory, topics.REFERENCE_TRAJECTORY, LATCHED_QOS)
-            pub.publish(trajectory)
-        now = [0.0]
-
-        def on_clock(msg: Clock) -> None:
-            now[0] = msg.clock.sec + 1e-9 * msg.clock.nanosec
-
-        node.create_subscription(Clock, topics.CLOCK, on_clock, 10)
-        executor = SingleThreadedExecutor(context=ctx)
-        executor.add_node(node)
-        deadline = time.monotonic() + 20.0 * sim_s + 60.0
-        while now[0] < sim_s:
-            assert time.monotonic() < deadline, f"sim time {now[0]:.2f} s of {sim_s} s"
-            executor.spin_once(timeout_sec=0.05)
-            graph.check_alive()
-    finally:
-        node.destroy_node()
-        rclpy.try_shutdown(context=ctx)
+def _assert_lockstep(bag) -> None:
+    """From the bag alone: every step applied the controller's answer to the state before
+    it (delay 0), its torque is that recorded command's, no step is missing."""
+    r = check_bag(bag)
+    assert r.ok and r.max_delay_steps == 0 and r.steps_without_command == 0, r
+    assert r.steps_with_command == r.steps
 
 
 def _robot_states(bag) -> tuple[np.ndarray, np.ndarray]:
@@ -118,34 +88,18 @@ def test_seated_posture_held_10_s_across_processes(tmp_path, mode):
     assert _tilt(q0, qe) < 0.1  # rad
     assert np.abs(second_half[:, 7:] - q0[7:]).max() < 0.35  # rad, as in-process
     assert _diagnostics_fallbacks(graph.bag_path) == 0
+    _assert_lockstep(graph.bag_path)
+
+
+_REACH = None
 
 
 def _reach_trajectory():
-    """The in-process scenario's scripted reach as a JointTrajectory starting at 0.5 s."""
-    from builtin_interfaces.msg import Duration
-    from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
-
-    from wbc_controller_pkg.scenarios import make_world, wall_reach
-
-    world = make_world()
-    try:
-        world.reset()
-        q0 = world.state().q
-        traj = wall_reach(world.pin_model, q0, world.config.wall.x)
-    finally:
-        world.close()
-    msg = JointTrajectory()
-    msg.header.stamp.sec, msg.header.stamp.nanosec = 0, int(REACH_START_S * 1e9)
-    msg.joint_names = list(traj.names)
-    for k, tk in enumerate(traj.times):
-        pt = JointTrajectoryPoint()
-        pt.positions = traj.positions[k].tolist()
-        pt.velocities = traj.velocities[k].tolist()
-        pt.accelerations = traj.accelerations[k].tolist()
-        sec = int(tk)
-        pt.time_from_start = Duration(sec=sec, nanosec=int(round((tk - sec) * 1e9)))
-        msg.points.append(pt)
-    return msg
+    """The scripted reach (the same message for every run of the module)."""
+    global _REACH
+    if _REACH is None:
+        _REACH = reach_trajectory()
+    return _REACH
 
 
 @pytest.mark.parametrize("extra_mass", [0.0, 3.0])
@@ -162,9 +116,30 @@ def test_consistent_holds_10_N_on_the_wall_across_processes(tmp_path, extra_mass
     print(name, {k: stats[k] for k in stats if k.startswith(("force", "first"))})  # pytest -s
     assert stats["contact"], "the hand never touched the wall"
     assert _diagnostics_fallbacks(graph.bag_path) == 0
+    _assert_lockstep(graph.bag_path)
     if extra_mass == 0.0:
         assert stats["force_mean_error_pct"] < 0.1, stats
         assert stats["force_std_pct"] < 1.0, stats
         assert stats["first_contact_peak_ratio"] < 2.0, stats
     else:  # the model is 3 kg wrong: the closed force loop holds it
         assert stats["force_mean_error_pct"] < 0.5, stats
+
+
+def test_same_inputs_same_run_quiet_and_under_load(tmp_path):
+    """Two lock-step runs of the scripted reach, one as the machine is and one with every CPU
+    kept busy by other processes: the recorded /robot_state series are bit-identical (the
+    stamped lock-step makes a run a function of its inputs, not of the machine's timing)."""
+    series = {}
+    for name in ("quiet", "loaded"):
+        graph = _graph(tmp_path, name, "consistent")
+        with graph:
+            if name == "quiet":
+                _run(graph, SAME_RUN_S, _reach_trajectory())
+            else:
+                with busy_load():
+                    _run(graph, SAME_RUN_S, _reach_trajectory())
+        _assert_lockstep(graph.bag_path)
+        series[name] = state_series(graph.bag_path)
+    same = compare_states(series["quiet"], series["loaded"])
+    assert same["states_compared"] >= SAME_RUN_S * 1000, same
+    assert same["identical"], same
