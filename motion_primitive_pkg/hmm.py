@@ -33,6 +33,7 @@ Pure numpy/scipy: no rclpy import.
 from __future__ import annotations
 
 import logging
+import numbers
 from dataclasses import dataclass
 from typing import Any
 
@@ -495,15 +496,39 @@ class LeftToRightHMM:
 
     @classmethod
     def from_dict(cls, data: dict[str, Any]) -> LeftToRightHMM:
-        """Inverse of :meth:`to_dict`."""
+        """Inverse of :meth:`to_dict`.
+
+        Raises
+        ------
+        KeyError
+            A required field (``n_states``, ``covariance_type``, ``min_covar``, the arrays)
+            is missing.
+        ValueError
+            A field has the wrong type or range (the message names it).
+        """
+
+        kinds = {
+            "an integer": numbers.Integral,
+            "a number": numbers.Real,
+            "a string": str,
+            "true or false": bool,
+        }
+
+        def get(key: str, kind: str, default: Any = None) -> Any:
+            value = data[key] if default is None else data.get(key, default)
+            wrong_bool = isinstance(value, bool) and kind != "true or false"
+            if wrong_bool or not isinstance(value, kinds[kind]):
+                raise ValueError(f"{key} must be {kind}, got {value!r}")
+            return value
+
         hmm = cls(
-            n_states=int(data["n_states"]),
-            covariance_type=str(data["covariance_type"]),
-            min_covar=float(data["min_covar"]),
-            n_iter=int(data.get("n_iter", 50)),
-            tol=float(data.get("tol", 1e-2)),
-            max_jump=int(data.get("max_jump", 1)),
-            end_in_last=bool(data.get("end_in_last", True)),
+            n_states=int(get("n_states", "an integer")),
+            covariance_type=get("covariance_type", "a string"),
+            min_covar=float(get("min_covar", "a number")),
+            n_iter=int(get("n_iter", "an integer", 50)),
+            tol=float(get("tol", "a number", 1e-2)),
+            max_jump=int(get("max_jump", "an integer", 1)),
+            end_in_last=bool(get("end_in_last", "true or false", True)),
         )
         hmm.startprob_ = np.asarray(data["startprob"], dtype=float)
         hmm.transmat_ = np.asarray(data["transmat"], dtype=float)

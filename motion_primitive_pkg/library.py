@@ -13,10 +13,11 @@ One NumPy ``.npz`` archive per library (written atomically):
 - ``p<k>.startprob`` (m,), ``p<k>.transmat`` (m, m), ``p<k>.means`` (m, d, rad) and
   ``p<k>.covars`` ((m, d) diagonal or (m, d, d) full, rad^2) of primitive k.
 
-:func:`load_library` checks all of it (format name and version, shapes against
-``n_states`` and the joint names, stochastic rows, positive covariances, finite values,
-unique joint names, optionally the joint names of the robot) and raises
-:class:`LibraryFormatError` saying what is wrong.
+:func:`load_library` checks all of it (every archive entry readable, its zip CRC intact;
+the header a JSON object with fields of the right JSON types; format name and version,
+shapes against ``n_states`` and the joint names, stochastic rows, positive covariances,
+finite values, unique joint names, the HMM's hyper-parameters, optionally the joint names
+of the robot) and raises :class:`LibraryFormatError` naming the file and what is wrong.
 
 The embedded default library (:func:`default_library`) is learned on first use from the
 bundled real demonstrations (:mod:`.demonstrations`) and cached under
@@ -35,7 +36,7 @@ import os
 from collections.abc import Callable, Iterable
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, NoReturn
 
 import numpy as np
 
@@ -170,8 +171,50 @@ def _hmm_params(hmm: Any) -> dict[str, Any]:
     return out
 
 
-def _fail(where: str, msg: str) -> None:
+def _fail(where: str, msg: str) -> NoReturn:
     raise LibraryFormatError(f"{where}: {msg}")
+
+
+_JSON_TYPES = {dict: "object", list: "array", str: "string", bool: "boolean", type(None): "null"}
+
+
+def _json_type(value: Any) -> str:
+    """The JSON name of a decoded value's type ("array", "number", ...)."""
+    return _JSON_TYPES.get(type(value), "number" if isinstance(value, int | float) else "value")
+
+
+def _field(where: str, obj: dict, key: str, kind: type, default: Any) -> Any:
+    """``obj[key]`` if it is a ``kind`` (``default`` if absent); a format error otherwise."""
+    value = obj.get(key, default)
+    if value is not default and not isinstance(value, kind):
+        _fail(where, f"{key!r} is a JSON {_json_type(value)}, expected a JSON {_json_type(kind())}")
+    return value
+
+
+def _read_archive(path: Path) -> dict[str, np.ndarray]:
+    """Every entry of the ``.npz`` at ``path``, read now: a damaged archive is a format error.
+
+    ``np.load`` reads an archive's members lazily, and a flipped byte shows only when its
+    member is read (zip CRC mismatch, a broken ``.npy`` header, a pickled object array).
+    """
+    where = str(path)
+    try:
+        z = np.load(path, allow_pickle=False)
+    except Exception as exc:  # noqa: BLE001 - any unreadable file is a format error
+        raise LibraryFormatError(f"{where}: not a readable .npz archive ({exc})") from exc
+    if not isinstance(z, np.lib.npyio.NpzFile):
+        _fail(where, "a single .npy array, not an .npz archive")
+    data = {}
+    with z:
+        for key in z.files:
+            try:
+                data[key] = z[key]
+            except Exception as exc:  # noqa: BLE001 - bad CRC, truncated member, pickle...
+                raise LibraryFormatError(
+                    f"{where}: damaged archive, entry {key!r} unreadable "
+                    f"({type(exc).__name__}: {exc})"
+                ) from exc
+    return data
 
 
 def _validate_primitive(
@@ -302,61 +345,74 @@ def load_library(
     if not path.is_file():
         raise FileNotFoundError(f"primitive library not found: {path}")
     where = str(path)
+    data = _read_archive(path)
+    if "header" not in data:
+        _fail(where, "no 'header' entry: not a primitive library")
     try:
-        z = np.load(path, allow_pickle=False)
-    except Exception as exc:  # noqa: BLE001 - any unreadable file is a format error
-        raise LibraryFormatError(f"{where}: not a readable .npz archive ({exc})") from exc
-    with z:
-        if "header" not in z.files:
-            _fail(where, "no 'header' entry: not a primitive library")
-        try:
-            header = json.loads(str(z["header"]))
-        except (json.JSONDecodeError, ValueError) as exc:
-            raise LibraryFormatError(f"{where}: header is not valid JSON ({exc})") from exc
-        if not isinstance(header, dict) or header.get("format") != FORMAT:
-            _fail(where, f"format is {header.get('format')!r}, expected {FORMAT!r}")
-        version = header.get("format_version")
-        if version != FORMAT_VERSION:
-            _fail(
-                where,
-                f"format_version {version!r} is not supported (this code reads version "
-                f"{FORMAT_VERSION}); rebuild the library",
-            )
-        entries = header.get("primitives")
-        if not isinstance(entries, list):
-            _fail(where, "header has no 'primitives' list")
-        allowed = set(expected_joint_names) if expected_joint_names is not None else None
-        factory = hmm_factory or _default_hmm_factory
-        lib = PrimitiveLibrary(
-            robot=header.get("robot", {}),
-            created=str(header.get("created", "")),
-            meta=header.get("meta", {}),
+        header = json.loads(str(data["header"]))
+    except (json.JSONDecodeError, ValueError) as exc:
+        raise LibraryFormatError(f"{where}: header is not valid JSON ({exc})") from exc
+    if not isinstance(header, dict):
+        _fail(where, f"header is a JSON {_json_type(header)}, expected an object")
+    if header.get("format") != FORMAT:
+        _fail(where, f"format is {header.get('format')!r}, expected {FORMAT!r}")
+    version = header.get("format_version")
+    if version != FORMAT_VERSION:
+        _fail(
+            where,
+            f"format_version {version!r} is not supported (this code reads version "
+            f"{FORMAT_VERSION}); rebuild the library",
         )
-        for k, e in enumerate(entries):
-            name = e.get("name") if isinstance(e, dict) else None
-            if not isinstance(name, str) or not name:
-                _fail(where, f"primitive {k} has no name")
-            pw = f"{where}: primitive {name!r}"
-            if name in lib.primitives:
-                _fail(pw, "duplicate primitive name")
-            missing = {f"p{k}.{key}" for key in _ARRAYS} - set(z.files)
-            if missing:
-                _fail(pw, f"missing arrays {sorted(missing)}")
-            arrays = {key: np.asarray(z[f"p{k}.{key}"], dtype=float) for key in _ARRAYS}
-            params = dict(e.get("hmm", {}))
-            names = list(e.get("joint_names", []))
-            _validate_primitive(pw, arrays, params, names, e.get("frame_rate"))
-            if allowed is not None and not set(names) <= allowed:
-                _fail(pw, f"joint names not on the robot: {sorted(set(names) - allowed)}")
-            lib.primitives[name] = Primitive(
-                name=name,
-                hmm=factory(params, arrays),
-                joint_names=names,
-                frame_rate=float(e["frame_rate"]),
-                source_clips=list(e.get("source_clips", [])),
-                description=str(e.get("description", "")),
-                meta=dict(e.get("meta", {})),
-            )
+    entries = header.get("primitives")
+    if not isinstance(entries, list):
+        _fail(where, "header has no 'primitives' list")
+    allowed = set(expected_joint_names) if expected_joint_names is not None else None
+    factory = hmm_factory or _default_hmm_factory
+    lib = PrimitiveLibrary(
+        robot=_field(where, header, "robot", dict, {}),
+        created=str(header.get("created", "")),
+        meta=_field(where, header, "meta", dict, {}),
+    )
+    for k, e in enumerate(entries):
+        if not isinstance(e, dict):
+            _fail(where, f"primitive {k} is a JSON {_json_type(e)}, expected an object")
+        name = e.get("name")
+        if not isinstance(name, str) or not name:
+            _fail(where, f"primitive {k} has no name")
+        pw = f"{where}: primitive {name!r}"
+        if name in lib.primitives:
+            _fail(pw, "duplicate primitive name")
+        missing = {f"p{k}.{key}" for key in _ARRAYS} - set(data)
+        if missing:
+            _fail(pw, f"missing arrays {sorted(missing)}")
+        arrays = {}
+        for key in _ARRAYS:
+            try:
+                arrays[key] = np.asarray(data[f"p{k}.{key}"], dtype=float)
+            except (TypeError, ValueError) as exc:
+                raise LibraryFormatError(f"{pw}: {key} is not numeric ({exc})") from exc
+        params = _field(pw, e, "hmm", dict, None)
+        if params is None:
+            _fail(pw, "no 'hmm' object (the HMM's hyper-parameters)")
+        names = _field(pw, e, "joint_names", list, [])
+        _validate_primitive(pw, arrays, params, names, e.get("frame_rate"))
+        if allowed is not None and not set(names) <= allowed:
+            _fail(pw, f"joint names not on the robot: {sorted(set(names) - allowed)}")
+        try:
+            hmm = factory(params, arrays)
+        except KeyError as exc:
+            raise LibraryFormatError(f"{pw}: hmm has no field {exc}") from exc
+        except (TypeError, ValueError) as exc:
+            raise LibraryFormatError(f"{pw}: hmm: {exc}") from exc
+        lib.primitives[name] = Primitive(
+            name=name,
+            hmm=hmm,
+            joint_names=names,
+            frame_rate=float(e["frame_rate"]),
+            source_clips=[str(c) for c in _field(pw, e, "source_clips", list, [])],
+            description=str(e.get("description", "")),
+            meta=_field(pw, e, "meta", dict, {}),
+        )
     return lib
 
 

@@ -20,6 +20,7 @@ for the recorder. Parameters: ``config/primitive_server.yaml``.
 from __future__ import annotations
 
 import math
+import sys
 import time
 from dataclasses import dataclass
 from typing import Any
@@ -129,11 +130,19 @@ def primitives_from_library(library: Any) -> dict[str, Primitive]:
 
 
 def load_primitives(path: str) -> dict[str, Primitive]:
-    """The library at ``path`` ("" = the embedded default library)."""
+    """The library at ``path`` ("" = the embedded default library).
+
+    Raises
+    ------
+    FileNotFoundError, motion_primitive_pkg.library.LibraryFormatError
+        No such file, or a malformed one (also: a joint that G1 does not have).
+    """
     from motion_primitive_pkg import library
 
-    lib = library.load_library(path) if path else library.default_library()
-    return primitives_from_library(lib)
+    if not path:
+        return primitives_from_library(library.default_library())
+    robot_joints = joint_names(load_pinocchio_model())
+    return primitives_from_library(library.load_library(path, expected_joint_names=robot_joints))
 
 
 def _duration_msg(seconds: float) -> Duration:
@@ -482,8 +491,8 @@ class PrimitiveServer(Node):
         return response
 
 
-def main(args=None) -> None:
-    """Console script ``primitive_server``.
+def main(args=None) -> int:
+    """Console script ``primitive_server`` (exit status 2 for a missing or malformed library).
 
     rclpy's EventsExecutor: the 1 kHz ``/clock`` (and 100 Hz ``/joint_states``) wake-ups
     cost a third of what the SingleThreadedExecutor's do, and this node shares 2 cores with
@@ -491,8 +500,15 @@ def main(args=None) -> None:
     """
     from rclpy.experimental import EventsExecutor
 
-    spin_node(PrimitiveServer, args, executor_factory=EventsExecutor)
+    from motion_primitive_pkg.library import LibraryFormatError
+
+    try:
+        spin_node(PrimitiveServer, args, executor_factory=EventsExecutor)
+    except (FileNotFoundError, LibraryFormatError) as err:  # the library file: say which
+        print(f"{NODE_NAME}: {err}", file=sys.stderr)
+        return 2
+    return 0
 
 
 if __name__ == "__main__":
-    main()
+    sys.exit(main())

@@ -1,7 +1,12 @@
 """The primitive library on disk (motion_primitive_pkg.library) and the default data."""
 
 import json
+import os
+import struct
+import subprocess
+import sys
 import time
+import zipfile
 
 import numpy as np
 import pytest
@@ -120,6 +125,134 @@ def test_not_a_library(tmp_path):
     np.savez(other, x=np.zeros(3))
     with pytest.raises(library.LibraryFormatError, match="no 'header'"):
         library.load_library(other)
+
+
+def _flip_member(path, member: str, n: int = 16) -> None:
+    """Invert ``n`` bytes in the middle of a zip member's stored data."""
+    with zipfile.ZipFile(path) as zf:
+        info = zf.getinfo(member)
+    raw = bytearray(path.read_bytes())
+    name_len, extra_len = struct.unpack_from("<HH", raw, info.header_offset + 26)
+    start = info.header_offset + 30 + name_len + extra_len + info.compress_size // 2
+    raw[start : start + n] = bytes(b ^ 0xFF for b in raw[start : start + n])
+    path.write_bytes(bytes(raw))
+
+
+@pytest.mark.parametrize("member", ["header", "p0.means", "p1.covars"])
+def test_flipped_bytes_are_a_format_error(lib, tmp_path, member):
+    path = lib.save(tmp_path / "lib.npz")
+    _flip_member(path, f"{member}.npy")
+    with pytest.raises(library.LibraryFormatError) as err:
+        library.load_library(path)
+    assert str(path) in str(err.value)
+    assert f"damaged archive, entry {member!r} unreadable" in str(err.value)
+
+
+@pytest.mark.parametrize(("text", "kind"), [("[]", "array"), ("5", "number"), ('"x"', "string")])
+def test_header_not_an_object(lib, tmp_path, text, kind):
+    path = lib.save(tmp_path / "lib.npz")
+    with np.load(path) as z:
+        arrays = {k: z[k] for k in z.files if k != "header"}
+    np.savez(path, header=np.array(text), **arrays)
+    with pytest.raises(library.LibraryFormatError) as err:
+        library.load_library(path)
+    assert str(err.value) == f"{path}: header is a JSON {kind}, expected an object"
+
+
+def _edit_first(**changes):
+    def edit(header):
+        for key, value in changes.items():
+            if value is None:
+                header["primitives"][0].pop(key)
+            else:
+                header["primitives"][0][key] = value
+
+    return edit
+
+
+def _edit_hmm(key, value=None):
+    def edit(header):
+        hmm = header["primitives"][0]["hmm"]
+        if value is None:
+            hmm.pop(key)
+        else:
+            hmm[key] = value
+
+    return edit
+
+
+@pytest.mark.parametrize(
+    ("edit", "reason"),
+    [
+        (_edit_first(hmm=None), "no 'hmm' object"),
+        (_edit_first(hmm="diag"), "'hmm' is a JSON string, expected a JSON object"),
+        (_edit_first(hmm=5), "'hmm' is a JSON number, expected a JSON object"),
+        (_edit_first(hmm=[["n_states", 5]]), "'hmm' is a JSON array, expected a JSON object"),
+        (_edit_hmm("min_covar"), "hmm has no field 'min_covar'"),
+        (_edit_hmm("min_covar", "small"), "min_covar must be a number, got 'small'"),
+        (_edit_hmm("min_covar", -1.0), "min_covar must be > 0"),
+        (_edit_hmm("n_iter", "x"), "n_iter must be an integer, got 'x'"),
+        (_edit_hmm("end_in_last", "yes"), "end_in_last must be true or false, got 'yes'"),
+        (_edit_first(joint_names=5), "'joint_names' is a JSON number, expected a JSON array"),
+        (_edit_first(source_clips="a"), "'source_clips' is a JSON string, expected a JSON array"),
+        (_edit_first(meta=[1]), "'meta' is a JSON array, expected a JSON object"),
+    ],
+)
+def test_bad_primitive_fields_are_named(lib, tmp_path, edit, reason):
+    path = lib.save(tmp_path / "lib.npz")
+    _rewrite(path, edit)
+    with pytest.raises(library.LibraryFormatError) as err:
+        library.load_library(path)
+    assert str(err.value).startswith(f"{path}: primitive 'toy_diag': ")
+    assert reason in str(err.value)
+
+
+def test_non_numeric_array_is_a_format_error(lib, tmp_path):
+    path = lib.save(tmp_path / "lib.npz")
+    _rewrite(path, None, lambda a: a.update({"p0.means": np.full(a["p0.means"].shape, "x")}))
+    with pytest.raises(library.LibraryFormatError, match="means is not numeric") as err:
+        library.load_library(path)
+    assert str(path) in str(err.value)
+
+
+def _g1_library(lib, tmp_path, wrong: str | None = None):
+    """``lib`` saved with three of G1's joints (one replaced by ``wrong`` if given)."""
+    g1 = robot.joint_names(robot.load_pinocchio_model())
+    names = [g1[0], wrong or g1[1], g1[2]]
+    path = lib.save(tmp_path / "g1.npz")
+    _rewrite(path, lambda h: [p.update(joint_names=names) for p in h["primitives"]])
+    return path
+
+
+def test_server_refuses_a_joint_not_on_the_robot(lib, tmp_path):
+    from motion_primitive_pkg.primitive_server_node import load_primitives
+
+    assert set(load_primitives(str(_g1_library(lib, tmp_path)))) == {"toy_diag", "toy_full"}
+    path = _g1_library(lib, tmp_path / "bad", wrong="tail_joint")
+    with pytest.raises(library.LibraryFormatError) as err:
+        load_primitives(str(path))
+    assert str(err.value) == f"{path}: primitive 'toy_diag': joint names not on the robot: " + (
+        "['tail_joint']"
+    )
+
+
+def test_server_exits_with_a_clear_error_on_a_bad_library(lib, tmp_path):
+    from primitive_wbc.ros_env import isolated_ros_env
+
+    path = _g1_library(lib, tmp_path, wrong="tail_joint")
+    res = subprocess.run(
+        [sys.executable, "-m", "motion_primitive_pkg.primitive_server_node"]
+        + ["--ros-args", "-p", f"library:={path}"],
+        env=isolated_ros_env(int(os.environ["ROS_DOMAIN_ID"])),
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
+    assert res.returncode == 2, res.stderr[-3000:]
+    assert "Traceback" not in res.stderr
+    assert f"primitive_server: {path}: primitive 'toy_diag': joint names not on the robot" in (
+        res.stderr
+    )
 
 
 def test_joint_names_checked_against_the_robot(lib, tmp_path):
