@@ -2,17 +2,27 @@
 
 Reads the MCAP summary section with the ``mcap`` package (counts per topic, time range, types,
 QoS) and the bag's ``metadata.yaml``; warns when the two disagree (a recording that was not
-closed cleanly has no ``metadata.yaml`` or a file without a summary).
+closed cleanly has no ``metadata.yaml`` or a file without a summary). Every chunk is
+decompressed and its CRC checked: a damaged chunk is reported with its byte offset, time
+range and the messages it held. Exit status: 0, 1 if chunks are damaged, 2 if there is no
+readable bag (also: a malformed ``metadata.yaml``).
 """
 
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import sys
 from pathlib import Path
 
-from primitive_wbc.recording import BagSummary, read_metadata, read_summary
+from primitive_wbc.recording import (
+    BagSummary,
+    DamagedChunk,
+    check_chunks,
+    read_metadata,
+    read_summary,
+)
 
 
 def _size(n: int) -> str:
@@ -23,8 +33,10 @@ def _size(n: int) -> str:
     return f"{n} B"
 
 
-def format_info(summary: BagSummary, metadata: dict | None) -> str:
-    """The ``ros2 bag info``-like text of a bag."""
+def format_info(
+    summary: BagSummary, metadata: dict | None, damaged: list[DamagedChunk] | None = None
+) -> str:
+    """The ``ros2 bag info``-like text of a bag (``damaged``: from :func:`check_chunks`)."""
     storage = metadata.get("storage_identifier", "mcap") if metadata else "mcap"
     service = {n: t for n, t in summary.topics.items() if n.endswith("/_service_event")}
     plain = {n: t for n, t in summary.topics.items() if n not in service}
@@ -63,24 +75,27 @@ def format_info(summary: BagSummary, metadata: dict | None) -> str:
             lines.append("WARNING: metadata.yaml counts differ from the MCAP summary")
     else:
         lines.append("WARNING: no metadata.yaml (recording not closed cleanly?)")
+    for d in damaged or []:
+        lines.append(f"WARNING: {d.describe()}")
     return "\n".join(lines)
 
 
 def main(args: list[str] | None = None) -> int:
-    """Print a bag's information; exit status 2 if there is no readable bag."""
+    """Print a bag's information; exit status 1 if chunks are damaged, 2 if no readable bag."""
     parser = argparse.ArgumentParser(prog="primitive_wbc_bag_info", description=__doc__)
     parser.add_argument("bag", type=Path, help="bag directory (or its .mcap file)")
     parser.add_argument("--json", action="store_true", help="counts per topic as JSON")
     opts = parser.parse_args(args)
     try:
         summary = read_summary(opts.bag)
-    except (FileNotFoundError, OSError, ValueError) as err:
+        try:
+            metadata = read_metadata(opts.bag)
+        except FileNotFoundError:
+            metadata = None
+        damaged = check_chunks(opts.bag)
+    except (OSError, ValueError) as err:  # FileNotFoundError, BagFormatError among them
         print(f"primitive_wbc_bag_info: {err}", file=sys.stderr)
         return 2
-    try:
-        metadata = read_metadata(opts.bag)
-    except (FileNotFoundError, KeyError):
-        metadata = None
     if opts.json:
         doc = {
             "path": str(summary.path),
@@ -90,11 +105,12 @@ def main(args: list[str] | None = None) -> int:
             "topics": {
                 n: {"type": t.type, "count": t.message_count} for n, t in summary.topics.items()
             },
+            "damaged_chunks": [dataclasses.asdict(d) for d in damaged],
         }
         print(json.dumps(doc, indent=2))
     else:
-        print(format_info(summary, metadata))
-    return 0
+        print(format_info(summary, metadata, damaged))
+    return 1 if damaged else 0
 
 
 if __name__ == "__main__":

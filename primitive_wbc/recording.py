@@ -20,19 +20,23 @@ passes sim time (the latest ``/clock``) as ``log_time``.
 
 from __future__ import annotations
 
+import heapq
+import io
 import logging
 import struct
-from collections.abc import Iterable, Mapping
+from collections.abc import Callable, Iterable, Iterator, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 import yaml
+from mcap.data_stream import ReadDataStream
 from mcap.exceptions import McapError
+from mcap.opcode import Opcode
 from mcap.reader import make_reader
-from mcap.records import Channel, Schema
+from mcap.records import Channel, Chunk, ChunkIndex, MessageIndex, Schema
 from mcap.records import Message as McapMessage
-from mcap.stream_reader import StreamReader
+from mcap.stream_reader import CRCValidationError, breakup_chunk
 from mcap.writer import CompressionType, Writer
 
 from primitive_wbc.msg_defs import complete_definition, type_hash
@@ -368,6 +372,93 @@ def bag_metadata(summary: BagSummary) -> dict[str, Any]:
     }
 
 
+class BagFormatError(ValueError):
+    """A bag's ``metadata.yaml`` or MCAP file is malformed; the message names the file."""
+
+
+@dataclass
+class DamagedChunk:
+    """A chunk of an MCAP file that fails its CRC or does not decode: its messages are skipped.
+
+    Attributes
+    ----------
+    number
+        Position of the chunk in the file, from 0.
+    offset
+        Byte offset of the chunk record in the MCAP file.
+    start_ns, end_ns
+        Log-time range of the chunk's messages, ns (``None`` if unknown: an unfinished file
+        whose chunk header is damaged too).
+    reason
+        Why the chunk cannot be read (CRC mismatch, does not decompress, ...).
+    lost
+        Topic -> messages in the chunk, from the message indexes that follow it (empty if
+        the file has none).
+    """
+
+    number: int
+    offset: int
+    start_ns: int | None
+    end_ns: int | None
+    reason: str
+    lost: dict[str, int] = field(default_factory=dict)
+
+    def describe(self) -> str:
+        """One line: where the chunk is, its time range, why it is damaged, what is lost."""
+        if self.start_ns is None or self.end_ns is None:
+            when = "log time unknown"
+        else:
+            when = f"log time {self.start_ns * 1e-9:.9f} to {self.end_ns * 1e-9:.9f} s"
+        if self.lost:
+            per_topic = ", ".join(f"{t} {n}" for t, n in sorted(self.lost.items()))
+            what = f"{sum(self.lost.values())} messages lost ({per_topic})"
+        else:
+            what = "its messages are lost"
+        return f"damaged chunk {self.number} at byte {self.offset} ({when}): {self.reason}; {what}"
+
+
+def _load_metadata(meta: Path) -> dict[str, Any]:
+    """The ``rosbag2_bagfile_information`` mapping of ``meta``, checked where readers use it.
+
+    Raises
+    ------
+    BagFormatError
+        Not YAML, or not the mapping rosbag2 writes; the message names the file.
+    """
+    try:
+        doc = yaml.safe_load(meta.read_text())
+    except UnicodeDecodeError as err:
+        raise BagFormatError(f"{meta}: not a text file ({err})") from err
+    except yaml.YAMLError as err:
+        mark = getattr(err, "problem_mark", None)
+        where = f"line {mark.line + 1}, column {mark.column + 1}: " if mark else ""
+        problem = getattr(err, "problem", None) or str(err)
+        reason = " ".join(f"{where}{problem}".split())  # one line
+        raise BagFormatError(f"{meta}: not valid YAML ({reason})") from err
+
+    def fail(msg: str) -> None:
+        raise BagFormatError(f"{meta}: {msg}")
+
+    info = doc.get("rosbag2_bagfile_information") if isinstance(doc, dict) else None
+    if not isinstance(info, dict):
+        fail("no 'rosbag2_bagfile_information' mapping (not a rosbag2 metadata file)")
+    paths = info.get("relative_file_paths", [])
+    if not isinstance(paths, list) or not all(isinstance(p, str) for p in paths):
+        fail("relative_file_paths must be a list of file names")
+    if not isinstance(info.get("message_count", 0), int):
+        fail(f"message_count must be an integer, got {info.get('message_count')!r}")
+    topics = info.get("topics_with_message_count", [])
+    if not isinstance(topics, list):
+        fail("topics_with_message_count must be a list")
+    for k, t in enumerate(topics):
+        name = t.get("topic_metadata", {}).get("name") if isinstance(t, dict) else None
+        if not isinstance(t, dict) or not isinstance(name, str):
+            fail(f"topics_with_message_count[{k}] has no topic_metadata.name")
+        if not isinstance(t.get("message_count"), int):
+            fail(f"topics_with_message_count[{k}] ({name}) has no integer message_count")
+    return info
+
+
 def resolve_bag(path: Path | str) -> tuple[Path, Path]:
     """``(bag directory, its MCAP file)`` for a bag directory or an ``.mcap`` file.
 
@@ -375,6 +466,8 @@ def resolve_bag(path: Path | str) -> tuple[Path, Path]:
     ------
     FileNotFoundError
         With a message naming what is missing.
+    BagFormatError
+        If the bag's ``metadata.yaml`` is malformed.
     """
     path = Path(path)
     if path.is_file() and path.suffix == ".mcap":
@@ -385,7 +478,7 @@ def resolve_bag(path: Path | str) -> tuple[Path, Path]:
         raise FileNotFoundError(f"{path} is neither a bag directory nor an .mcap file")
     meta = path / METADATA_FILE
     if meta.is_file():
-        info = yaml.safe_load(meta.read_text())["rosbag2_bagfile_information"]
+        info = _load_metadata(meta)
         files = [path / f for f in info.get("relative_file_paths", [])]
         files = [f for f in files if f.suffix == ".mcap"]
         if files and files[0].is_file():
@@ -397,24 +490,35 @@ def resolve_bag(path: Path | str) -> tuple[Path, Path]:
 
 
 def read_metadata(path: Path | str) -> dict[str, Any]:
-    """The ``rosbag2_bagfile_information`` mapping of a bag's ``metadata.yaml``."""
+    """The ``rosbag2_bagfile_information`` mapping of a bag's ``metadata.yaml``.
+
+    Raises
+    ------
+    FileNotFoundError
+        No bag, or no ``metadata.yaml``.
+    BagFormatError
+        A malformed ``metadata.yaml``.
+    """
     directory, _ = resolve_bag(path)
     meta = directory / METADATA_FILE
     if not meta.is_file():
         raise FileNotFoundError(f"{directory} has no {METADATA_FILE}")
-    return yaml.safe_load(meta.read_text())["rosbag2_bagfile_information"]
+    return _load_metadata(meta)
 
 
 def read_summary(path: Path | str) -> BagSummary:
     """Counts per topic, types, QoS and time range of a bag, from its MCAP summary section.
 
     Uses the ``mcap`` package's reader (independent of the writer above); falls back to a
-    scan of the messages if the file has no statistics (an unfinished recording).
+    scan of the messages if the file has no statistics (an unfinished recording). The
+    summary does not look into the chunks: :func:`check_chunks` does.
 
     Raises
     ------
     FileNotFoundError
         If there is no bag at ``path``.
+    BagFormatError
+        A malformed ``metadata.yaml``, or a file that is not MCAP.
     """
     directory, mcap_path = resolve_bag(path)
     try:
@@ -422,7 +526,7 @@ def read_summary(path: Path | str) -> BagSummary:
     except McapError as err:
         summary = _scan_summary(directory, mcap_path)  # an unfinished file: what it holds
         if not summary.topics:
-            raise ValueError(f"{mcap_path} is not a readable MCAP file: {err!r}") from err
+            raise BagFormatError(f"{mcap_path} is not a readable MCAP file: {err!r}") from err
         _log.warning(
             "%s is unfinished (%r): scanned %d messages", mcap_path, err, summary.message_count
         )
@@ -456,24 +560,220 @@ def _read_summary(directory: Path, mcap_path: Path) -> BagSummary:
         )
 
 
-def _stream_messages(mcap_path: Path) -> Iterable[tuple[Any, Any, Any]]:
+# ---------------------------------------------------------------- chunks, checked by CRC
+#
+# Every chunk of an MCAP file carries the CRC-32 of its uncompressed records. The readers
+# below decompress each chunk, compare the CRC, and skip (and report) a chunk that fails, so
+# that the intact chunks of a damaged file are still read: with the summary's chunk index
+# for a finished file (the index sits in the summary section, apart from the chunks), by
+# walking the records from the start for an unfinished one.
+
+_MAGIC = b"\x89MCAP0\r\n"
+_HEAD = 9  # a record's opcode (1 byte) and length (uint64 little-endian)
+
+#: ``on_damage`` callback of the readers: called once per damaged chunk.
+DamageCallback = Callable[[DamagedChunk], None]
+
+
+def _log_damage(mcap_path: Path) -> DamageCallback:
+    return lambda d: _log.warning("%s: %s (skipped)", mcap_path, d.describe())
+
+
+def _decode_chunk(body: bytes) -> tuple[Chunk | None, list[Any]]:
+    """The chunk record whose body (after opcode and length) is ``body``, and its records.
+
+    The CRC is checked unless the writer stored none (0, allowed by the MCAP format).
+
+    Raises
+    ------
+    _ChunkDamage
+        With the parsed chunk (``None`` if its header does not parse) and the reason.
+    """
+    try:
+        chunk = Chunk.read(ReadDataStream(io.BytesIO(body)))
+    except Exception as err:  # noqa: BLE001 - a header that does not parse is damage
+        raise _ChunkDamage(None, f"chunk header unreadable ({type(err).__name__}: {err})") from err
+    try:
+        return chunk, breakup_chunk(chunk, validate_crc=True)
+    except CRCValidationError as err:
+        reason = f"CRC mismatch (stored {err.expected:#010x}, computed {err.actual:#010x})"
+        raise _ChunkDamage(chunk, reason) from err
+    except Exception as err:  # noqa: BLE001 - a chunk that does not decompress or parse
+        reason = f"does not decode ({type(err).__name__}: {err})"
+        raise _ChunkDamage(chunk, " ".join(reason.split())) from err
+
+
+class _ChunkDamage(Exception):
+    def __init__(self, chunk: Chunk | None, reason: str) -> None:
+        super().__init__(reason)
+        self.chunk, self.reason = chunk, reason
+
+
+def _read_record(f: io.BufferedReader, offset: int) -> tuple[int, bytes] | None:
+    """``(opcode, body)`` of the record at ``offset``; ``None`` where the file breaks off."""
+    f.seek(offset)
+    head = f.read(_HEAD)
+    if len(head) < _HEAD:
+        return None
+    length = struct.unpack_from("<Q", head, 1)[0]
+    body = f.read(length)
+    return (head[0], body) if len(body) == length else None
+
+
+def _indexed_counts(
+    f: io.BufferedReader, index: ChunkIndex, channels: Mapping[int, Channel]
+) -> dict[str, int]:
+    """Topic -> messages in a chunk, from its message index records (outside the chunk)."""
+    counts: dict[str, int] = {}
+    for cid, offset in index.message_index_offsets.items():
+        record = _read_record(f, offset)
+        if record is None or record[0] != Opcode.MESSAGE_INDEX:
+            continue
+        try:
+            entries = MessageIndex.read(ReadDataStream(io.BytesIO(record[1]))).records
+        except Exception:  # noqa: BLE001 - a damaged index only loses the count
+            continue
+        topic = channels[cid].topic if cid in channels else f"channel {cid}"
+        counts[topic] = counts.get(topic, 0) + len(entries)
+    return counts
+
+
+def _indexed_chunk(
+    f: io.BufferedReader, index: ChunkIndex, number: int, channels: Mapping[int, Channel]
+) -> list[Any] | DamagedChunk:
+    """The records of the chunk a chunk index points to, or what is damaged in it.
+
+    ``number`` is the chunk's position in the file (for the report).
+    """
+    record = _read_record(f, index.chunk_start_offset)
+    try:
+        if record is None or record[0] != Opcode.CHUNK:
+            raise _ChunkDamage(None, "no chunk record at the offset the index gives")
+        return _decode_chunk(record[1])[1]
+    except _ChunkDamage as damage:
+        return DamagedChunk(
+            number,
+            index.chunk_start_offset,
+            index.message_start_time,
+            index.message_end_time,
+            damage.reason,
+            _indexed_counts(f, index, channels),
+        )
+
+
+def _chunk_indexes(f: io.BufferedReader) -> tuple[list[ChunkIndex], dict[int, Channel], dict]:
+    """The chunk indexes (in file order), channels and schemas of a finished file.
+
+    Empty if the file has no summary (an unfinished recording).
+    """
+    try:
+        summary = make_reader(f).get_summary()
+    except (McapError, EOFError, struct.error, ValueError):
+        summary = None
+    if summary is None:
+        return [], {}, {}
+    indexes = sorted(summary.chunk_indexes, key=lambda i: i.chunk_start_offset)
+    return indexes, dict(summary.channels), dict(summary.schemas)
+
+
+def _walk(f: io.BufferedReader, on_damage: DamageCallback) -> Iterator[Any]:
+    """Schema, Channel and Message records of a file read from its start, chunks checked.
+
+    For a file without a chunk index (an unfinished recording): stops where the file breaks
+    off; a damaged chunk is reported (with the counts of the message indexes that follow
+    it) and skipped, and the walk goes on with the next record.
+    """
+    f.seek(0)
+    if f.read(len(_MAGIC)) != _MAGIC:
+        return
+    channels: dict[int, Channel] = {}
+    pending: DamagedChunk | None = None
+    offset, number = len(_MAGIC), 0
+    while True:
+        record = _read_record(f, offset)
+        if record is None:
+            break
+        opcode, body = record
+        if pending is not None and opcode == Opcode.MESSAGE_INDEX:
+            try:
+                index = MessageIndex.read(ReadDataStream(io.BytesIO(body)))
+                ch = channels.get(index.channel_id)
+                topic = ch.topic if ch else f"channel {index.channel_id}"
+                pending.lost[topic] = pending.lost.get(topic, 0) + len(index.records)
+            except Exception:  # noqa: BLE001 - a damaged index only loses the count
+                pass
+        elif pending is not None:
+            on_damage(pending)
+            pending = None
+        if opcode == Opcode.CHUNK:
+            try:
+                records = _decode_chunk(body)[1]
+            except _ChunkDamage as damage:
+                c = damage.chunk
+                start, end = (c.message_start_time, c.message_end_time) if c else (None, None)
+                pending = DamagedChunk(number, offset, start, end, damage.reason)
+                records = []
+            number += 1
+        elif opcode in (Opcode.SCHEMA, Opcode.CHANNEL, Opcode.MESSAGE):
+            stream = ReadDataStream(io.BytesIO(body))
+            try:
+                if opcode == Opcode.SCHEMA:
+                    records = [Schema.read(stream)]
+                elif opcode == Opcode.CHANNEL:
+                    records = [Channel.read(stream)]
+                else:
+                    records = [McapMessage.read(stream, len(body))]
+            except Exception as err:  # noqa: BLE001 - outside a chunk there is no CRC
+                _log.warning("unreadable record at byte %d (%r): skipped", offset, err)
+                records = []
+        elif opcode in (Opcode.DATA_END, Opcode.FOOTER):
+            break
+        else:
+            records = []
+        for r in records:
+            if isinstance(r, Channel):
+                channels[r.id] = r
+            yield r
+        offset += _HEAD + len(body)
+    if pending is not None:
+        on_damage(pending)
+
+
+def check_chunks(path: Path | str) -> list[DamagedChunk]:
+    """Decompress every chunk of a bag and check its CRC: the damaged chunks, in file order.
+
+    Raises
+    ------
+    FileNotFoundError, BagFormatError
+        As :func:`resolve_bag`.
+    """
+    _, mcap_path = resolve_bag(path)
+    damaged: list[DamagedChunk] = []
+    with open(mcap_path, "rb") as f:
+        indexes, channels, _ = _chunk_indexes(f)
+        if indexes:
+            for number, index in enumerate(indexes):
+                got = _indexed_chunk(f, index, number, channels)
+                if isinstance(got, DamagedChunk):
+                    damaged.append(got)
+        else:
+            for _ in _walk(f, damaged.append):
+                pass
+    return damaged
+
+
+def _stream_messages(
+    mcap_path: Path, on_damage: DamageCallback | None = None
+) -> Iterable[tuple[Any, Any, Any]]:
     """``(schema, channel, message)`` records in file order, up to where the file breaks off.
 
     For a recording that was not closed (recorder killed): its complete chunks are readable,
-    the chunk being filled when it died is lost.
+    the chunk being filled when it died is lost; a damaged chunk is skipped.
     """
     schemas: dict[int, Schema] = {}
     channels: dict[int, Channel] = {}
     with open(mcap_path, "rb") as f:
-        records = StreamReader(f, validate_crcs=True).records
-        while True:
-            try:
-                record = next(records)
-            except StopIteration:
-                return
-            except (McapError, EOFError, struct.error) as err:
-                _log.warning("%s: stopped reading at %r", mcap_path, err)
-                return
+        for record in _walk(f, on_damage or _log_damage(mcap_path)):
             if isinstance(record, Schema):
                 schemas[record.id] = record
             elif isinstance(record, Channel):
@@ -504,26 +804,70 @@ def _scan_summary(directory: Path, mcap_path: Path) -> BagSummary:
     )
 
 
+def _indexed_messages(
+    f: io.BufferedReader,
+    indexes: list[ChunkIndex],
+    channels: Mapping[int, Channel],
+    wanted: set[int] | None,
+    on_damage: DamageCallback,
+) -> Iterator[tuple[int, Channel, McapMessage]]:
+    """``(log_time, channel, message)`` in log-time order, reading one chunk at a time.
+
+    A heap holds the chunks not yet read (keyed by their first log time) and the messages
+    of those read: a chunk is read when the merge reaches its start time, so memory holds
+    only the chunks that overlap in time. Ties go in file order.
+    """
+    heap: list[tuple[int, int, int, int, Any]] = []
+    for number, index in enumerate(indexes):
+        ids = set(index.message_index_offsets)
+        if wanted is None or not ids or ids & wanted:
+            heap.append((index.message_start_time, 0, index.chunk_start_offset, number, index))
+    heapq.heapify(heap)
+    while heap:
+        log_time, kind, offset, number, item = heapq.heappop(heap)
+        if kind == 1:
+            yield log_time, channels[item.channel_id], item
+            continue
+        got = _indexed_chunk(f, item, number, channels)
+        if isinstance(got, DamagedChunk):
+            on_damage(got)
+            continue
+        for k, r in enumerate(got):
+            if (
+                isinstance(r, McapMessage)
+                and r.channel_id in channels
+                and (wanted is None or r.channel_id in wanted)
+            ):
+                heapq.heappush(heap, (r.log_time, 1, offset, k, r))
+
+
 def iter_raw_messages(
-    path: Path | str, topics: Iterable[str] | None = None
+    path: Path | str,
+    topics: Iterable[str] | None = None,
+    on_damage: DamageCallback | None = None,
 ) -> Iterable[tuple[str, str, int, bytes]]:
     """``(topic, type, log_time_ns, cdr bytes)`` of a bag in log-time order.
 
-    An unfinished file (no summary) is read up to where it breaks off and sorted in memory.
+    Every chunk's CRC is checked: a damaged chunk is skipped and passed to ``on_damage``
+    (default: a logged warning), so only intact messages come out. An unfinished file (no
+    summary) is read up to where it breaks off and sorted in memory.
     """
     _, mcap_path = resolve_bag(path)
-    wanted = None if topics is None else list(topics)
-    if read_summary(path).complete:
-        with open(mcap_path, "rb") as f:
-            reader = make_reader(f)
-            for schema, channel, message in reader.iter_messages(
-                topics=wanted, log_time_order=True
+    on_damage = on_damage or _log_damage(mcap_path)
+    wanted = None if topics is None else set(topics)
+    with open(mcap_path, "rb") as f:
+        indexes, channels, schemas = _chunk_indexes(f)
+        if indexes:
+            ids = None if wanted is None else {i for i, c in channels.items() if c.topic in wanted}
+            for log_time, channel, message in _indexed_messages(
+                f, indexes, channels, ids, on_damage
             ):
-                yield channel.topic, schema.name if schema else "", message.log_time, message.data
-        return
+                schema = schemas.get(channel.schema_id)
+                yield channel.topic, schema.name if schema else "", log_time, message.data
+            return
     rows = [
         (message.log_time, i, channel.topic, schema.name if schema else "", message.data)
-        for i, (schema, channel, message) in enumerate(_stream_messages(mcap_path))
+        for i, (schema, channel, message) in enumerate(_stream_messages(mcap_path, on_damage))
         if wanted is None or channel.topic in wanted
     ]
     for log_time, _, topic, type_name, data in sorted(rows):

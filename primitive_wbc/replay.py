@@ -9,6 +9,10 @@ recorded ``/clock`` is published too, so subscribers on ``use_sim_time`` see the
 Timing: message k goes out at wall time ``t0 + (log_time_k - log_time_0) / rate``; the pacing
 sleeps when the next message is more than ``SLEEP_AHEAD_S`` ahead and spins (no sleep)
 otherwise. If the process falls behind it publishes without waiting until it has caught up.
+
+Damage: every chunk's CRC is checked as it is read; a damaged chunk is skipped with a
+warning (its byte offset, time range and the messages it held) and the intact ones are
+played. Exit status: 0, 1 if chunks were skipped, 2 if there is no readable bag.
 """
 
 from __future__ import annotations
@@ -19,7 +23,7 @@ import time
 from collections.abc import Callable, Iterable
 from pathlib import Path
 
-from primitive_wbc.recording import BagSummary, iter_raw_messages, read_summary
+from primitive_wbc.recording import BagSummary, DamagedChunk, iter_raw_messages, read_summary
 
 #: below this lead the pacing busy-waits instead of sleeping (sleep overshoots by ~0.1 ms).
 SLEEP_AHEAD_S = 0.002
@@ -120,7 +124,7 @@ def _qos(profiles: list[dict], count: int):
 
 
 def main(args: list[str] | None = None) -> int:
-    """Replay a bag; returns the exit status (2 for a missing or unreadable bag)."""
+    """Replay a bag; returns the exit status (1 if chunks were damaged, 2: no readable bag)."""
     import rclpy
     from rclpy.utilities import remove_ros_args
 
@@ -158,8 +162,14 @@ def main(args: list[str] | None = None) -> int:
                 p.get_subscription_count() > 0 for p in publishers.values()
             ):
                 break
+        damaged: list[DamagedChunk] = []
+
+        def skip(chunk: DamagedChunk) -> None:
+            damaged.append(chunk)
+            print(f"primitive_wbc_replay: WARNING: {chunk.describe()} (skipped)", file=sys.stderr)
+
         result = play(
-            iter_raw_messages(opts.bag, wanted),
+            iter_raw_messages(opts.bag, wanted, on_damage=skip),
             lambda topic, data: publishers[topic].publish(data),
             rate=opts.rate,
         )
@@ -172,6 +182,14 @@ def main(args: list[str] | None = None) -> int:
             f"max {1e3 * result['max_late_s']:.2f} ms)",
             flush=True,
         )
+        if damaged:
+            lost = sum(sum(d.lost.values()) for d in damaged)
+            print(
+                f"primitive_wbc_replay: {len(damaged)} damaged chunk(s) of {opts.bag} skipped "
+                f"({lost} messages)",
+                file=sys.stderr,
+            )
+            status = 1
     except KeyboardInterrupt:
         status = 130
     finally:
