@@ -17,6 +17,10 @@ fi
 mkdir -p "$STAMP"
 hash_of() { cat "$@" | sha256sum | cut -d' ' -f1; }
 
+# `. .venv/bin/activate` also puts the venv on AMENT_PREFIX_PATH (a stock `ros2 run` finds
+# the package there); checked on every run, cheap and idempotent, so an existing venv gets it.
+"$VENV/bin/python" scripts/activate_ament.py "$VENV/bin/activate"
+
 req_hash=$(hash_of requirements.txt constraints.txt requirements-nodeps.txt)
 if [ "$(cat "$STAMP/requirements" 2>/dev/null)" != "$req_hash" ]; then
   echo "[setup] installing pinned dependencies"
