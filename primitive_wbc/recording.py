@@ -14,8 +14,12 @@ A bag is a directory ``<bags>/<name>/`` holding
   ``custom_data``, ``ros_distro``.
 
 The writer takes messages already CDR-serialized (the recorder subscribes with
-``raw=True``), so this module never touches ROS. Times are integer nanoseconds; the recorder
-passes sim time (the latest ``/clock``) as ``log_time``.
+``raw=True``), so this module never touches ROS. Times are integer nanoseconds; the
+recorder passes sim time (the latest ``/clock``) as ``log_time``.
+
+The readers check each chunk's CRC and skip a damaged chunk, reporting it
+(:class:`DamagedChunk`, :func:`check_chunks`), and refuse a malformed ``metadata.yaml``
+with :class:`BagFormatError` naming the file.
 """
 
 from __future__ import annotations
@@ -23,6 +27,7 @@ from __future__ import annotations
 import heapq
 import io
 import logging
+import os
 import struct
 from collections.abc import Callable, Iterable, Iterator, Mapping
 from dataclasses import dataclass, field
@@ -579,8 +584,8 @@ def _log_damage(mcap_path: Path) -> DamageCallback:
     return lambda d: _log.warning("%s: %s (skipped)", mcap_path, d.describe())
 
 
-def _decode_chunk(body: bytes) -> tuple[Chunk | None, list[Any]]:
-    """The chunk record whose body (after opcode and length) is ``body``, and its records.
+def _decode_chunk(body: bytes) -> list[Any]:
+    """The records in the chunk record whose body (after opcode and length) is ``body``.
 
     The CRC is checked unless the writer stored none (0, allowed by the MCAP format).
 
@@ -592,9 +597,10 @@ def _decode_chunk(body: bytes) -> tuple[Chunk | None, list[Any]]:
     try:
         chunk = Chunk.read(ReadDataStream(io.BytesIO(body)))
     except Exception as err:  # noqa: BLE001 - a header that does not parse is damage
-        raise _ChunkDamage(None, f"chunk header unreadable ({type(err).__name__}: {err})") from err
+        reason = f"chunk header unreadable ({type(err).__name__}: {err})"
+        raise _ChunkDamage(None, " ".join(reason.split())) from err
     try:
-        return chunk, breakup_chunk(chunk, validate_crc=True)
+        return breakup_chunk(chunk, validate_crc=True)
     except CRCValidationError as err:
         reason = f"CRC mismatch (stored {err.expected:#010x}, computed {err.actual:#010x})"
         raise _ChunkDamage(chunk, reason) from err
@@ -610,14 +616,19 @@ class _ChunkDamage(Exception):
 
 
 def _read_record(f: io.BufferedReader, offset: int) -> tuple[int, bytes] | None:
-    """``(opcode, body)`` of the record at ``offset``; ``None`` where the file breaks off."""
+    """``(opcode, body)`` of the record at ``offset``; ``None`` where the file breaks off.
+
+    A length beyond the end of the file (a record cut off, or a damaged length) is ``None``
+    too, checked before reading.
+    """
     f.seek(offset)
     head = f.read(_HEAD)
     if len(head) < _HEAD:
         return None
     length = struct.unpack_from("<Q", head, 1)[0]
-    body = f.read(length)
-    return (head[0], body) if len(body) == length else None
+    if length > os.fstat(f.fileno()).st_size - offset - _HEAD:
+        return None
+    return head[0], f.read(length)
 
 
 def _indexed_counts(
@@ -649,7 +660,7 @@ def _indexed_chunk(
     try:
         if record is None or record[0] != Opcode.CHUNK:
             raise _ChunkDamage(None, "no chunk record at the offset the index gives")
-        return _decode_chunk(record[1])[1]
+        return _decode_chunk(record[1])
     except _ChunkDamage as damage:
         return DamagedChunk(
             number,
@@ -707,7 +718,7 @@ def _walk(f: io.BufferedReader, on_damage: DamageCallback) -> Iterator[Any]:
             pending = None
         if opcode == Opcode.CHUNK:
             try:
-                records = _decode_chunk(body)[1]
+                records = _decode_chunk(body)
             except _ChunkDamage as damage:
                 c = damage.chunk
                 start, end = (c.message_start_time, c.message_end_time) if c else (None, None)
