@@ -23,8 +23,9 @@ Structure
   M-step objective under the constraint ``Sigma >= min_covar I``, so the log-likelihood
   still never decreases.
 
-Learning is Baum-Welch with scaled forward-backward (a log-space pass takes over when
-scaling underflows, e.g. for very unlikely sequences). Initialisation is by uniform time
+Learning is Baum-Welch with scaled forward-backward; a log-space pass takes over when the
+scaled pass cannot certify that underflow dropped less than 1e-12 of the likelihood (very
+unlikely sequences, see ``LeftToRightHMM._fb_scaled``). Initialisation is by uniform time
 segmentation of every demonstration into ``m`` equal parts.
 
 Pure numpy/scipy: no rclpy import.
@@ -42,6 +43,11 @@ from scipy import linalg
 logger = logging.getLogger(__name__)
 
 _LOG_2PI = float(np.log(2.0 * np.pi))
+#: ln of the smallest positive double (2^-1074, subnormal): what an underflow drops at most.
+_LOG_SMALLEST = float(np.log(np.finfo(float).smallest_subnormal))
+#: ln(1e12): the scaled forward-backward answers only when what underflow can drop is
+#: below 1e-12 of the likelihood (:meth:`LeftToRightHMM._fb_scaled`).
+_LOG_CERT = float(np.log(1e12))
 
 
 @dataclass
@@ -185,12 +191,12 @@ class LeftToRightHMM:
         """Forward-backward on one sequence ``X`` of shape (T, d).
 
         ``log_b`` (T, m) may be given to skip recomputing the output log-densities.
+        The scaled pass answers when it can certify its own accuracy (see
+        :meth:`_fb_scaled`); otherwise the log-space pass does.
         """
         if log_b is None:
             log_b = self._log_emission(np.asarray(X, dtype=float))
         res = self._fb_scaled(log_b, want_xi)
-        if res is None:  # renormalise every frame, then fall back to log space
-            res = self._fb_scaled(log_b, want_xi, every=1)
         if res is None:
             res = self._fb_log(log_b, want_xi)
         return res
@@ -198,18 +204,31 @@ class LeftToRightHMM:
     def _fb_scaled(
         self, log_b: np.ndarray, want_xi: bool, every: int = 8
     ) -> ForwardBackward | None:
-        """Scaled forward-backward; None when scaling underflows.
+        """Scaled forward-backward; None when it cannot certify its result.
 
-        The output densities are scaled per frame to a maximum of 1 and alpha, beta are
-        renormalised every ``every`` frames (not every frame: half the numpy calls per
-        step; neither can grow since A is stochastic and the scaled densities are <= 1).
-        Gamma and xi are normalised per frame, so the scale of a row never matters.
+        The output densities are scaled per frame by their largest node density,
+        ``B_t(i) = b_i(x_t) / max_j b_j(x_t) <= 1``, and alpha, beta are renormalised every
+        ``every`` frames (not every frame: half the numpy calls per step; neither can
+        grow since A is stochastic and B <= 1). Gamma and xi are normalised per frame.
+
+        Certificate. With ``B <= 1`` the scaled quantities never exceed 1, so each
+        floating-point underflow (a node density more than ~745 nats below the frame's
+        best, or a path that far behind the others) drops less than
+        ``2^-1074`` (the smallest double) of ``L~ = P / prod_t max_j b_j(x_t)``, and at
+        most ``T m (m + 1)`` such terms exist. The per-step row checks cannot see this: a
+        row survives on the paths that did not underflow, which need not be the ones that
+        dominate ``P`` (issue 11). The pass therefore answers only when ``L~``, from the
+        forward and from the backward recursion, exceeds ``2^-1074 T m (m + 1) / 1e-12``:
+        the dropped mass is then below 1e-12 of ``P`` and of every gamma row. Plausible
+        sequences pass with hundreds of nats to spare; very unlikely ones go to log space.
         """
         T, m = log_b.shape
         A = self.transmat_
         c = log_b.max(axis=1)
         if not np.all(np.isfinite(c)):
             return None
+        # ln of the smallest L~ the pass may answer for (see the docstring).
+        log_floor = _LOG_SMALLEST + np.log(T * m * (m + 1.0)) + _LOG_CERT
         B = np.exp(log_b - c[:, None])
         alpha = np.empty((T, m))
         log_scale = 0.0
@@ -223,27 +242,32 @@ class LeftToRightHMM:
             row *= b_rows[t]
             if t % every == 0:
                 st = row.sum()
-                if not st > 1e-250:
+                if not st > 0.0:
                     return None
                 row /= st
                 log_scale += np.log(st)
         end = self._end_vector()
         norm = float(alpha[-1] @ end)
-        if not norm > 1e-250:
+        if not norm > 0.0 or log_scale + np.log(norm) < log_floor:
             return None
         beta = np.empty((T, m))
         beta[-1] = end
         Bb = np.empty((T, m))
         beta_rows, bb_rows = list(beta), list(Bb)
+        log_rscale = 0.0
         for t in range(T - 1, 0, -1):
             multiply(b_rows[t], beta_rows[t], out=bb_rows[t])
             row = beta_rows[t - 1]
             matmul(A, bb_rows[t], out=row)
             if t % every == 0:
                 r = row.max()
-                if not r > 1e-250:
+                if not r > 0.0:
                     return None
                 row /= r
+                log_rscale += np.log(r)
+        norm_b = float((self.startprob_ * B[0]) @ beta[0])
+        if not norm_b > 0.0 or log_rscale + np.log(norm_b) < log_floor:
+            return None
         loglik = float(log_scale + np.sum(c) + np.log(norm))
         gamma = alpha * beta
         g_sum = gamma.sum(axis=1, keepdims=True)

@@ -172,6 +172,66 @@ def test_scaled_and_log_space_forward_backward_agree(walks):
     np.testing.assert_allclose(fast.xi_sum, slow.xi_sum, atol=1e-8)
 
 
+def log_space_forward(hmm: LeftToRightHMM, X: np.ndarray) -> float:
+    """ln P(X (, q_T = last) | lambda) by a plain log-space forward pass (scipy's
+    logsumexp), independent of the model's own forward-backward."""
+    from scipy.special import logsumexp
+
+    log_b = np.stack(
+        [norm_logpdf_diag(X, hmm.means_[i], hmm.covars_[i]) for i in range(hmm.n_states)],
+        axis=1,
+    )
+    with np.errstate(divide="ignore"):
+        log_a, log_pi = np.log(hmm.transmat_), np.log(hmm.startprob_)
+        log_end = np.log(hmm._end_vector())
+    la = log_pi + log_b[0]
+    for t in range(1, len(X)):
+        la = log_b[t] + logsumexp(la[:, None] + log_a, axis=0)
+    return float(logsumexp(la + log_end))
+
+
+def norm_logpdf_diag(X: np.ndarray, mean: np.ndarray, var: np.ndarray) -> np.ndarray:
+    from scipy.stats import norm
+
+    return np.sum(norm.logpdf(X, mean, np.sqrt(var)), axis=1)
+
+
+def test_very_unlikely_sequence_scores_as_in_log_space():
+    """Issue 11: a frame far from every node's mean (x = -177 against means 10..29, unit
+    variances). There node 0's density is the best and node 1's is 788 nats below it, so
+    its scaled density underflows to 0 and the paths through node 1 vanish although they
+    carry a share of P comparable to the survivors'; every per-step row check passes. The
+    scaled pass must notice (its certificate) and the answer equal the log-space one."""
+    stay = np.array([0.36, 0.42, 0.87, 1.0])
+    hmm = LeftToRightHMM(n_states=4, min_covar=1e-6)
+    hmm.startprob_ = np.eye(4)[0]
+    hmm.transmat_ = np.diag(stay) + np.diag(1.0 - stay[:-1], 1)
+    hmm.means_ = np.array([[9.86], [14.03], [21.95], [29.14]])
+    hmm.covars_ = np.ones((4, 1))
+    x = np.array(
+        [28.03, 21.56, 4.87, 8.52, 24.88, 33.16, 18.04, 6.37, 24.45, -177.06]
+        + [16.17, 14.96, 11.21, 17.5]
+    )[:, None]
+    ref = log_space_forward(hmm, x)
+    assert hmm.score(x) == pytest.approx(ref, rel=1e-12, abs=0.0)
+    fb = hmm.forward_backward(x, want_xi=True)
+    slow = hmm._fb_log(hmm._log_emission(x), want_xi=True)
+    np.testing.assert_allclose(fb.gamma, slow.gamma, atol=1e-9)
+    np.testing.assert_allclose(fb.xi_sum, slow.xi_sum, atol=1e-8)
+
+
+def test_real_clip_far_from_the_means_scores_as_in_log_space(walks):
+    """The walking primitive scoring walks shifted far from its means (every joint +1 rad,
+    and a 3x exaggerated clip): ln P of 1e5..1e6 nats below the clip's own, as in log space;
+    the clip itself is scored by the scaled pass (it certifies itself)."""
+    hmm = LeftToRightHMM(n_states=10).fit(np.concatenate(walks), [len(w) for w in walks])
+    x = walks[2]
+    assert hmm._fb_scaled(hmm._log_emission(x), want_xi=False) is not None
+    for y in (x, x + 1.0, 3.0 * x):
+        assert hmm.score(y) == pytest.approx(log_space_forward(hmm, y), rel=1e-10)
+    assert hmm.score(x + 1.0) < hmm.score(x) - 1e5
+
+
 def test_end_constraint(walks):
     hmm = LeftToRightHMM(n_states=10).fit(np.concatenate(walks), [len(w) for w in walks])
     gamma = hmm.predict_proba(walks[0])
