@@ -90,7 +90,8 @@ class SynthesisResult:
     z : ndarray, shape (l, d)
         Synthesized joint trajectory, rad.
     psi : list of float
-        Psi after each iteration, the initial guess first.
+        Psi of each kept iterate, the initial guess first (non-decreasing: a last step
+        that lowered Psi is dropped).
     log_likelihood : float
         ``ln P(z | lambda)`` of the result, nats.
     iterations : int
@@ -103,6 +104,14 @@ class SynthesisResult:
         True when Psi stopped increasing (relative tolerance) before ``max_iterations``.
     solve_ms, forward_backward_ms : float
         Time spent in the linear solves and in forward-backward, ms.
+    mask : ndarray of bool, shape (l, d)
+        Delta_g: the goal entries.
+    hmm : LeftToRightHMM or None
+        The primitive (for :func:`distribution_band_of`).
+    psi_iterates : list of float
+        Psi of *every* EM iterate in the order computed, the initial guess first,
+        including a last one that was dropped from ``psi``: the raw iteration, whose
+        monotonicity (Eq. 27 never decreases Psi) tests check.
     """
 
     z: np.ndarray
@@ -116,6 +125,7 @@ class SynthesisResult:
     forward_backward_ms: float = 0.0
     mask: np.ndarray = field(default_factory=lambda: np.zeros((0, 0), dtype=bool))
     hmm: LeftToRightHMM | None = None
+    psi_iterates: list[float] = field(default_factory=list)
 
     @property
     def goal_error_max(self) -> float:
@@ -432,6 +442,7 @@ def _em(hmm, z, mask, z_g, w_g, w_d, max_iterations, rtol) -> SynthesisResult:
     fb = hmm.forward_backward(z)
     t_fb += time.perf_counter() - t0
     psis = [psi(fb.log_likelihood, z, mask, z_g, w_g, w_d)]
+    raw = list(psis)
     converged = False
     it = 0
     for it in range(1, max_iterations + 1):
@@ -444,6 +455,7 @@ def _em(hmm, z, mask, z_g, w_g, w_d, max_iterations, rtol) -> SynthesisResult:
         t_solve += t1 - t0
         t_fb += t2 - t1
         p_new = psi(fb_new.log_likelihood, z_new, mask, z_g, w_g, w_d)
+        raw.append(p_new)
         gain = p_new - psis[-1]
         if not np.isfinite(p_new) or gain < -1e-9 * max(1.0, abs(psis[-1])):
             # Numerically no better (EM cannot decrease Psi): keep the previous iterate.
@@ -468,6 +480,7 @@ def _em(hmm, z, mask, z_g, w_g, w_d, max_iterations, rtol) -> SynthesisResult:
         solve_ms=1e3 * t_solve,
         forward_backward_ms=1e3 * t_fb,
         mask=mask,
+        psi_iterates=raw,
     )
 
 

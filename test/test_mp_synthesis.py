@@ -63,9 +63,12 @@ def test_psi_non_decreasing_with_goals(primitive, init):
         S.PostureGoal(30, (3,), (float(hmm.means_[7, 3] - 0.1),)),
     ]
     res = S.synthesize(hmm, n_frames, goals, init=init, random_state=4, max_iterations=30)
-    psi = np.array(res.psi)
+    # The raw EM iteration (Eq. 27), every iterate as computed: the synthesis drops a last
+    # step that lowered Psi from res.psi, so only psi_iterates can show a decrease.
+    psi = np.array(res.psi_iterates)
     assert len(psi) >= 3
-    assert np.all(np.diff(psi) >= -1e-9 * np.abs(psi[1:])), np.diff(psi)
+    assert res.psi == res.psi_iterates[: len(res.psi)]
+    assert np.all(np.diff(psi) >= -1e-12 * np.abs(psi[1:])), np.diff(psi)
     assert psi[-1] > psi[0]
     assert res.z.shape == (n_frames, hmm.n_features)
     assert np.isfinite(res.log_likelihood)
@@ -150,9 +153,9 @@ def test_psi_non_decreasing_on_touch(touch, high_goal, init):
     idx = tuple(names.index(j) for j in sol.joints)
     goals = [S.PostureGoal(-1, idx, tuple(sol.positions))]
     res = S.synthesize(hmm, 120, goals, init=init, rtol=0.0, max_iterations=25, random_state=5)
-    psi = np.array(res.psi)
+    psi = np.array(res.psi_iterates)  # the raw iteration, a dropped last step included
     assert len(psi) >= 10  # rtol = 0: runs until Psi stops increasing at all
-    assert np.all(np.diff(psi) >= -1e-9 * np.abs(psi[1:])), np.diff(psi)
+    assert np.all(np.diff(psi) >= -1e-12 * np.abs(psi[1:])), np.diff(psi)
 
 
 def test_touch_goal_reached_left_arm_and_others_in_distribution(touch, high_goal):
