@@ -1,6 +1,8 @@
 # primitive_server: motion primitives (left-to-right HMMs), recognition and goal-conditioned
 # synthesis (Takano & Nakamura 2017, Eq. 27). ROS 2 parameter file; nested keys are dotted
-# parameter names (synthesis.w_g). Angles rad, lengths m, times s.
+# parameter names (synthesis.w_g). Angles rad, lengths m, times s. Numbers are checked at
+# start-up and on `ros2 param set` (finite, in range: motion_primitive_pkg/server_config.py);
+# library, random_seed, ik.base_*, introspection and start_from_current are start-up only.
 primitive_server:
   ros__parameters:
     library: ""                # primitive library file; "" = the embedded default library
@@ -10,9 +12,13 @@ primitive_server:
       max_iterations: 50       # EM iterations at most
       rtol: 1.0e-3             # stop when Psi gains less than rtol * |Psi| in an iteration
       max_duration: 30.0       # s, longest motion a request may ask for
+      goal_tolerance: 0.01     # rad, largest goal error after synthesis (else success: false)
+      max_goals: 100           # most goals in one Synthesize request
       random_seed: 0           # seed of init "random"
+    recognition:
+      max_samples: 10000       # most trajectory points (and resampled frames) of a Recognize
     ik:
-      tolerance: 0.02          # m, largest residual of a task-space ("touch here") goal
+      tolerance: 0.02          # m, largest miss of a "touch here" goal (IK and result)
       base_position: [0.0, 0.0, 0.4708]   # pelvis in the world (seated scene), m
       base_quaternion: [0.0, 0.0, 0.0, 1.0]  # x, y, z, w
     approach:                  # guarded approach of a touch goal with a surface normal

@@ -333,3 +333,56 @@ class GoalResolver:
                 f"{self.ik_tolerance * 100:.1f} cm)"
             )
         return list(res.joints), res.positions
+
+    def check_reached(
+        self, specs, goals, z: np.ndarray, joint_tolerance: float
+    ) -> tuple[str | None, float]:
+        """Did the synthesized motion meet the request's goals?
+
+        Parameters
+        ----------
+        specs : sequence of GoalSpec
+            The request's goals (as given to :meth:`resolve`).
+        goals : list of PostureGoal
+            :meth:`resolve`'s answer for ``specs`` (same order).
+        z : ndarray (l, d), rad
+            The synthesized motion, in the primitive's joint order.
+        joint_tolerance : float
+            Largest error of a goal posture entry, rad.
+
+        Returns
+        -------
+        message : str or None
+            The first missed goal, with its measured error and the tolerance (None: all met).
+            A posture goal is met when each of its joints is within ``joint_tolerance``; a
+            task-space goal when its link is within ``ik_tolerance`` (m) of its point.
+        worst : float
+            Largest joint error over all goal entries, rad.
+        """
+        worst = 0.0
+        message = None
+        for k, (spec, goal) in enumerate(zip(specs, goals, strict=True)):
+            err = np.abs(z[goal.frame, list(goal.joints)] - np.asarray(goal.positions))
+            worst = max(worst, float(err.max()) if err.size else 0.0)
+            if message is not None:
+                continue
+            if spec.link:
+                order = [self.ik.joint_names.index(n) for n in self.joint_names]
+                posture = np.zeros(len(self.ik.joint_names))
+                posture[order] = z[goal.frame]
+                miss = float(
+                    np.linalg.norm(self.ik.frame_position(posture, spec.link) - spec.point)
+                )
+                if miss > self.ik_tolerance:
+                    message = (
+                        f"goal {k} missed: {spec.link} ends {miss * 100:.1f} cm from "
+                        f"{np.round(spec.point, 3).tolist()} m (tolerance "
+                        f"{self.ik_tolerance * 100:.1f} cm)"
+                    )
+            elif err.size and err.max() > joint_tolerance:
+                j = int(np.argmax(err))
+                message = (
+                    f"goal {k} missed: {self.joint_names[goal.joints[j]]} ends {err[j]:.3g} rad "
+                    f"from its goal at frame {goal.frame} (tolerance {joint_tolerance:g} rad)"
+                )
+        return message, worst

@@ -14,7 +14,9 @@ Services (names and types from ``primitive_wbc.topics`` and ``primitive_wbc_inte
 
 Every bad request gets ``success = false`` and a message; the node keeps serving. Service
 introspection (CONTENTS) publishes requests and answers on ``<service>/_service_event``
-for the recorder. Parameters: ``config/primitive_server.yaml``.
+for the recorder. Parameters: ``config/primitive_server.yaml``, checked at start-up and on
+every run-time change (:mod:`motion_primitive_pkg.server_config`); a valid change applies to
+the next request.
 """
 
 from __future__ import annotations
@@ -26,7 +28,7 @@ from typing import Any
 
 import numpy as np
 from builtin_interfaces.msg import Duration
-from rcl_interfaces.msg import ParameterDescriptor
+from rcl_interfaces.msg import ParameterDescriptor, SetParametersResult
 from rclpy.node import Node
 from rclpy.qos import QoSProfile
 from rclpy.serialization import deserialize_message
@@ -35,9 +37,16 @@ from sensor_msgs.msg import JointState
 from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
 
 from motion_primitive_pkg import recognition, synthesis
-from motion_primitive_pkg.approach import ApproachConfig, creep_frames, unit_normal
+from motion_primitive_pkg.approach import creep_frames, unit_normal
 from motion_primitive_pkg.goals import GoalResolver, GoalSpec, ReachIK, arm_joints_for
 from motion_primitive_pkg.hmm import LeftToRightHMM
+from motion_primitive_pkg.server_config import (
+    MAX_ITERATIONS_LIMIT,
+    READ_ONLY,
+    ServerConfig,
+    check_parameter,
+    request_weight,
+)
 from primitive_wbc import params as wbc_params
 from primitive_wbc import topics
 from primitive_wbc.node_utils import LATCHED_QOS, spin_node
@@ -59,8 +68,11 @@ _DESCRIPTIONS = {
     "synthesis.max_iterations": "default maximum of EM iterations",
     "synthesis.rtol": "stop when Psi gains less than rtol * |Psi|",
     "synthesis.max_duration": "longest motion a request may ask for, s",
+    "synthesis.goal_tolerance": "largest goal error after synthesis, rad (else success false)",
+    "synthesis.max_goals": "most goals in one Synthesize request",
+    "recognition.max_samples": "most points (and resampled frames) of a Recognize request",
     "synthesis.random_seed": "seed of the random initial guess",
-    "ik.tolerance": "largest residual of a task-space goal, m",
+    "ik.tolerance": "largest miss of a task-space goal (IK and result), m",
     "ik.base_position": "pelvis position in the world for task-space goals, m",
     "ik.base_quaternion": "pelvis orientation (x, y, z, w) for task-space goals",
     "introspection": "publish service events (CONTENTS) for the recorder",
@@ -77,9 +89,6 @@ _DESCRIPTIONS = {
 START_FRAMES = (0, 1, 2)
 #: Last frames pinned to the pre-contact posture of a guarded touch (from the end).
 END_FRAMES = (-3, -2, -1)
-
-#: Most EM iterations a request may ask for.
-MAX_ITERATIONS_LIMIT = 10000
 
 
 @dataclass(frozen=True)
@@ -166,7 +175,9 @@ class PrimitiveServer(Node):
         defaults = wbc_params.flatten(wbc_params.load_params(NODE_NAME))
         for name, value in defaults.items():
             if not self.has_parameter(name):
-                desc = ParameterDescriptor(description=_DESCRIPTIONS.get(name, ""))
+                desc = ParameterDescriptor(
+                    description=_DESCRIPTIONS.get(name, ""), read_only=name in READ_ONLY
+                )
                 self.declare_parameter(name, value, desc)
         flat = {
             n: self.get_parameter(n).value
@@ -174,22 +185,10 @@ class PrimitiveServer(Node):
             if n != "use_sim_time"
         }
         p = wbc_params.unflatten(flat)
-        s = p["synthesis"]
-        self.w_g = float(s["w_g"])
-        self.w_d = float(s["w_d"])
-        self.max_iterations = int(s["max_iterations"])
-        self.rtol = float(s["rtol"])
-        self.max_duration = float(s["max_duration"])
-        self.rng = np.random.default_rng(int(s["random_seed"]))
-        self.ik_tolerance = float(p["ik"]["tolerance"])
-        self.start_from_current = bool(p.get("start_from_current", True))
-        a = p.get("approach", {})
-        self.approach = ApproachConfig(
-            distance=float(a.get("distance", 0.03)),
-            speed=float(a.get("speed", 0.005)),
-            ramp_s=float(a.get("ramp", 0.3)),
-            settle_s=float(a.get("settle", 1.0)),
-        )
+        #: the validated parameters every request reads (replaced on a valid change)
+        self.config = ServerConfig.from_params(flat)  # ValueError names a bad parameter
+        self.rng = np.random.default_rng(int(p["synthesis"]["random_seed"]))
+        self.start_from_current = bool(p["start_from_current"])
         self._current_raw: bytes | None = None
 
         t0 = time.monotonic()
@@ -202,12 +201,15 @@ class PrimitiveServer(Node):
         for prim in self.primitives.values():
             idx = [robot_names.index(n) for n in prim.joint_names]
             self.resolvers[prim.name] = GoalResolver(
-                list(prim.joint_names), lower[idx], upper[idx], self.ik, self.ik_tolerance
+                list(prim.joint_names), lower[idx], upper[idx], self.ik, self.config.ik_tolerance
             )
         self.get_logger().info(
             f"{len(self.primitives)} primitives ({', '.join(self.primitives)}) "
             f"loaded in {time.monotonic() - t0:.2f} s"
         )
+
+        self.add_on_set_parameters_callback(self.parameters_callback)
+        self.add_post_set_parameters_callback(self.parameters_applied_callback)
 
         self.trajectory_pub = self.create_publisher(
             JointTrajectory, topics.REFERENCE_TRAJECTORY, LATCHED_QOS
@@ -230,8 +232,37 @@ class PrimitiveServer(Node):
                     self.get_clock(), QoSProfile(depth=100), ServiceIntrospectionState.CONTENTS
                 )
 
+    # ------------------------------------------------------------------ parameters
+    def _config_with(self, params) -> ServerConfig:
+        flat = {n: self.get_parameter(n).value for n in self.list_parameters([], 0).names}
+        flat.update({p.name: p.value for p in params})
+        return ServerConfig.from_params(flat)
+
+    def parameters_callback(self, params) -> SetParametersResult:
+        """Refuse a run-time change that is non-finite, out of range or read-only."""
+        for param in params:
+            reason = check_parameter(param.name, param.value)
+            if reason is not None:
+                self.get_logger().warning(f"parameter refused: {reason}")
+                return SetParametersResult(successful=False, reason=reason)
+        try:
+            self._config_with(params)
+        except ValueError as exc:
+            return SetParametersResult(successful=False, reason=str(exc))
+        return SetParametersResult(successful=True)
+
+    def parameters_applied_callback(self, params) -> None:
+        """Apply an accepted change: the next request uses it."""
+        self.config = self._config_with(params)
+        for resolver in self.resolvers.values():
+            resolver.ik_tolerance = self.config.ik_tolerance
+        self.get_logger().info(
+            "parameters set: " + ", ".join(f"{p.name} = {p.value!r}" for p in params)
+        )
+
     # ------------------------------------------------------------------ synthesize
     def _synthesize(self, request: Synthesize.Request, response: Synthesize.Response) -> None:
+        cfg = self.config
         prim = self.primitives.get(request.primitive)
         if prim is None:
             raise ValueError(
@@ -242,8 +273,8 @@ class PrimitiveServer(Node):
             raise ValueError(f"duration must be >= 0 s (0 = the primitive's), got {duration}")
         if duration == 0.0:
             duration = prim.mean_duration
-        if duration > self.max_duration:
-            raise ValueError(f"duration {duration:.3g} s exceeds the limit {self.max_duration} s")
+        if duration > cfg.max_duration:
+            raise ValueError(f"duration {duration:.3g} s exceeds the limit {cfg.max_duration} s")
         n_frames = int(round(duration * prim.frame_rate)) + 1
         if n_frames < prim.hmm.n_states:
             raise ValueError(
@@ -251,15 +282,14 @@ class PrimitiveServer(Node):
                 f"{(prim.hmm.n_states - 1) / prim.frame_rate:.3g} s "
                 f"({prim.hmm.n_states} frames at {prim.frame_rate:g} frames/s)"
             )
-        w_g, w_d = float(request.w_g), float(request.w_d)
-        if not (math.isfinite(w_g) and math.isfinite(w_d)):
-            raise ValueError(f"weights must be finite, got w_g={w_g}, w_d={w_d}")
-        w_g = w_g if w_g > 0.0 else self.w_g
-        w_d = w_d if w_d > 0.0 else self.w_d
+        w_g = request_weight("w_g", request.w_g, cfg.w_g)
+        w_d = request_weight("w_d", request.w_d, cfg.w_d)
+        if len(request.goals) > cfg.max_goals:
+            raise ValueError(f"{len(request.goals)} goals exceed the limit of {cfg.max_goals}")
         init = request.init or "mean"
         if init not in ("mean", "random"):
             raise ValueError(f"init must be 'mean' or 'random', got {init!r}")
-        max_it = int(request.max_iterations) or self.max_iterations
+        max_it = int(request.max_iterations) or cfg.max_iterations
         if max_it > MAX_ITERATIONS_LIMIT:
             raise ValueError(f"max_iterations {max_it} exceeds {MAX_ITERATIONS_LIMIT}")
         layout = synthesis.mean_layout(prim.hmm, n_frames)
@@ -278,7 +308,7 @@ class PrimitiveServer(Node):
                     raise ValueError("at most one goal may have a normal")
                 touch = (g.link, np.array(point), normal)
                 # the primitive's motion ends at the pre-contact point
-                point = tuple(np.array(point) + self.approach.distance * normal)
+                point = tuple(np.array(point) + cfg.approach.distance * normal)
             specs.append(
                 GoalSpec(
                     frame=g.frame,
@@ -288,8 +318,8 @@ class PrimitiveServer(Node):
                     point=point,
                 )
             )
-        goals = self.resolvers[prim.name].resolve(specs, n_frames, layout)
-        goals += self._start_goals(prim, goals)
+        request_goals = self.resolvers[prim.name].resolve(specs, n_frames, layout)
+        goals = request_goals + self._start_goals(prim, request_goals)
 
         def run(goals, init):
             return synthesis.synthesize(
@@ -300,7 +330,7 @@ class PrimitiveServer(Node):
                 w_d=w_d,
                 init=init,
                 max_iterations=max_it,
-                rtol=self.rtol,
+                rtol=cfg.rtol,
                 random_state=self.rng,
             )
 
@@ -319,10 +349,16 @@ class PrimitiveServer(Node):
             res = run(goals, res.z)
         if not np.all(np.isfinite(res.z)):
             raise ValueError("synthesis diverged (non-finite trajectory)")
+        missed, worst = self.resolvers[prim.name].check_reached(
+            specs, request_goals, res.z, cfg.goal_tolerance
+        )
+        if missed is not None:
+            response.goal_error_rad = float(max(worst, res.goal_error_max))
+            raise ValueError(f"{missed}; w_g = {w_g:g}, w_d = {w_d:g} rad^-2")
         z = (
             res.z
             if touch is None
-            else np.vstack([res.z, self._guarded_approach(prim, res.z[-1], touch)])
+            else np.vstack([res.z, self._guarded_approach(prim, res.z[-1], touch, cfg)])
         )
         response.trajectory = trajectory_message(prim.joint_names, z, prim.frame_rate)
         response.log_likelihood = float(res.log_likelihood)
@@ -338,12 +374,14 @@ class PrimitiveServer(Node):
                 ""
                 if touch is None
                 else f", then a guarded approach of {len(z) - n_frames} "
-                f"frames ({self.approach.distance * 1e3:.0f} mm at "
-                f"{self.approach.speed * 1e3:.1f} mm/s)"
+                f"frames ({cfg.approach.distance * 1e3:.0f} mm at "
+                f"{cfg.approach.speed * 1e3:.1f} mm/s)"
             )
         )
 
-    def _guarded_approach(self, prim: Primitive, q_pre: np.ndarray, touch) -> np.ndarray:
+    def _guarded_approach(
+        self, prim: Primitive, q_pre: np.ndarray, touch, cfg: ServerConfig
+    ) -> np.ndarray:
         """Creep frames (k, d) from the pre-contact posture ``q_pre`` to the touch point."""
         link, point, _ = touch
         names = self.ik.joint_names
@@ -354,12 +392,12 @@ class PrimitiveServer(Node):
         # posture: the creep may lean the waist too
         joints = (*arm_joints_for(link), "waist_pitch_joint")
         sol = self.ik.solve(point, posture, frame_name=link, joints=joints)
-        if sol.error_m > self.ik_tolerance:
+        if sol.error_m > cfg.ik_tolerance:
             raise ValueError(
                 f"touch point {point.round(3).tolist()} out of reach of {link} "
                 f"({sol.error_m * 1e3:.0f} mm)"
             )
-        return creep_frames(q_pre, sol.posture[order], self.approach, prim.frame_rate)
+        return creep_frames(q_pre, sol.posture[order], cfg.approach, prim.frame_rate)
 
     def joint_state_callback(self, raw: bytes) -> None:
         """Keep the robot's latest joint state (serialized) for motions that start from it."""
@@ -422,6 +460,12 @@ class PrimitiveServer(Node):
         traj = request.trajectory
         if len(traj.points) < 2:
             raise ValueError("the trajectory needs at least 2 points")
+        limit = self.config.max_samples
+        if len(traj.points) > limit:
+            raise ValueError(
+                f"the trajectory has {len(traj.points)} points, more than the limit of {limit} "
+                "(recognition.max_samples)"
+            )
         names = list(traj.joint_names)
         if len(set(names)) != len(names):
             raise ValueError("a joint is named twice in the trajectory")
@@ -443,6 +487,13 @@ class PrimitiveServer(Node):
                 skipped.append(prim.name)
                 continue
             cols = [names.index(n) for n in prim.joint_names]
+            frames = (t[-1] - t[0]) * prim.frame_rate + 1.0
+            if frames > limit:
+                raise ValueError(
+                    f"the trajectory spans {t[-1] - t[0]:.6g} s: {frames:.0f} frames at "
+                    f"{prim.name}'s {prim.frame_rate:g} frames/s, more than the limit of "
+                    f"{limit} (recognition.max_samples)"
+                )
             Xp = recognition.resample_times(t, X[:, cols], prim.frame_rate)
             scores += recognition.rank_primitives(Xp, prim.frame_rate, {prim.name: prim})
         if not scores:
