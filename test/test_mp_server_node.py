@@ -13,8 +13,9 @@ from primitive_wbc.ros_env import isolated_ros_env
 
 rclpy = pytest.importorskip("rclpy")
 
+from builtin_interfaces.msg import Duration  # noqa: E402
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy  # noqa: E402
-from trajectory_msgs.msg import JointTrajectory  # noqa: E402
+from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint  # noqa: E402
 
 from primitive_wbc_interfaces.msg import Goal  # noqa: E402
 from primitive_wbc_interfaces.srv import ListPrimitives, Recognize, Synthesize  # noqa: E402
@@ -276,3 +277,144 @@ def test_touch_with_a_normal_ends_in_a_slow_guarded_approach(graph):
     bad.goals = [g]
     res = call(node, clients["synthesize"], bad)
     assert not res.success and "last frame" in res.message
+
+
+# ---------------------------------------------------------------------- issue 10
+@pytest.mark.parametrize(
+    "fields, words",
+    [
+        ({"w_d": 1e300}, "w_d"),
+        ({"w_g": 1e300}, "w_g"),
+        ({"w_g": float("inf")}, "w_g must be finite"),
+        (
+            {"goals": [Goal(frame=-1, joint_names=["right_elbow_joint"], positions=[0.5])] * 101},
+            "exceed the limit",
+        ),
+    ],
+)
+def test_absurd_weights_and_too_many_goals_are_refused(graph, fields, words):
+    node, clients, _ = graph
+    req = Synthesize.Request(primitive="touch_right_hand", duration=1.0, execute=False)
+    for k, v in fields.items():
+        setattr(req, k, v)
+    res = call(node, clients["synthesize"], req)
+    assert not res.success
+    assert words in res.message, res.message
+    assert len(res.trajectory.points) == 0
+
+
+def test_readme_touch_example_is_reachable(graph):
+    """README: ``primitive_wbc_goal touch 0.59 -0.16 0.70`` (was 0.62 -0.16 0.64: 3.4 cm
+    out of the arm's reach without a normal)."""
+    node, clients, _ = graph
+    goal = Goal(frame=-1, link="right_hand_contact")
+    goal.point.x, goal.point.y, goal.point.z = 0.59, -0.16, 0.70
+    req = Synthesize.Request(primitive="touch_right_hand", goals=[goal], execute=False)
+    res = call(node, clients["synthesize"], req)
+    assert res.success, res.message
+
+
+def test_a_missed_goal_is_not_a_success(graph):
+    """A goal weight in range but far below the node precisions (<= 1e3 rad^-2) barely
+    moves the motion: the goal is missed, and the answer says so with the measured error
+    (was success: true)."""
+    from primitive_wbc.params import load_params
+
+    tol = load_params("primitive_server")["synthesis"]["goal_tolerance"]
+    node, clients, received = graph
+    n = len(received)
+    req = Synthesize.Request(primitive="touch_right_hand", duration=1.0, w_g=1.0)
+    req.goals = [Goal(frame=-1, joint_names=["right_shoulder_pitch_joint"], positions=[-1.7])]
+    res = call(node, clients["synthesize"], req)
+    assert not res.success, res.message
+    assert "goal 0 missed" in res.message and "right_shoulder_pitch_joint" in res.message
+    assert res.goal_error_rad > tol
+    assert len(res.trajectory.points) == 0
+    spin_for(node, 0.3)
+    assert len(received) == n  # execute = true, but nothing was published
+
+
+def test_recognize_is_bounded(graph):
+    from primitive_wbc.params import load_params
+
+    limit = load_params("primitive_server")["recognition"]["max_samples"]
+    node, clients, _ = graph
+    names = ["right_elbow_joint"]
+    big = JointTrajectory(joint_names=names)
+    big.points = [
+        JointTrajectoryPoint(positions=[0.0], time_from_start=Duration(sec=0, nanosec=k * 1000))
+        for k in range(limit + 1)
+    ]
+    t0 = time.monotonic()
+    res = call(node, clients["recognize"], Recognize.Request(trajectory=big))
+    assert not res.success and "recognition.max_samples" in res.message, res.message
+    assert time.monotonic() - t0 < 10.0
+    # two points a day apart: 8.6e6 frames once resampled to 100 frames/s
+    from motion_primitive_pkg.demonstrations import joint_names
+
+    every = joint_names()
+    long = JointTrajectory(joint_names=every)
+    long.points = [
+        JointTrajectoryPoint(positions=[0.0] * len(every), time_from_start=Duration(sec=s))
+        for s in (0, 86400)
+    ]
+    res = call(node, clients["recognize"], Recognize.Request(trajectory=long))
+    assert not res.success and "spans" in res.message, res.message
+
+
+def set_parameter(node, name, value):
+    from rclpy.parameter import Parameter
+    from rclpy.parameter_client import AsyncParameterClient
+
+    client = AsyncParameterClient(node, "primitive_server")
+    assert client.wait_for_services(timeout_sec=10.0)
+    future = client.set_parameters([Parameter(name, value=value)])
+    rclpy.spin_until_future_complete(node, future, timeout_sec=10.0)
+    assert future.done()
+    return future.result().results[0]
+
+
+@pytest.mark.parametrize(
+    "name, value",
+    [
+        ("synthesis.w_g", -1.0),
+        ("synthesis.max_duration", -1.0),
+        ("synthesis.w_d", float("nan")),
+        ("synthesis.goal_tolerance", 0.0),
+        ("library", "/tmp/other.npz"),
+    ],
+)
+def test_bad_runtime_parameters_are_refused(graph, name, value):
+    node, clients, _ = graph
+    result = set_parameter(node, name, value)
+    assert not result.successful
+    assert name in result.reason, result.reason
+    # ... and the server still answers with its old values
+    req = Synthesize.Request(primitive="touch_right_hand", duration=1.0, execute=False)
+    assert call(node, clients["synthesize"], req).success
+
+
+def test_a_valid_runtime_parameter_applies_to_the_next_request(graph):
+    node, clients, _ = graph
+    req = Synthesize.Request(primitive="touch_right_hand", duration=3.0, execute=False)
+    try:
+        assert set_parameter(node, "synthesis.max_duration", 2.0).successful
+        res = call(node, clients["synthesize"], req)
+        assert not res.success and "exceeds the limit 2.0" in res.message, res.message
+    finally:
+        assert set_parameter(node, "synthesis.max_duration", 30.0).successful
+    assert call(node, clients["synthesize"], req).success
+
+
+def test_a_bad_parameter_at_startup_stops_the_server_with_its_name():
+    env = isolated_ros_env(int(os.environ["ROS_DOMAIN_ID"]))
+    proc = subprocess.run(
+        [sys.executable, "-m", "motion_primitive_pkg.primitive_server_node"]
+        + ["--ros-args", "-p", "synthesis.w_g:=-1.0"],
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
+    assert proc.returncode != 0
+    assert "synthesis.w_g" in proc.stdout + proc.stderr, proc.stderr[-2000:]
