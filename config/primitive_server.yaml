@@ -26,5 +26,10 @@ primitive_server:
       speed: 0.003             # m/s, creep speed into the surface (peak ~ +3 N per mm/s)
       ramp: 0.3                # s, smooth start and stop of the creep
       settle: 1.0              # s at rest at the pre-contact posture before the creep
-    start_from_current: true   # motions start at rest at the current posture (/joint_states)
+    # motions start at rest at the current posture (/joint_states): a minimum-jerk transfer
+    # from it to the synthesized motion's first frame (at rest), then the motion
+    start_from_current: true
+    transfer:
+      max_speed: 1.5           # rad/s, peak joint speed of the transfer
+      min_duration: 0.3        # s
     introspection: true        # service events (CONTENTS) for the recorder

@@ -48,6 +48,7 @@ from motion_primitive_pkg.server_config import (
     check_parameter,
     request_weight,
 )
+from motion_primitive_pkg.transfer import transfer_frames
 from primitive_wbc import params as wbc_params
 from primitive_wbc import topics
 from primitive_wbc.node_utils import LATCHED_QOS, spin_node
@@ -82,11 +83,15 @@ _DESCRIPTIONS = {
     "approach.ramp": "guarded approach: smooth start and stop of the creep, s",
     "approach.settle": "guarded approach: rest at the pre-contact posture before the creep, s",
     "start_from_current": "start every synthesized motion at rest at the robot's current "
-    "posture (from /joint_states): goals at frames 0-2, unless the request sets frame 0",
+    "posture (from /joint_states): a transfer to the motion's first frame, unless the request "
+    "sets one of frames 0-2",
+    "transfer.max_speed": "peak joint speed of the transfer from the current posture, rad/s",
+    "transfer.min_duration": "shortest transfer from the current posture, s",
 }
 
-#: Frames pinned to the current posture when a motion starts from it (zero velocity and
-#: acceleration at the start under the third-difference jerk term).
+#: Frames pinned to the motion's own first posture when it starts from the current one
+#: (zero velocity and acceleration at the start under the third-difference jerk term; the
+#: transfer reaches that posture at rest).
 START_FRAMES = (0, 1, 2)
 #: Last frames pinned to the pre-contact posture of a guarded touch (from the end).
 END_FRAMES = (-3, -2, -1)
@@ -328,7 +333,8 @@ class PrimitiveServer(Node):
                 )
             )
         request_goals = self.resolvers[prim.name].resolve(specs, n_frames, layout)
-        goals = request_goals + self._start_goals(prim, request_goals)
+        goals = list(request_goals)
+        q_current = self._start_posture(prim, request_goals)
 
         def run(goals, init):
             return synthesis.synthesize(
@@ -344,17 +350,27 @@ class PrimitiveServer(Node):
             )
 
         res = run(goals, init)
-        if touch is not None and np.all(np.isfinite(res.z)):
-            # A guarded touch arrives at its pre-contact posture at rest: the creep starts
-            # from zero velocity. Pin every joint's last frames to where the first pass
-            # ended (zero velocity and acceleration under the jerk term) and synthesize
-            # again from that result.
+        if (q_current is not None or touch is not None) and np.all(np.isfinite(res.z)):
+            # The motion starts at rest at its own first posture (the transfer brings the
+            # robot there) and a guarded touch arrives at its pre-contact posture at rest
+            # (the creep starts from zero velocity): pin every joint's first / last frames
+            # to where the first pass put them (zero velocity and acceleration under the
+            # jerk term) and synthesize again from that result.
             idx = tuple(range(len(prim.joint_names)))
-            rest = tuple(float(x) for x in res.z[-1])
-            pinned = {f % n_frames for f in END_FRAMES}
-            goals = [g for g in goals if g.frame % n_frames not in pinned] + [
-                synthesis.PostureGoal(frame=f, joints=idx, positions=rest) for f in END_FRAMES
-            ]
+            pins = []
+            if q_current is not None:
+                first = tuple(float(x) for x in res.z[0])
+                pins += [
+                    synthesis.PostureGoal(frame=f, joints=idx, positions=first)
+                    for f in START_FRAMES
+                ]
+            if touch is not None:
+                rest = tuple(float(x) for x in res.z[-1])
+                pins += [
+                    synthesis.PostureGoal(frame=f, joints=idx, positions=rest) for f in END_FRAMES
+                ]
+            pinned = {g.frame % n_frames for g in pins}
+            goals = [g for g in goals if g.frame % n_frames not in pinned] + pins
             res = run(goals, res.z)
         if not np.all(np.isfinite(res.z)):
             raise ValueError("synthesis diverged (non-finite trajectory)")
@@ -369,6 +385,11 @@ class PrimitiveServer(Node):
             if touch is None
             else np.vstack([res.z, self._guarded_approach(prim, res.z[-1], touch, cfg)])
         )
+        n_transfer = 0
+        if q_current is not None:
+            transfer = transfer_frames(q_current, res.z[0], cfg.transfer, prim.frame_rate)
+            n_transfer = len(transfer)
+            z = np.vstack([transfer, z])
         response.trajectory = trajectory_message(prim.joint_names, z, prim.frame_rate)
         response.log_likelihood = float(res.log_likelihood)
         response.log_likelihood_per_frame = float(res.log_likelihood / n_frames)
@@ -377,7 +398,12 @@ class PrimitiveServer(Node):
         response.goal_error_rad = float(res.goal_error_max)
         response.success = True
         response.message = (
-            f"{prim.name}: {n_frames} frames ({duration:.3g} s), {len(goals)} goals, "
+            (
+                f"a transfer of {n_transfer} frames from the current posture, then "
+                if n_transfer
+                else ""
+            )
+            + f"{prim.name}: {n_frames} frames ({duration:.3g} s), {len(goals)} goals, "
             f"{res.iterations} iterations, max goal error {res.goal_error_max:.2e} rad"
             + (
                 ""
@@ -421,23 +447,23 @@ class PrimitiveServer(Node):
             return {}
         return dict(zip(msg.name, msg.position, strict=True))
 
-    def _start_goals(self, prim: Primitive, goals: list) -> list:
-        """Goals pinning the first frames to the current posture (see ``start_from_current``).
+    def _start_posture(self, prim: Primitive, goals: list) -> np.ndarray | None:
+        """The current posture (d,) a motion must start from (``start_from_current``), or
+        None: the request sets one of the first frames itself, or no joint state has
+        arrived yet.
 
         The demonstrations begin wherever the human's arm was; a motion the robot executes
-        must begin where the robot is, at rest. Nothing is added when the request already
-        sets frame 0, or before the first joint state arrives.
+        must begin where the robot is, at rest: a transfer
+        (:mod:`motion_primitive_pkg.transfer`) goes from there to the motion's start.
         """
-        if not self.start_from_current or any(g.frame == 0 for g in goals):
-            return []
+        if not self.start_from_current or any(g.frame in START_FRAMES for g in goals):
+            return None
         current = self.current_posture()
         if not all(n in current for n in prim.joint_names):
             if current:
                 self.get_logger().warning("joint states lack some joints: motion not anchored")
-            return []
-        idx = tuple(range(len(prim.joint_names)))
-        q0 = tuple(float(current[n]) for n in prim.joint_names)
-        return [synthesis.PostureGoal(frame=f, joints=idx, positions=q0) for f in START_FRAMES]
+            return None
+        return np.array([float(current[n]) for n in prim.joint_names])
 
     def synthesize_callback(self, request, response):
         """Synthesize service: never raises; bad requests get success = false."""

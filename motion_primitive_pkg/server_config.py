@@ -21,6 +21,7 @@ from dataclasses import dataclass
 from typing import Any
 
 from motion_primitive_pkg.approach import ApproachConfig
+from motion_primitive_pkg.transfer import TransferConfig
 
 #: Largest goal or jerk weight (rad^-2) a parameter or a request may set. The node
 #: precisions of a primitive are <= 1 / min_covar (1e3 rad^-2 for the default library);
@@ -55,6 +56,8 @@ _RANGES: dict[str, tuple[str, float, bool, float]] = {
     "approach.speed": ("float", 0.0, False, 1.0),
     "approach.ramp": ("float", 0.0, True, 60.0),
     "approach.settle": ("float", 0.0, True, 60.0),
+    "transfer.max_speed": ("float", 0.0, False, 50.0),
+    "transfer.min_duration": ("float", 0.0, True, 60.0),
 }
 
 
@@ -109,6 +112,8 @@ class ServerConfig:
         Largest distance of a task-space goal's link from its point (IK and result), m.
     approach : ApproachConfig
         Guarded approach of a touch with a surface normal.
+    transfer : TransferConfig
+        Transfer from the current posture to a motion's start (``start_from_current``).
     """
 
     w_g: float
@@ -121,6 +126,7 @@ class ServerConfig:
     max_samples: int
     ik_tolerance: float
     approach: ApproachConfig
+    transfer: TransferConfig
 
     @classmethod
     def from_params(cls, flat: Mapping[str, Any]) -> ServerConfig:
@@ -147,6 +153,10 @@ class ServerConfig:
                 speed=float(flat["approach.speed"]),
                 ramp_s=float(flat["approach.ramp"]),
                 settle_s=float(flat["approach.settle"]),
+            ),
+            transfer=TransferConfig(
+                max_speed=float(flat["transfer.max_speed"]),
+                min_duration=float(flat["transfer.min_duration"]),
             ),
         )
 
