@@ -13,6 +13,7 @@ primitive_server:
       rtol: 1.0e-3             # stop when Psi gains less than rtol * |Psi| in an iteration
       max_duration: 30.0       # s, longest motion a request may ask for
       goal_tolerance: 0.01     # rad, largest goal error after synthesis (else success: false)
+      still_joint_tolerance: 1.0e-4  # rad: joints the motion moves less are left out (held)
       max_goals: 100           # most goals in one Synthesize request
       random_seed: 0           # seed of init "random"
     recognition:

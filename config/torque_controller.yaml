@@ -49,13 +49,17 @@ torque_controller:
       # it only if it meets the QP's optimality conditions to eps_abs; ProxSuite otherwise
       # (false: ProxSuite every tick, the same optimum at ~1.4x the tick cost).
       active_set_step: true
-    # A tick whose solve fails applies the fallback torque: gravity compensation plus the
-    # Eq. 45 joint PD (pd: gains) to the posture measured at the first failed tick, so the
-    # robot stays where it is; the next tick solves again from a cold start. After
-    # reanchor_ticks failed ticks in a row the reference is re-anchored: it holds the measured
-    # posture and base pose (the motion is dropped, with a log line).
+    # A tick whose solve fails reuses the last solved torque for the first reuse_ticks failed
+    # ticks in a row, then applies the fallback torque: gravity compensation plus the Eq. 45
+    # joint PD (pd: gains) to the posture measured at the first failed tick, so the robot
+    # stays where it is; every tick solves again (a failed solver restarts cold). After
+    # reanchor_ticks failed ticks in a row the reference is re-anchored at the measured state:
+    # the joints brake from their measured rates to rest, the base holds its measured pose
+    # (the motion is dropped, with a log line).
     safe:
+      reuse_ticks: 2  # failed ticks that reuse the last solved torque (1-2 ms old)
       reanchor_ticks: 5  # consecutive failed ticks before the reference is re-anchored
+      brake_acceleration: 30.0  # rad/s^2, about the largest deceleration of the braking
     # Contacts: feet are 6-D wrenches with a centre-of-pressure rectangle (sole plane
     # z = sole_z in the foot link); the others are 3-D point forces at `offset`.
     contacts:

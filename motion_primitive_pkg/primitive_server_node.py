@@ -85,6 +85,8 @@ _DESCRIPTIONS = {
     "start_from_current": "start every synthesized motion at rest at the robot's current "
     "posture (from /joint_states): a transfer to the motion's first frame, unless the request "
     "sets one of frames 0-2",
+    "synthesis.still_joint_tolerance": "joints the motion moves less than this (rad, peak to "
+    "peak) are left out of the trajectory: the controller holds them",
     "transfer.max_speed": "peak joint speed of the transfer from the current posture, rad/s",
     "transfer.min_duration": "shortest transfer from the current posture, s",
 }
@@ -385,12 +387,20 @@ class PrimitiveServer(Node):
             if touch is None
             else np.vstack([res.z, self._guarded_approach(prim, res.z[-1], touch, cfg)])
         )
+        # The joints the motion does not move (a reach primitive's legs: constant channels,
+        # the posture they were retargeted in) are left out: the controller holds them where
+        # it holds them now, instead of being sent back to the demonstrations' posture.
+        moving = np.ptp(z, axis=0) > cfg.still_joint_tolerance
+        if not moving.any():
+            moving[:] = True
+        z = z[:, moving]
+        names = tuple(n for n, m in zip(prim.joint_names, moving, strict=True) if m)
         n_transfer = 0
         if q_current is not None:
-            transfer = transfer_frames(q_current, res.z[0], cfg.transfer, prim.frame_rate)
+            transfer = transfer_frames(q_current[moving], z[0], cfg.transfer, prim.frame_rate)
             n_transfer = len(transfer)
             z = np.vstack([transfer, z])
-        response.trajectory = trajectory_message(prim.joint_names, z, prim.frame_rate)
+        response.trajectory = trajectory_message(names, z, prim.frame_rate)
         response.log_likelihood = float(res.log_likelihood)
         response.log_likelihood_per_frame = float(res.log_likelihood / n_frames)
         response.psi = float(res.psi[-1])

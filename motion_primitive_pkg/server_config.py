@@ -49,6 +49,7 @@ _RANGES: dict[str, tuple[str, float, bool, float]] = {
     "synthesis.rtol": ("float", 0.0, True, 1.0),
     "synthesis.max_duration": ("float", 0.0, False, 3600.0),
     "synthesis.goal_tolerance": ("float", 0.0, False, math.pi),
+    "synthesis.still_joint_tolerance": ("float", 0.0, True, math.pi),
     "synthesis.max_goals": ("int", 1, True, 100000),
     "recognition.max_samples": ("int", 2, True, 10_000_000),
     "ik.tolerance": ("float", 0.0, False, 1.0),
@@ -103,6 +104,9 @@ class ServerConfig:
         Longest motion a request may ask for, s.
     goal_tolerance : float
         Largest error of a goal posture entry after synthesis, rad.
+    still_joint_tolerance : float
+        Joints the synthesized motion moves less than this (peak to peak, rad) are left out
+        of the trajectory message: the controller holds them.
     max_goals : int
         Most goals one Synthesize request may carry.
     max_samples : int
@@ -122,6 +126,7 @@ class ServerConfig:
     rtol: float
     max_duration: float
     goal_tolerance: float
+    still_joint_tolerance: float
     max_goals: int
     max_samples: int
     ik_tolerance: float
@@ -145,6 +150,7 @@ class ServerConfig:
             rtol=float(flat["synthesis.rtol"]),
             max_duration=float(flat["synthesis.max_duration"]),
             goal_tolerance=float(flat["synthesis.goal_tolerance"]),
+            still_joint_tolerance=float(flat["synthesis.still_joint_tolerance"]),
             max_goals=int(flat["synthesis.max_goals"]),
             max_samples=int(flat["recognition.max_samples"]),
             ik_tolerance=float(flat["ik.tolerance"]),

@@ -124,7 +124,8 @@ def follow_execution(
     """Follow the controller's diagnostics until its trajectory time reaches ``until_s``.
 
     Reports progress (every 0.25 s of trajectory time) through ``progress``. Returns False
-    when no diagnostics arrive for ``timeout`` s of wall time.
+    when no diagnostics arrive for ``timeout`` s of wall time, or when the controller drops
+    the motion (its reference re-anchored at the measured posture after failed solves).
     """
     import rclpy
 
@@ -143,6 +144,7 @@ def follow_execution(
         last["wall"] = time.monotonic()
         shown = -1.0
         started = False
+        reanchors = None
         while rclpy.ok():
             rclpy.spin_once(node, timeout_sec=0.1)
             if time.monotonic() - last["wall"] > timeout:
@@ -151,6 +153,14 @@ def follow_execution(
             msg = last.get("msg")
             if msg is None:
                 continue
+            if reanchors is None:
+                reanchors = msg.reanchors
+            elif msg.reanchors > reanchors:
+                progress(
+                    f"the controller dropped the motion: {msg.fallbacks} failed solves, "
+                    "reference re-anchored at the measured posture"
+                )
+                return False
             t = msg.trajectory_time_s
             started = started or 0.0 <= t < until_s
             if t - shown >= 0.25 or (started and t >= until_s):

@@ -111,13 +111,16 @@ def test_synthesize_joint_goal_and_publish(graph):
     traj = res.trajectory
     assert len(traj.points) == 101  # 1 s at 100 frames/s, both ends
     names = list(traj.joint_names)
-    assert len(names) == 29
+    # the joints the motion moves: the arms and the waist; the touch primitive's legs and
+    # wrists are constant channels, left out for the controller to hold
+    assert "right_shoulder_pitch_joint" in names and "waist_pitch_joint" in names
+    assert not any(n.endswith(("knee_joint", "ankle_pitch_joint")) for n in names)
     last = traj.points[-1]
     assert last.positions[names.index("right_shoulder_pitch_joint")] == pytest.approx(
         -1.7, abs=1e-3
     )
     assert res.goal_error_rad < 1e-3
-    assert len(last.velocities) == 29 and len(last.accelerations) == 29
+    assert len(last.velocities) == len(names) and len(last.accelerations) == len(names)
     t = [p.time_from_start.sec + 1e-9 * p.time_from_start.nanosec for p in traj.points]
     assert t[0] == 0.0 and t[-1] == pytest.approx(1.0)
     assert math.isfinite(res.psi) and res.iterations >= 1
@@ -210,7 +213,12 @@ def test_server_still_alive_and_logged(server):
 
 
 def test_motion_starts_at_rest_at_the_current_posture(graph):
-    """With /joint_states, a motion begins where the robot is (frames 0-2 pinned)."""
+    """With /joint_states, a motion begins where the robot is, at rest, and a transfer at
+    most transfer.max_speed brings it to the motion's own start (issue 9: pinning the
+    motion's first frames there instead whipped the shoulder at 8.7 rad/s)."""
+    import numpy as np
+
+    from primitive_wbc.params import load_params
     from sensor_msgs.msg import JointState
 
     from primitive_wbc.robot import SEATED_POSTURE, joint_names, load_pinocchio_model
@@ -233,9 +241,18 @@ def test_motion_starts_at_rest_at_the_current_posture(graph):
         for n in traj_names:
             assert first.positions[traj_names.index(n)] == pytest.approx(current[n], abs=1e-3), n
         k = traj_names.index("right_shoulder_pitch_joint")
-        assert abs(res.trajectory.points[1].positions[k] - 0.2) < 5e-3  # soft goals (w_g)
+        assert abs(res.trajectory.points[1].positions[k] - 0.2) < 5e-3  # at rest
         # ...and still ends where the primitive goes (the arm raised, not left at 0.2)
         assert res.trajectory.points[-1].positions[k] < -0.5
+        assert "a transfer of" in res.message
+        # no joint faster than the transfer's limit until the motion proper starts, nor
+        # anywhere near the 8.7 rad/s of a pinned start
+        P = np.array([p.positions for p in res.trajectory.points])
+        speed = np.abs(np.diff(P, axis=0)).max(axis=1) * 100.0  # rad/s at 100 frames/s
+        n_transfer = int(res.message.split("a transfer of ")[1].split()[0])
+        limit = load_params("primitive_server")["transfer"]["max_speed"]
+        assert 0.3 * 100 <= n_transfer and speed[:n_transfer].max() <= limit * 1.001
+        assert speed.max() < 6.0, speed.max()
     finally:
         node.destroy_publisher(pub)
         # later tests must not inherit the anchor: publish nothing more; the server keeps
@@ -262,15 +279,31 @@ def test_touch_with_a_normal_ends_in_a_slow_guarded_approach(graph):
     pts = res.trajectory.points
     assert len(pts) > 101 + 100 * approach["distance"] / approach["speed"] * 0.9
     ik = ReachIK()
-    hand = np.array([ik.frame_position(np.array(p.positions)) for p in pts])
-    np.testing.assert_allclose(hand[-1], point, atol=3e-3)
-    np.testing.assert_allclose(hand[100], point + [-approach["distance"], 0, 0], atol=3e-3)
+    # the joints the trajectory leaves out are held (seated posture)
+    from primitive_wbc.robot import SEATED_POSTURE, posture_vector
+
+    order = [ik.joint_names.index(n) for n in res.trajectory.joint_names]
+    held = posture_vector(ik.joint_names, SEATED_POSTURE)
+
+    def posture(point):
+        q = held.copy()
+        q[order] = point.positions
+        return q
+
+    hand = np.array([ik.frame_position(posture(p)) for p in pts])
+    # the pre-contact frame: before the creep (settle + the creep's frames); a transfer from
+    # the current posture (if an earlier test published one) may come first
+    creep = math.ceil((approach["distance"] / approach["speed"] + approach["ramp"]) * 100)
     settle = int(round(100 * approach["settle"]))
-    np.testing.assert_allclose(hand[100 + settle], hand[100], atol=1e-9)  # at rest first
-    creep_speed = np.linalg.norm(np.diff(hand[100:], axis=0), axis=1) * 100.0
+    pre = len(pts) - 1 - settle - max(2, creep)
+    assert pre >= 100
+    np.testing.assert_allclose(hand[-1], point, atol=3e-3)
+    np.testing.assert_allclose(hand[pre], point + [-approach["distance"], 0, 0], atol=3e-3)
+    np.testing.assert_allclose(hand[pre + settle], hand[pre], atol=1e-9)  # at rest first
+    creep_speed = np.linalg.norm(np.diff(hand[pre:], axis=0), axis=1) * 100.0
     assert creep_speed.max() < 1.1 * approach["speed"]
     # it arrives at the pre-contact posture at rest: no velocity jump into the creep
-    v_end = np.abs(np.array(pts[100].velocities)).max()
+    v_end = np.abs(np.array(pts[pre].velocities)).max()
     assert v_end < 0.05, v_end
     bad = Synthesize.Request(primitive="touch_right_hand", duration=1.0, execute=False)
     g.frame = 10

@@ -94,7 +94,9 @@ class ControllerConfig:
     qp_warm_mu_eq: float = 1e-5
     qp_warm_mu_in: float = 1e-4
     qp_active_set_step: bool = True
+    safe_reuse_ticks: int = 2
     safe_reanchor_ticks: int = 5
+    safe_brake_acceleration: float = 30.0
     contacts: tuple[ContactConfig, ...] = field(default_factory=tuple)
     hand: str = "right_hand_contact"
     mu: float = 0.7
@@ -201,7 +203,9 @@ class ControllerConfig:
             qp_warm_mu_eq=float(qp.get("warm_mu_eq", 1e-5)),
             qp_warm_mu_in=float(qp.get("warm_mu_in", 1e-4)),
             qp_active_set_step=bool(qp.get("active_set_step", True)),
+            safe_reuse_ticks=int(p.get("safe", {}).get("reuse_ticks", 2)),
             safe_reanchor_ticks=int(p.get("safe", {}).get("reanchor_ticks", 5)),
+            safe_brake_acceleration=float(p.get("safe", {}).get("brake_acceleration", 30.0)),
             contacts=tuple(contacts),
             hand=str(c.get("hand", "")),
             mu=float(c.get("mu", 0.7)),

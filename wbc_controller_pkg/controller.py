@@ -16,14 +16,20 @@ force command jumps at the switch.
 
 Failed solves and recovery
 --------------------------
-A tick whose QP fails (a status other than solved, or non-finite data) applies the fallback
-torque ``tau = g(q) + Kp (q_hold - q) - Kd v`` (gravity compensation plus the Eq. 45 joint
-PD, inertia-capped gains, to the posture measured at the first failed tick of the streak):
-the robot stays where it is, it is not merely damped. The failed solver is cold-started on
+A tick whose QP fails (a status other than solved, or non-finite data) reuses the last
+solved torque for the first ``safe_reuse_ticks`` failed ticks of a streak (computed from a
+state a millisecond or two older: the best torque there is; a one-off failure then leaves
+the wall force undisturbed), and after that applies the fallback torque
+``tau = g(q) + Kp (q_hold - q) - Kd v`` (gravity compensation plus the Eq. 45 joint PD,
+inertia-capped gains, to the posture measured at the first failed tick of the streak): the
+robot stays where it is, it is not merely damped. The failed solver is cold-started on
 the next tick (no warm start and no working set from a failed solve). After
 ``safe_reanchor_ticks`` failed ticks in a row the reference is re-anchored at the measured
-posture and base pose (the motion is dropped, logged): a reference the QP cannot follow from
-where the robot now is would otherwise keep every later solve failing.
+state (the motion is dropped, logged): the joints brake from their measured rates to rest
+(a quintic from (q, v, 0) to rest, at most ``safe_brake_acceleration``) and the base holds
+its measured pose. A reference the QP cannot follow from where the robot now is (its joint
+accelerations are not variables of the QP: a demand beyond the torque limits is infeasible)
+would otherwise keep every later solve failing.
 
 Closed force loop (consistent, beyond the paper's feed-forward)
 ---------------------------------------------------------------
@@ -210,6 +216,9 @@ class WholeBodyController:
         self._diff = np.zeros(self.nv)
         self._e = np.zeros(3)
         self._q_hold = np.zeros(self.na)  # the fallback's posture (first failed tick)
+        self._t = 0.0  # time of the current tick, s
+        self._tau_solved = np.zeros(self.na)  # the last solved torque, N m
+        self._solved = False  # the last tick solved its QP
         self._drift_contacts = (
             None if config.project_supports or self.hand is None else (self.hand,)
         )
@@ -259,6 +268,7 @@ class WholeBodyController:
 
     def reset(self) -> None:
         """Forget the state: the next update holds its posture and base pose again."""
+        self._solved = False
         self.reference = None
         self._base_ref = None
         self._hand_phase = 0.0
@@ -275,6 +285,7 @@ class WholeBodyController:
             raise ValueError(f"unknown mode {mode!r}")
         self._build_qp(mode)
         self.mode = mode
+        self._solved = False  # no torque of the other mode is reused
 
     def set_desired_wrench(self, link: str, force, torque=(0.0, 0.0, 0.0)) -> None:
         """Change a contact's desired wrench at run time (world axes, N and N m)."""
@@ -425,6 +436,7 @@ class WholeBodyController:
         """
         t0 = time.perf_counter()
         cfg, dyn, st = self.cfg, self.dyn, self.stats
+        self._t = t
         if self.reference is None:
             self.reference = JointReference(self.joint_names, q[7:], out=self._ref[:, 7:])
             self._base_ref = q[:7].copy()
@@ -503,6 +515,8 @@ class WholeBodyController:
             self.F_qp[:] = res.F
             st.qp_status = res.status
             st.qp_iterations = res.iterations
+            self._tau_solved[:] = self.tau
+            self._solved = True
             if st.fallback_streak:
                 st.recoveries += 1
                 log.info("QP solved again after %d failed ticks", st.fallback_streak)
@@ -541,7 +555,9 @@ class WholeBodyController:
             self._q_hold[:] = q[7:]
         st.fallback_streak += 1
         st.fallback_streak_max = max(st.fallback_streak_max, st.fallback_streak)
-        if finite:
+        if finite and self._solved and st.fallback_streak <= self.cfg.safe_reuse_ticks:
+            self.tau[:] = self._tau_solved
+        elif finite:
             pd_torque(q[7:], v[NB:], self._q_hold, 0.0, self.pd_kp, self.pd_kd, self.tau)
             self.tau += self.dyn.gravity(q)[NB:]
         else:
@@ -552,15 +568,28 @@ class WholeBodyController:
         if st.fallbacks <= 10 or st.fallbacks % 1000 == 0:
             log.warning("QP fallback #%d (status %s)", st.fallbacks, st.qp_status)
         if finite and st.fallback_streak == self.cfg.safe_reanchor_ticks:
-            self.reanchor(q)
+            self.reanchor(self._t, q, v)
 
-    def reanchor(self, q: np.ndarray) -> None:
-        """Hold the measured posture and base pose ``q`` (36,): the reference's trajectory is
-        dropped, the hand's force loop restarts."""
+    def reanchor(self, t: float, q: np.ndarray, v: np.ndarray) -> None:
+        """Re-anchor the reference at the measured state at time ``t`` (s): the joints brake
+        from ``v`` to rest (module docstring), the base holds the pose of ``q``; the
+        trajectory is dropped, the hand's force loop restarts."""
         st = self.stats
         st.reanchors += 1
-        if self.reference is not None:
-            self.reference.set_hold(q[7:])
+        qj, vj = q[7:].copy(), v[NB:].copy()
+        duration = max(0.1, 2.0 * float(np.max(np.abs(vj))) / self.cfg.safe_brake_acceleration)
+        zero = np.zeros_like(qj)
+        brake = QuinticTrajectory(
+            [0.0, duration],
+            np.vstack([qj, qj + 0.5 * duration * vj]),
+            np.vstack([vj, zero]),
+            np.vstack([zero, zero]),
+            names=self.joint_names,
+        )
+        if self.reference is None:
+            self.reference = JointReference(self.joint_names, qj, out=self._ref[:, 7:])
+        self.reference.set_hold(qj)
+        self.reference.set_trajectory(brake, t)
         self._pending = None
         self._base_ref = q[:7].copy()
         self._q_ref[:7] = self._base_ref
