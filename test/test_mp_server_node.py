@@ -217,10 +217,9 @@ def test_motion_starts_at_rest_at_the_current_posture(graph):
     most transfer.max_speed brings it to the motion's own start (issue 9: pinning the
     motion's first frames there instead whipped the shoulder at 8.7 rad/s)."""
     import numpy as np
-
-    from primitive_wbc.params import load_params
     from sensor_msgs.msg import JointState
 
+    from primitive_wbc.params import load_params
     from primitive_wbc.robot import SEATED_POSTURE, joint_names, load_pinocchio_model
 
     node, clients, _ = graph
