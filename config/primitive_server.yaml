@@ -20,7 +20,8 @@ primitive_server:
       max_samples: 10000       # most trajectory points (and resampled frames) of a Recognize
     ik:
       tolerance: 0.02          # m, largest miss of a "touch here" goal (IK and result)
-      base_position: [0.0, 0.0, 0.4708]   # pelvis in the world (seated scene), m
+      # pelvis in the world (seated scene) until /base_state gives the measured one, m
+      base_position: [0.0, 0.0, 0.4708]
       base_quaternion: [0.0, 0.0, 0.0, 1.0]  # x, y, z, w
     approach:                  # guarded approach of a touch goal with a surface normal
       distance: 0.03           # m, pre-contact stand-off along the normal

@@ -34,6 +34,7 @@ from rclpy.node import Node
 from rclpy.qos import QoSProfile
 from rclpy.serialization import deserialize_message
 from rclpy.service_introspection import ServiceIntrospectionState
+from nav_msgs.msg import Odometry
 from sensor_msgs.msg import JointState
 from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
 
@@ -75,8 +76,10 @@ _DESCRIPTIONS = {
     "recognition.max_samples": "most points (and resampled frames) of a Recognize request",
     "synthesis.random_seed": "seed of the random initial guess",
     "ik.tolerance": "largest miss of a task-space goal (IK and result), m",
-    "ik.base_position": "pelvis position in the world for task-space goals, m",
-    "ik.base_quaternion": "pelvis orientation (x, y, z, w) for task-space goals",
+    "ik.base_position": "pelvis position in the world for task-space goals until a "
+    "/base_state arrives, m",
+    "ik.base_quaternion": "pelvis orientation (x, y, z, w) for task-space goals until a "
+    "/base_state arrives",
     "introspection": "publish service events (CONTENTS) for the recorder",
     "approach.distance": "guarded approach: pre-contact stand-off along the normal, m",
     "approach.speed": "guarded approach: creep speed of the link, m/s",
@@ -206,11 +209,14 @@ class PrimitiveServer(Node):
         self.rng = np.random.default_rng(int(p["synthesis"]["random_seed"]))
         self.start_from_current = bool(p["start_from_current"])
         self._current_raw: bytes | None = None
+        self._base_raw: bytes | None = None
 
         t0 = time.monotonic()
         self.primitives = primitives if primitives is not None else load_primitives(p["library"])
         model = load_pinocchio_model()
         self.ik = ReachIK(p["ik"]["base_position"], p["ik"]["base_quaternion"], model=model)
+        #: the pelvis pose of task-space goals until a /base_state arrives
+        self._configured_base = self.ik.base.copy()
         lower, upper, _ = joint_limits(model)
         robot_names = joint_names(model)
         self.resolvers = {}
@@ -234,6 +240,12 @@ class PrimitiveServer(Node):
             # raw: the 1 kHz stream is kept as bytes, decoded only when a motion starts
             self.joint_state_sub = self.create_subscription(
                 JointState, topics.JOINT_STATES, self.joint_state_callback, 1, raw=True
+            )
+            # the measured pelvis pose: "touch here" goals are points in the world, and a
+            # seated robot's pelvis pitches by degrees over a run (6 deg after 30 s measured),
+            # which moves the hand by centimetres
+            self.base_state_sub = self.create_subscription(
+                Odometry, topics.BASE_STATE, self.base_state_callback, 1, raw=True
             )
         self._primitive_services = [
             self.create_service(Synthesize, topics.SYNTHESIZE, self.synthesize_callback),
@@ -278,6 +290,8 @@ class PrimitiveServer(Node):
 
     # ------------------------------------------------------------------ synthesize
     def _synthesize(self, request: Synthesize.Request, response: Synthesize.Response) -> None:
+        base = self._measured_base() if self.start_from_current else None
+        self.ik.base[:] = self._configured_base if base is None else base
         cfg = self.config
         prim = self.primitives.get(request.primitive)
         if prim is None:
@@ -443,6 +457,24 @@ class PrimitiveServer(Node):
                 f"({sol.error_m * 1e3:.0f} mm)"
             )
         return creep_frames(q_pre, sol.posture[order], cfg.approach, prim.frame_rate)
+
+    def base_state_callback(self, raw: bytes) -> None:
+        """Keep the robot's latest base state (serialized) for task-space goals."""
+        self._base_raw = raw
+
+    def _measured_base(self) -> np.ndarray | None:
+        """The latest pelvis pose (7,) in the world (m, quaternion x, y, z, w), or None."""
+        if self._base_raw is None:
+            return None
+        msg = deserialize_message(self._base_raw, Odometry)
+        p, o = msg.pose.pose.position, msg.pose.pose.orientation
+        base = np.array([p.x, p.y, p.z, o.x, o.y, o.z, o.w])
+        norm = float(np.linalg.norm(base[3:]))
+        if not np.all(np.isfinite(base)) or abs(norm - 1.0) > 1e-3:
+            self.get_logger().warning("ignored a base state that is not a finite unit pose")
+            return None
+        base[3:] /= norm
+        return base
 
     def joint_state_callback(self, raw: bytes) -> None:
         """Keep the robot's latest joint state (serialized) for motions that start from it."""

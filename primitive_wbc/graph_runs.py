@@ -75,9 +75,16 @@ def reach_trajectory(start_s: float = REACH_START_S):
     return msg
 
 
-def run_scripted(graph: Graph, sim_s: float, trajectory=None, wall_timeout: float | None = None):
+def run_scripted(
+    graph: Graph,
+    sim_s: float,
+    trajectory=None,
+    wall_timeout: float | None = None,
+    on_release=None,
+):
     """With ``graph`` up and held: publish ``trajectory`` (latched), wait until the controller
-    has matched it, release the world and wait until sim time ``sim_s`` (s).
+    has matched it, release the world (then call ``on_release()`` if given) and wait until
+    sim time ``sim_s`` (s).
 
     Returns the wall time (s) from the release to ``sim_s``.
 
@@ -121,6 +128,8 @@ def run_scripted(graph: Graph, sim_s: float, trajectory=None, wall_timeout: floa
         node.create_subscription(Clock, topics.CLOCK, on_clock, 10)
         t0 = time.monotonic()
         graph.release_world()
+        if on_release is not None:
+            on_release()
         limit = 20.0 * sim_s + 60.0 if wall_timeout is None else wall_timeout
         while now[0] < sim_s:
             if time.monotonic() - t0 > limit:

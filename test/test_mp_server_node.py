@@ -450,3 +450,50 @@ def test_a_bad_parameter_at_startup_stops_the_server_with_its_name():
     )
     assert proc.returncode != 0
     assert "synthesis.w_g" in proc.stdout + proc.stderr, proc.stderr[-2000:]
+
+
+def test_touch_goals_use_the_measured_pelvis_pose(graph):
+    """A "touch here" point is in the world: with /base_state the IK places the hand there
+    from the measured pelvis pose (a seated G1 pitches forward by degrees over a run), not
+    from the configured one."""
+    import numpy as np
+    from nav_msgs.msg import Odometry
+
+    from motion_primitive_pkg.goals import ReachIK
+    from primitive_wbc.params import load_params
+    from primitive_wbc.robot import SEATED_POSTURE, posture_vector
+
+    node, clients, _ = graph
+    pitch = np.radians(6.0)
+    base = np.array([0.01, 0.0, 0.468, 0.0, np.sin(pitch / 2), 0.0, np.cos(pitch / 2)])
+    odom = Odometry()
+    p, o = odom.pose.pose.position, odom.pose.pose.orientation
+    p.x, p.y, p.z = base[:3]
+    o.x, o.y, o.z, o.w = base[3:]
+    pub = node.create_publisher(Odometry, topics.BASE_STATE, 10)
+    try:
+        for _ in range(20):
+            pub.publish(odom)
+            spin_for(node, 0.05)
+        point = np.array([0.62, -0.16, 0.70])
+        req = Synthesize.Request(primitive="touch_right_hand", duration=1.0, execute=False)
+        g = Goal(frame=-1, link="right_hand_contact")
+        g.point.x, g.point.y, g.point.z = point.tolist()
+        req.goals = [g]
+        res = call(node, clients["synthesize"], req)
+        assert res.success, res.message
+    finally:
+        # back to the upright pelvis for the tests after this one
+        o.x, o.y, o.z, o.w = 0.0, 0.0, 0.0, 1.0
+        p.x, p.y, p.z = load_params("primitive_server")["ik"]["base_position"]
+        for _ in range(10):
+            pub.publish(odom)
+            spin_for(node, 0.05)
+        node.destroy_publisher(pub)
+    names = list(res.trajectory.joint_names)
+    measured, upright = ReachIK(base[:3], base[3:]), ReachIK()
+    q = posture_vector(measured.joint_names, SEATED_POSTURE)
+    q[[measured.joint_names.index(n) for n in names]] = res.trajectory.points[-1].positions
+    tol = load_params("primitive_server")["ik"]["tolerance"]
+    assert np.linalg.norm(measured.frame_position(q) - point) < tol
+    assert np.linalg.norm(upright.frame_position(q) - point) > 0.02  # the pose matters
