@@ -51,11 +51,22 @@ log = logging.getLogger(__name__)
 _SOLVED = proxsuite.proxqp.QPSolverOutput.PROXQP_SOLVED
 _SOLVED_INT = int(_SOLVED.value)
 _WARM = proxsuite.proxqp.InitialGuess.WARM_START_WITH_PREVIOUS_RESULT
+_COLD = proxsuite.proxqp.InitialGuess.NO_INITIAL_GUESS
 # reductions without ndarray methods' Python-level wrappers
 _max = np.maximum.reduce
 _min = np.minimum.reduce
 _sum = np.add.reduce
 
+
+#: Largest distance (N, N m; m/s^2 for the base slack) between ProxSuite's optimum and its
+#: polish by the KKT solve of its active set (:meth:`ConsistentQP._active_set_step`):
+#: measured 1e-9 and below where both are the optimum, far above where the set is wrong.
+_POLISH_TOL = 1e-5
+#: ProxSuite's optimum where no polish applies is rounded to this grid (2^-30 ~ 1e-9 of its
+#: units, far below its eps_abs): only a value within ~1e-13 of a grid point could still
+#: round two ways between two runs.
+_GRID = 2.0**-30
+_GRID_INV = 2.0**30
 
 #: Stand-in for an unbounded inequality side, N or N m.
 BIG = 1e6
@@ -114,6 +125,15 @@ class QPResult:
 
 
 def _make_qp(n: int, n_eq: int, n_in: int, cfg: ControllerConfig):
+    """A dense ProxSuite QP of these sizes, its workspace allocated here, once.
+
+    ``init`` (re)allocates ProxSuite's workspace, and the dense solve's last bits depend on
+    where that memory lands (measured: the same QP solved by two objects of the same
+    process gave two results 1e-13 apart, one per alignment of their buffers). So ``init``
+    runs only here, on placeholder data of the right sizes, and every solve after it is an
+    ``update`` (:meth:`_BaseQP._run`): a controller then computes the same torques from the
+    same states whatever else its process allocated in between.
+    """
     qp = proxsuite.proxqp.dense.QP(n, n_eq, n_in)
     s = qp.settings
     s.eps_abs = cfg.qp_eps_abs
@@ -123,6 +143,13 @@ def _make_qp(n: int, n_eq: int, n_in: int, cfg: ControllerConfig):
     s.max_iter_in = cfg.qp_max_iter  # a failing solve must stay cheap (default 1500 inner)
     s.verbose = False
     s.initial_guess = _WARM
+    if n_in:
+        qp.init(
+            np.eye(n), np.zeros(n), np.zeros((n_eq, n)), np.zeros(n_eq),
+            np.zeros((n_in, n)), -np.ones(n_in), np.ones(n_in),
+        )  # fmt: skip
+    else:
+        qp.init(np.eye(n), np.zeros(n), np.zeros((n_eq, n)), np.zeros(n_eq), None, None, None)
     return qp
 
 
@@ -161,7 +188,8 @@ class _BaseQP:
         return False
 
     def _run(self, H, g, A, b, C, l, u) -> np.ndarray | None:
-        """Init once, then update + warm-started solve; None if the data are not finite."""
+        """Update + warm-started solve (the first, and after a failure: cold); None if the
+        data are not finite or no solve succeeds."""
         t0 = time.perf_counter()
         if not self._finite_data(g, b):
             self.result.solve_us = (time.perf_counter() - t0) * 1e6
@@ -169,32 +197,37 @@ class _BaseQP:
         qp = self.qp
         warm = self._initialized
         if not warm:
-            qp.init(H, g, A, b, C, l, u)
+            x = self._cold(H, g, A, b, C, l, u)
             self._initialized = True
-        elif self._warm_mu is None:
-            qp.update(H, g, A, b, C, l, u)
         else:
-            qp.update(H, g, A, b, C, l, u, mu_eq=self._warm_mu[0], mu_in=self._warm_mu[1])
-        qp.solve()
-        res = qp.results
-        x = res.x
-        ok = self._gate(x, res.info.status)
+            if self._warm_mu is None:
+                qp.update(H, g, A, b, C, l, u)
+            else:
+                qp.update(H, g, A, b, C, l, u, mu_eq=self._warm_mu[0], mu_in=self._warm_mu[1])
+            qp.solve()
+            x = qp.results.x
+        ok = self._gate(x, qp.results.info.status)
         if not ok and warm:
             # A warm start far from the solution can end "primal infeasible" on a feasible
             # problem (FACTS.md): retry once from a cold start before falling back.
             self.cold_retries += 1
-            qp.init(H, g, A, b, C, l, u)
-            qp.solve()
-            res = qp.results
-            x = res.x
-            ok = self._gate(x, res.info.status)
-        self.result.iterations = res.info.iter
+            x = self._cold(H, g, A, b, C, l, u)
+            ok = self._gate(x, qp.results.info.status)
+        self.result.iterations = qp.results.info.iter
         self.result.solve_us = (time.perf_counter() - t0) * 1e6
         if not ok:
             # Do not warm-start the next solve from a failed one.
             self._initialized = False
             return None
         return x
+
+    def _cold(self, H, g, A, b, C, l, u) -> np.ndarray:
+        """A solve from a fresh ``init`` (ProxSuite's cold start: its preconditioner, its
+        default proximal parameters, no initial guess)."""
+        qp = self.qp
+        qp.init(H, g, A, b, C, l, u)
+        qp.solve()
+        return qp.results.x
 
 
 class PaperQP(_BaseQP):
@@ -397,6 +430,9 @@ class ConsistentQP(_BaseQP):
         #: Solves done by the active-set step, and by ProxSuite.
         self.active_set_solves = 0
         self.proxsuite_solves = 0
+        #: ProxSuite solves replaced by the (bit-reproducible) KKT solve of their active set
+        self.polished_solves = 0
+        self._x_grid = np.zeros(self.n)
 
     def project(
         self,
@@ -554,6 +590,19 @@ class ConsistentQP(_BaseQP):
             self._ws = None
             return None
         self._set_working_set(self.qp.results.z, x)
+        # Polish: the optimum from the KKT system of ProxSuite's active set. It is the same
+        # optimum (to eps_abs), but bit-reproducible: ProxSuite's dense solve depends on where
+        # its buffers land in memory (measured: two results 1e-13 apart for the same QP in one
+        # process), so a run would not be a function of its inputs; LAPACK's LU here is not.
+        if self.cfg.qp_active_set_step:
+            polished = self._active_set_step(H, g, near=x)
+            if polished is not None:
+                self.polished_solves += 1
+                x = polished
+            else:  # (rare: a wrong or ill-posed set) its last bits, well below eps_abs, go
+                x = np.multiply(x, _GRID_INV, out=self._x_grid)
+                np.round(x, out=x)
+                x *= _GRID
         r.solve_us = (time.perf_counter() - t0) * 1e6
         return x
 
@@ -591,7 +640,9 @@ class ConsistentQP(_BaseQP):
         )
         self._ws_new = True
 
-    def _active_set_step(self, H: np.ndarray, g: np.ndarray) -> np.ndarray | None:
+    def _active_set_step(
+        self, H: np.ndarray, g: np.ndarray, near: np.ndarray | None = None
+    ) -> np.ndarray | None:
         """The optimum if the last working set W is still the optimal active set, else None.
 
         Solves the QP with W's rows as equalities, i.e. the KKT system
@@ -608,6 +659,11 @@ class ConsistentQP(_BaseQP):
         multiplier in its friction cone. These are the optimality conditions of the convex QP:
         the solution is the one ProxSuite converges to, without its iterations. Singular
         systems (degenerate working sets) are refused.
+
+        With ``near`` (an optimum ProxSuite just certified, from whose multipliers W was
+        taken), the multiplier tests are replaced by ``|x - near| <= polish_tol``: on a
+        degenerate working set (more active rows than the forces they bound need: the
+        multipliers are not unique, the LU's are arbitrary) x is still that optimum.
         """
         rows, take, sign, P, cone, cone_pinned = self._ws
         n, ne, k, npin = self.n, NB, len(rows), P.shape[0]
@@ -646,6 +702,8 @@ class ConsistentQP(_BaseQP):
         # written so that a NaN fails each test
         if not (_max(Cx - self.u) <= eps and _max(self.l - Cx) <= eps):
             return None
+        if near is not None:
+            return x if _max(np.abs(x - near)) <= _POLISH_TOL else None
         if k and not _min(sol[n + m :] * sign) >= -eps:  # multiplier signs
             return None
         cone = cone_pinned if self._pinned else cone
