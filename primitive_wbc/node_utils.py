@@ -5,6 +5,8 @@
 
 from __future__ import annotations
 
+import signal
+import threading
 from collections.abc import Callable
 
 import rclpy
@@ -22,35 +24,97 @@ LATCHED_QOS = QoSProfile(
 )
 
 
+class ShutdownRequested(KeyboardInterrupt):
+    """Raised by :class:`StoppableExecutor` between callbacks once SIGINT / SIGTERM came."""
+
+
+class StoppableExecutor:
+    """An executor whose ``spin_once`` raises :class:`ShutdownRequested` after a stop signal.
+
+    The check runs before and after the wrapped executor's ``spin_once``, never inside a
+    callback, so a node's own loop (``run``) ends where no callback is half done. Every other
+    attribute is the wrapped executor's.
+    """
+
+    def __init__(self, executor, stop: threading.Event) -> None:
+        self._executor = executor
+        self._stop = stop
+
+    def spin_once(self, timeout_sec: float | None = None) -> None:
+        if self._stop.is_set():
+            raise ShutdownRequested
+        self._executor.spin_once(timeout_sec=timeout_sec)
+        if self._stop.is_set():
+            raise ShutdownRequested
+
+    def __getattr__(self, name: str):
+        return getattr(self._executor, name)
+
+
+def _install_stop_handlers(stop: threading.Event) -> dict:
+    """SIGINT and SIGTERM set ``stop`` (a second one raises KeyboardInterrupt at once).
+
+    Returns the previous handlers, for :func:`signal.signal` to restore.
+    """
+
+    def handler(signum: int, frame: object) -> None:
+        if stop.is_set():  # asked twice: stop now, wherever the main thread is
+            raise KeyboardInterrupt
+        stop.set()
+
+    return {s: signal.signal(s, handler) for s in (signal.SIGINT, signal.SIGTERM)}
+
+
 def spin_node(make_node: Callable, args=None, executor_factory: Callable | None = None) -> None:
-    """Create a node, spin it in a ``spin_once`` loop until shutdown, clean up.
+    """Create a node, spin it in a ``spin_once`` loop until SIGINT / SIGTERM, clean up.
 
     ``spin_once`` loops because rclpy 7.1.6's MultiThreadedExecutor runs at ~15 Hz here and
-    ``EventsExecutor.spin()`` hangs (FACTS.md). A node with its own loop provides ``run``.
+    ``EventsExecutor.spin()`` hangs (FACTS.md). A node with its own loop provides
+    ``run(executor)``; its executor's ``spin_once`` raises :class:`ShutdownRequested` once a
+    stop signal came.
+
+    A stop signal only sets a flag: the loop ends after the callback that is running, then
+    the node is destroyed and the context shut down, in that order, on this thread. (With
+    rclpy's own handlers, Python raised KeyboardInterrupt inside whichever callback was
+    running, which the EventsExecutor logs as ``[FATAL] Exception in 'subscriptions'
+    callback`` with a trace, while rclpy's signal thread shut the context down under it.)
+    Called from another thread than the main one, rclpy's handlers are kept.
     """
     from rclpy.executors import SingleThreadedExecutor
+    from rclpy.signals import SignalHandlerOptions
 
-    rclpy.init(args=args)
+    own_handlers = threading.current_thread() is threading.main_thread()
+    stop = threading.Event()
+    previous: dict = {}
+    if own_handlers:
+        rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
+        previous = _install_stop_handlers(stop)
+    else:
+        rclpy.init(args=args)
     node = None
     try:
         node = make_node()
         executor = (executor_factory or SingleThreadedExecutor)()
         executor.add_node(node)
         if hasattr(node, "run"):
-            node.run(executor)
+            node.run(StoppableExecutor(executor, stop))
         else:
-            while rclpy.ok():
+            while rclpy.ok() and not stop.is_set():
                 executor.spin_once(timeout_sec=0.1)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     except RuntimeError:
-        # EventsExecutor.spin_once can raise a RuntimeError when a signal shuts the context
-        # down mid-spin; a shutdown is a clean exit, anything else is a real error
+        # EventsExecutor.spin_once can raise a RuntimeError when the context is shut down
+        # from elsewhere mid-spin; a shutdown is a clean exit, anything else is a real error
         if rclpy.ok():
             raise
     finally:
-        if node is not None:
-            if hasattr(node, "close"):
-                node.close()
-            node.destroy_node()
-        rclpy.try_shutdown()
+        try:
+            if node is not None:
+                if hasattr(node, "close"):
+                    node.close()
+                node.destroy_node()
+            rclpy.try_shutdown()
+        finally:
+            for signum, handler in previous.items():
+                signal.signal(signum, handler)
