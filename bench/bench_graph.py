@@ -42,6 +42,7 @@ from bench.bench_recorder import cpu_seconds  # noqa: E402
 from primitive_wbc import topics  # noqa: E402
 from primitive_wbc.bringup import Graph, NodeSpec, default_specs  # noqa: E402
 from primitive_wbc.recording import read_summary  # noqa: E402
+from primitive_wbc.ros_env import use_isolated_ros_env  # noqa: E402
 
 
 def watch(graph: Graph, window: float, use_clock: bool) -> dict:
@@ -151,7 +152,7 @@ def main() -> None:
     parser.add_argument("--controller", choices=("torque_controller", "echo"), default=None)
     parser.add_argument("--skip", action="append", default=[], help="leave this node out")
     opts = parser.parse_args()
-    os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"  # as the graph's processes
+    use_isolated_ros_env()  # this process's DDS as the graph's (its domain is set per run)
     controller = opts.controller
     if controller is None:
         has_node = (ROOT / "wbc_controller_pkg" / "torque_controller_node.py").is_file()

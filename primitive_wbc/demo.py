@@ -18,7 +18,6 @@ import argparse
 import json
 import logging
 import math
-import os
 import sys
 import time
 from dataclasses import asdict, dataclass, replace
@@ -27,6 +26,7 @@ from pathlib import Path
 from primitive_wbc import report, topics
 from primitive_wbc.bringup import Graph, default_specs
 from primitive_wbc.params import load_params
+from primitive_wbc.ros_env import use_isolated_ros_env
 
 log = logging.getLogger("primitive_wbc.demo")
 
@@ -108,8 +108,7 @@ def run_touch(
     graph = Graph(specs=specs, bag_dir=bag_dir, bag_name=bag_name, log_dir=log_dir / bag_name)
     wall0 = time.monotonic()
     with graph:
-        os.environ["ROS_DOMAIN_ID"] = str(graph.domain_id)
-        os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
+        use_isolated_ros_env(graph.domain_id)  # this process's client: as the graph's
         rclpy.init()
         node = rclpy.create_node("primitive_wbc_demo")
         try:

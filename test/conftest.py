@@ -1,9 +1,12 @@
-"""Test session set-up: every ROS node test runs on its own DDS domain, localhost only."""
+"""Test session set-up: every ROS node test runs on its own DDS domain, this machine only.
+
+The pytest process takes the environment of :func:`primitive_wbc.ros_env.isolated_ros_env`
+(loopback-only Fast DDS profile, unless ``PRIMITIVE_WBC_NETWORK=hosts``) before any test
+imports rclpy, so its own nodes and the processes it starts share it.
+"""
 
 import os
 
-# Set before any test imports rclpy: a domain of this pytest process only.
-os.environ["ROS_DOMAIN_ID"] = str(os.getpid() % 100 + 1)
-os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
-os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
-os.environ.setdefault("OMP_NUM_THREADS", "1")
+from primitive_wbc.ros_env import use_isolated_ros_env
+
+use_isolated_ros_env(os.getpid() % 100 + 1)

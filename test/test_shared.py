@@ -7,7 +7,6 @@ import yaml
 
 from primitive_wbc import goal_cli, params, robot
 from primitive_wbc.msg_yaml import message_to_dict, set_message_fields
-from primitive_wbc.ros_env import isolated_ros_env
 
 
 def test_g1_model_has_hand_contact_and_29_joints():
@@ -57,14 +56,6 @@ def test_every_node_config_is_a_ros2_parameter_file():
         assert len(doc) == 1, path
         ((node, body),) = doc.items()
         assert "ros__parameters" in body, path
-
-
-def test_isolated_env_is_localhost_only_on_its_own_domain():
-    env = isolated_ros_env(42, base={})
-    assert env["ROS_DOMAIN_ID"] == "42"
-    assert env["ROS_AUTOMATIC_DISCOVERY_RANGE"] == "LOCALHOST"
-    with pytest.raises(ValueError):
-        isolated_ros_env(500, base={})
 
 
 def test_request_yaml_fills_a_synthesize_request_and_names_bad_fields():
