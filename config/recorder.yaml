@@ -13,3 +13,4 @@ recorder:
     drain_max: 5.0           # s at most of draining (for publishers that keep going)
     executor: events         # events (rclpy EventsExecutor) or single
     stamp_topics: /robot_state  # header stamps that advance the sim time (with /clock)
+    stamp_max_ahead: 1.0     # s a header stamp may lead /clock to count as sim time

@@ -22,7 +22,11 @@ install without rosbag2:
   first, as rosbag2 with ``--use-sim-time``): that of ``/clock``, or the header stamp of a
   ``stamp_topics`` message (``/robot_state``: sim_bridge publishes it every step at the sim
   time of its stamp, ``/clock`` only every 10th step); such a message and a ``/clock``
-  message are stamped with their own time. "Received" means taken by the executor: when
+  message are stamped with their own time. A header stamp counts only if it is plausible
+  (:class:`primitive_wbc.recording.SimClock`: at most ``stamp_max_ahead`` s after the latest
+  ``/clock``, and not before the topic's last one): a stray publisher's stamp of 1e8 s
+  does not stretch the bag to 3 years; such a message is recorded at the current sim time,
+  warned about once, and counted at the close. "Received" means taken by the executor: when
   the recorder is behind (2 busy cores), rclpy's EventsExecutor takes a burst of one topic
   before the messages of the others queued meanwhile, and a burst of another topic is then
   stamped early. (Exact stamps for every topic need each message's receive time, which
@@ -39,7 +43,7 @@ Parameters: ``bag_dir`` (default ``bags``), ``bag_name`` (default ``run_<UTC dat
 ``include``, ``exclude``, ``depth``, ``discovery_period``, ``compression``, ``drain_quiet``,
 ``drain_max``,
 ``executor`` (``events``: rclpy's EventsExecutor, ~2x cheaper per message here; ``single``),
-``stamp_topics``.
+``stamp_topics``, ``stamp_max_ahead``.
 """
 
 from __future__ import annotations
@@ -47,6 +51,7 @@ from __future__ import annotations
 import faulthandler
 import importlib
 import json
+import math
 import re
 import signal
 import time
@@ -64,7 +69,7 @@ from std_srvs.srv import Trigger
 
 from primitive_wbc import topics
 from primitive_wbc.msg_defs import complete_definition
-from primitive_wbc.recording import BagSummary, BagWriter, clock_stamp_ns, qos_profile
+from primitive_wbc.recording import BagSummary, BagWriter, SimClock, clock_stamp_ns, qos_profile
 
 _INFINITE_NS = 9223372036854775807
 
@@ -93,6 +98,12 @@ PARAMETERS = {
         "/robot_state",
         "topics (comma-separated) whose header stamp is the sim time they were published at: "
         "it advances the sim time of the stamps as /clock does",
+    ),
+    "stamp_max_ahead": (
+        1.0,
+        "s (> 0) a stamp_topics header stamp may be ahead of the latest /clock to count as "
+        "sim time; a later (or an earlier than the topic's last) one is recorded at the "
+        "current sim time and counted",
     ),
 }
 
@@ -151,8 +162,11 @@ class RecorderNode(Node):
             raise ValueError(f"executor must be 'events' or 'single', got {self.executor_kind!r}")
         if self.depth < 1:
             raise ValueError(f"depth must be >= 1, got {self.depth}")
+        max_ahead = float(p["stamp_max_ahead"])
+        if not math.isfinite(max_ahead) or max_ahead <= 0.0:
+            raise ValueError(f"stamp_max_ahead must be a finite number > 0 s, got {max_ahead}")
         self.bag = BagWriter(Path(p["bag_dir"]) / name, compression=p["compression"])
-        self.clock_ns = 0
+        self.sim = SimClock(round(max_ahead * 1e9))
         self.stamp_topics = {t.strip() for t in p["stamp_topics"].split(",") if t.strip()}
         self.received = 0
         self._subs: dict[str, object] = {}
@@ -257,12 +271,12 @@ class RecorderNode(Node):
             def callback(
                 data: bytes, topic: str = topic, stamps: bool = topic in self.stamp_topics
             ) -> None:
-                if stamps:  # its Header's stamp (first in the CDR) is the sim time now
-                    self.clock_ns = clock_stamp_ns(data)
+                if stamps:  # its Header's stamp (first in the CDR): the sim time, if plausible
+                    self._stamp(topic, data)
                 self.received += 1
                 if topic not in bag_topics:
                     self._register(topic)
-                self.bag.write(topic, data, self.clock_ns)
+                self.bag.write(topic, data, self.sim.now_ns)
 
         self._types[topic] = type_name
         self._qos[topic] = (reliable, latched)
@@ -287,17 +301,45 @@ class RecorderNode(Node):
             ]
         self.bag.add_topic(topic, self._types[topic], offered)
 
+    def _stamp(self, topic: str, data: bytes) -> None:
+        """Take a ``stamp_topics`` message's header stamp as sim time if it is plausible."""
+        try:
+            t_ns = clock_stamp_ns(data)
+        except ValueError:
+            t_ns = None
+        if self.sim.stamp(topic, t_ns) or self.sim.rejected[topic] > 1:
+            return
+        if self.sim.clock_ns is None:
+            clock = "no /clock yet"
+        else:
+            clock = f"latest /clock {self.sim.clock_ns * 1e-9:.3f} s"
+        stamp = "unreadable" if t_ns is None else f"{t_ns * 1e-9:.3f} s"
+        self.get_logger().warn(
+            f"{topic}: header stamp {stamp} is no plausible sim time ({clock}, "
+            f"stamp_max_ahead {self.sim.max_ahead_ns * 1e-9:g} s, or before the topic's last "
+            f"stamp): recorded at {self.sim.now_ns * 1e-9:.3f} s; further ones are counted"
+        )
+
     def clock_callback(self, data: bytes) -> None:
         """Advance the sim time stamp; record the message if /clock is recorded."""
-        self.clock_ns = clock_stamp_ns(data)
+        try:
+            t_ns = self.sim.clock(clock_stamp_ns(data))
+        except ValueError:  # not a Clock (a publisher of another type under the name)
+            t_ns = self.sim.now_ns
         self.received += 1
         if topics.CLOCK in self._subs:
             if topics.CLOCK not in self.bag.topics:
                 self._register(topics.CLOCK)
-            self.bag.write(topics.CLOCK, data, self.clock_ns)
+            self.bag.write(topics.CLOCK, data, t_ns)
 
     def close(self) -> BagSummary:
         """Close the bag (idempotent); topics subscribed but silent are listed with 0."""
+        for topic, n in sorted(self.sim.rejected.items()):
+            self.get_logger().warn(
+                f"{topic}: {n} header stamps were no plausible sim time (recorded at the "
+                "current sim time)"
+            )
+        self.sim.rejected.clear()
         if not self.bag.closed:
             for topic in self._subs:
                 if topic not in self.bag.topics:

@@ -126,6 +126,64 @@ def clock_stamp_ns(cdr: bytes) -> int:
     return sec * 1_000_000_000 + nanosec
 
 
+class SimClock:
+    """The sim time that stamps a recording: ``/clock``, advanced between two ``/clock``
+    messages by the header stamps of ``stamp_topics`` that are plausible.
+
+    A header stamp is anyone's word (a stray publisher, a replay on the wrong domain): it
+    becomes the sim time only if it is at most ``max_ahead_ns`` after the latest ``/clock``
+    (0 before the first) and not earlier than the last accepted stamp of its topic. Otherwise
+    the message is recorded at the current sim time and counted in :attr:`rejected`. A
+    ``/clock`` that goes back (a simulation reset) starts the stamps over. ``/clock`` itself
+    is always taken.
+
+    Parameters
+    ----------
+    max_ahead_ns
+        How far (ns, > 0) a header stamp may be ahead of the latest ``/clock``.
+    """
+
+    def __init__(self, max_ahead_ns: int) -> None:
+        if not max_ahead_ns > 0:
+            raise ValueError(f"max_ahead_ns must be > 0, got {max_ahead_ns}")
+        self.max_ahead_ns = int(max_ahead_ns)
+        #: ns, the log time of the next message
+        self.now_ns = 0
+        #: ns, the latest /clock (None before the first)
+        self.clock_ns: int | None = None
+        #: messages per topic whose header stamp was not taken as sim time
+        self.rejected: dict[str, int] = {}
+        self._last: dict[str, int] = {}
+
+    def clock(self, t_ns: int) -> int:
+        """A ``/clock`` message at ``t_ns`` (ns): the sim time now. Returns it."""
+        if self.clock_ns is not None and t_ns < self.clock_ns:
+            self._last.clear()
+        self.clock_ns = self.now_ns = t_ns
+        return t_ns
+
+    def stamp(self, topic: str, t_ns: int | None) -> bool:
+        """A message of ``topic`` with header stamp ``t_ns`` (ns; None: unreadable).
+
+        Returns
+        -------
+        bool
+            Whether the stamp was taken as the sim time (:attr:`now_ns`); if not, the message
+            is recorded at :attr:`now_ns` as it was and counted in :attr:`rejected`.
+        """
+        last = self._last.get(topic)
+        plausible = (
+            t_ns is not None
+            and t_ns <= (self.clock_ns or 0) + self.max_ahead_ns
+            and (last is None or t_ns >= last)
+        )
+        if not plausible:
+            self.rejected[topic] = self.rejected.get(topic, 0) + 1
+            return False
+        self._last[topic] = self.now_ns = t_ns
+        return True
+
+
 @dataclass
 class TopicInfo:
     """A topic of a bag: name, type, offered QoS profiles and how many messages it holds."""
