@@ -49,6 +49,11 @@ torque_controller:
       # it only if it meets the QP's optimality conditions to eps_abs; ProxSuite otherwise
       # (false: ProxSuite every tick, the same optimum at ~1.4x the tick cost).
       active_set_step: true
+      # paper: solve the QP of Eqs. 29-44 (diagonal cost, the 35 EoM rows as its only
+      # constraints) in closed form: one 35 x 35 Cholesky solve of its KKT conditions, checked
+      # against eps_abs (N, N m) on the EoM; singular -> the fallback, as a failed solve.
+      # false: ProxSuite's iterations (the same optimum to ~1e-7 N, N m, ~5x the cost).
+      paper_closed_form: true
     # A tick whose solve fails reuses the last solved torque for the first reuse_ticks failed
     # ticks in a row, then applies the fallback torque: gravity compensation plus the Eq. 45
     # joint PD (pd: gains) to the posture measured at the first failed tick, so the robot

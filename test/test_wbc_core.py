@@ -32,6 +32,25 @@ def seated_q(ctrl: WholeBodyController) -> np.ndarray:
     )
 
 
+#: The QP formulations: the paper's in closed form (the default) and by ProxSuite, the
+#: consistent one.
+QP_MODES = ["paper", "paper_proxsuite", "consistent"]
+
+
+def mode_config(cfg: ControllerConfig, mode: str, **overrides) -> ControllerConfig:
+    """``cfg`` in ``mode`` (one of QP_MODES, or ``pd``)."""
+    if mode == "paper_proxsuite":
+        return replace(cfg, mode="paper", qp_paper_closed_form=False, **overrides)
+    return replace(cfg, mode=mode, **overrides)
+
+
+def reach_q(ctrl: WholeBodyController) -> np.ndarray:
+    """The seated posture with the right arm raised towards the wall."""
+    q = seated_q(ctrl)
+    q[7 + ctrl.dyn.joint_index(list(robot.REACH_POSTURE))] = list(robot.REACH_POSTURE.values())
+    return q
+
+
 def random_state(ctrl: WholeBodyController, rng: np.random.Generator):
     """A seated-like random state: posture +- 0.3 rad, tilted base, random velocities."""
     q = seated_q(ctrl)
@@ -129,9 +148,9 @@ def _eom_residual(ctrl: WholeBodyController, q, v) -> float:
     return float(np.abs(lhs - rhs).max())
 
 
-@pytest.mark.parametrize("mode", ["paper", "consistent"])
+@pytest.mark.parametrize("mode", QP_MODES)
 def test_qp_satisfies_equation_of_motion_on_random_states(cfg, mode):
-    ctrl = WholeBodyController(cfg.with_mode(mode))
+    ctrl = WholeBodyController(mode_config(cfg, mode))
     rng = np.random.default_rng(42)
     for i in range(20):
         ctrl.reset()
@@ -142,12 +161,12 @@ def test_qp_satisfies_equation_of_motion_on_random_states(cfg, mode):
         assert _eom_residual(ctrl, q, v) < 1e-6
 
 
-@pytest.mark.parametrize("mode", ["paper", "consistent"])
+@pytest.mark.parametrize("mode", QP_MODES)
 def test_static_posture_reproduces_inverse_dynamics(cfg, model, mode):
     # no desired force, static posture, reference = the posture: tau is pin.rnea's with the
     # contact forces the QP returns
     zero = tuple(replace(c, wrench=(0.0,) * 6) for c in cfg.contacts)
-    ctrl = WholeBodyController(replace(cfg, mode=mode, contacts=zero, support_weight_share=0.0))
+    ctrl = WholeBodyController(mode_config(cfg, mode, contacts=zero, support_weight_share=0.0))
     q = seated_q(ctrl)
     v = np.zeros(ctrl.nv)
     tau = ctrl.update(0.0, q, v)
@@ -220,10 +239,11 @@ def test_command_within_torque_limits_when_the_reference_demands_too_much(cfg):
 
 
 # ----------------------------------------------------------------------------- fallback
-@pytest.mark.parametrize("mode", ["paper", "consistent"])
+@pytest.mark.parametrize("mode", ["paper_proxsuite", "consistent"])
 def test_fallback_on_forced_failure(cfg, mode):
-    # max_iter = 1 forces the solver to stop unsolved
-    ctrl = WholeBodyController(replace(cfg, mode=mode, qp_max_iter=1))
+    # max_iter = 1 forces ProxSuite to stop unsolved (the closed form: see
+    # test_paper_closed_form_reports_a_singular_system_and_falls_back)
+    ctrl = WholeBodyController(mode_config(cfg, mode, qp_max_iter=1))
     q = seated_q(ctrl)
     rng = np.random.default_rng(3)
     v = rng.normal(0.0, 0.5, ctrl.nv)
@@ -249,9 +269,9 @@ def test_no_fallback_in_normal_operation(cfg):
 
 
 # ----------------------------------------------------------------------------- hand contact
-@pytest.mark.parametrize("mode", ["paper", "consistent"])
+@pytest.mark.parametrize("mode", QP_MODES)
 def test_hand_contact_switch_does_not_make_the_torque_jump(cfg, mode):
-    ctrl = WholeBodyController(cfg.with_mode(mode))
+    ctrl = WholeBodyController(mode_config(cfg, mode))
     q = seated_q(ctrl)
     v = np.zeros(ctrl.nv)
     hand = cfg.hand
@@ -270,7 +290,7 @@ def test_hand_contact_switch_does_not_make_the_torque_jump(cfg, mode):
     assert steps[95:].max() < 0.05 * total + 1e-3  # ... but smoothly, never in one tick
     # desired hand force reached, ramped in: the command never exceeds it
     cmd = ctrl.F_cmd[ctrl.hand_slice]
-    if mode == "paper":
+    if mode.startswith("paper"):
         np.testing.assert_allclose(cmd, cfg.contact(hand).wrench[:3])
 
 
@@ -304,6 +324,10 @@ def test_config_from_yaml_and_validation(cfg):
     hand = cfg.contact(cfg.hand)
     assert hand.wrench[:3] == (-10.0, 0.0, 0.0)  # the hand pushes the wall with 10 N
     assert {c.link for c in cfg.contacts} >= {"left_ankle_roll_link", "right_ankle_roll_link"}
+    assert cfg.qp_paper_closed_form  # the YAML's switch; false: ProxSuite
+    assert not ControllerConfig.from_params(
+        {"qp": {"paper_closed_form": False}}
+    ).qp_paper_closed_form
     with pytest.raises(ValueError):
         replace(cfg, mode="nope")
     with pytest.raises(ValueError):
@@ -485,3 +509,141 @@ def test_measured_wrenches_as_one_array_equal_the_mapping(cfg):
         np.testing.assert_array_equal(mapping[c.link], W[i])
     with pytest.raises(ValueError, match="shape"):
         a.update(0.001, q, v, W[:-1])
+
+
+# ----------------------------------------------------------------------------- paper closed form
+def _proxsuite_paper(qp) -> np.ndarray:
+    """The paper QP's data (PaperQP.dense_data) solved from scratch by ProxSuite to 1e-11."""
+    import proxsuite
+
+    H, g, A, b = qp.dense_data()
+    ref = proxsuite.proxqp.dense.QP(qp.n, qp.nv, 0)
+    ref.settings.eps_abs = 1e-11
+    ref.settings.eps_rel = 0.0
+    ref.init(H, g, A, b, None, None, None)
+    ref.solve()
+    assert ref.results.info.status == proxsuite.proxqp.QPSolverOutput.PROXQP_SOLVED
+    return ref.results.x.copy()
+
+
+@pytest.mark.parametrize("posture", ["seated", "reach"])
+@pytest.mark.parametrize("hand", ["off", "on"])
+def test_paper_closed_form_gives_proxsuites_optimum(cfg, posture, hand):
+    # real states: the seated or the reach posture held, perturbed postures and velocities,
+    # the hand pinned (no contact) or pressing with its full desired force (ramp done)
+    ctrl = WholeBodyController(cfg.with_mode("paper"))
+    qp = ctrl._paper
+    assert qp.closed_form and qp.qp is None  # no ProxSuite in this mode
+    q0 = seated_q(ctrl) if posture == "seated" else reach_q(ctrl)
+    v0 = np.zeros(ctrl.nv)
+    n = np.asarray(cfg.contact(cfg.hand).normal)
+    wrench = {cfg.hand: np.r_[n * (10.0 if hand == "on" else 0.0), np.zeros(3)]}
+    ticks = 450 if hand == "on" else 1  # past the 0.4 s ramp
+    for k in range(ticks):
+        ctrl.update(0.001 * k, q0, v0, wrench)
+    assert ctrl.stats.hand_blend == (1.0 if hand == "on" else 0.0)
+    rng = np.random.default_rng(5)
+    hs = ctrl.hand_slice
+    for i in range(6):
+        q = q0.copy()
+        q[7:] += rng.uniform(-0.05, 0.05, ctrl.na)
+        v = rng.normal(0.0, 0.2, ctrl.nv)
+        ctrl.update(0.001 * (ticks + i), q, v, wrench)
+        assert ctrl.stats.fallbacks == 0 and ctrl.stats.qp_status == 0
+        x = _proxsuite_paper(qp)
+        np.testing.assert_allclose(qp.result.tau, x[: ctrl.na], rtol=0.0, atol=1e-7)
+        np.testing.assert_allclose(qp.result.F, x[ctrl.na :], rtol=0.0, atol=1e-7)
+        assert _eom_residual(ctrl, q, v) < 1e-7
+        # the hand: pinned to zero by w_inactive_force (1e6) when free, else a force of the
+        # QP's choosing (the paper's QP trades it against the torques and the other wrenches)
+        f_hand = np.abs(qp.result.F[hs]).max()
+        assert f_hand > 1.0 if hand == "on" else f_hand < 1e-2
+    assert np.abs(qp.result.tau).max() > 1.0  # not a trivial optimum
+
+
+def test_paper_closed_form_equals_the_proxsuite_controller(cfg):
+    # the switch: the same states through both controllers give the same torque, to the
+    # ProxSuite solve's own tolerance (qp.eps_abs = 1e-7 on its residuals)
+    a = WholeBodyController(cfg.with_mode("paper"))
+    b = WholeBodyController(mode_config(cfg, "paper_proxsuite"))
+    assert b._paper.qp is not None
+    rng = np.random.default_rng(9)
+    q0 = reach_q(a)
+    for k in range(30):
+        q = q0.copy()
+        q[7:] += 0.02 * np.sin(0.1 * k + np.arange(a.na))
+        v = rng.normal(0.0, 0.1, a.nv)
+        tau_a = a.update(0.001 * k, q, v).copy()
+        tau_b = b.update(0.001 * k, q, v)
+        np.testing.assert_allclose(tau_a, tau_b, rtol=0.0, atol=1e-5)
+        np.testing.assert_allclose(a.F_qp, b.F_qp, rtol=0.0, atol=1e-5)
+    assert a.stats.fallbacks == b.stats.fallbacks == 0
+
+
+def test_paper_closed_form_refuses_non_finite_data(cfg):
+    from wbc_controller_pkg.qp import STATUS_NON_FINITE
+
+    ctrl = WholeBodyController(cfg.with_mode("paper"))
+    qp = ctrl._paper
+    q = seated_q(ctrl)
+    v = np.zeros(ctrl.nv)
+    ctrl.update(0.0, q, v)
+    assert qp.result.ok
+    a_d, F_ref, w = ctrl.a_d.copy(), ctrl.F_cmd.copy(), ctrl.w_F.copy()
+    active = np.ones(ctrl.nf, dtype=bool)
+    for bad in ("a", "F", "w"):
+        a_b, F_b, w_b = a_d.copy(), F_ref.copy(), w.copy()
+        {"a": a_b, "F": F_b, "w": w_b}[bad][3] = np.nan if bad != "w" else np.inf
+        assert qp.solve(a_b, F_b, w_b, active) is None, bad
+        assert qp.result.ok is False and qp.result.status == STATUS_NON_FINITE
+    assert qp.solve(a_d, F_ref, w, active) is not None  # and solves again
+    # through the controller: a non-finite desired wrench reaches the QP, which falls back
+    ctrl.F_desired[0] = np.nan
+    tau = ctrl.update(0.001, q, v)
+    assert ctrl.stats.fallbacks == 1 and ctrl.stats.qp_status == STATUS_NON_FINITE
+    assert np.all(np.isfinite(tau))
+
+
+def test_paper_closed_form_reports_a_singular_system_and_falls_back(cfg):
+    from wbc_controller_pkg.qp import STATUS_SINGULAR
+
+    # the hand alone (3 force rows) cannot balance the 6 base rows: A W^-1 A^T is singular
+    hand_only = replace(cfg, mode="paper", contacts=(cfg.contact(cfg.hand),))
+    ctrl = WholeBodyController(hand_only)
+    q = seated_q(ctrl)
+    rng = np.random.default_rng(3)
+    v = rng.normal(0.0, 0.5, ctrl.nv)
+    tau = ctrl.update(0.0, q, v).copy()
+    assert ctrl.stats.fallbacks == 1 and ctrl.stats.qp_status == STATUS_SINGULAR
+    assert ctrl._paper.result.ok is False
+    # the fallback: gravity compensation + the Eq. 45 PD to the posture of the failed tick
+    safe = ctrl.dyn.gravity(q)[NB:] - ctrl.pd_kd * v[NB:]
+    np.testing.assert_allclose(tau, np.clip(safe, -ctrl.dyn.effort_limit, ctrl.dyn.effort_limit))
+    # a solution is returned only if it meets the EoM to eps_abs: with a tolerance below
+    # rounding the same well-posed seated QP is refused, not answered with a worse point
+    strict = WholeBodyController(replace(cfg, mode="paper", qp_eps_abs=1e-300))
+    strict.update(0.0, seated_q(strict), np.zeros(strict.nv))
+    assert strict.stats.fallbacks == 1 and strict.stats.qp_status == STATUS_SINGULAR
+    assert strict._paper.result.iterations == 1  # it tried one refinement step first
+
+
+def test_paper_closed_form_allocates_no_arrays_per_tick(cfg):
+    import tracemalloc
+
+    ctrl = WholeBodyController(cfg.with_mode("paper"))
+    qp = ctrl._paper
+    ctrl.update(0.0, seated_q(ctrl), np.zeros(ctrl.nv))
+    a_d, F_ref, w = ctrl.a_d.copy(), ctrl.F_cmd.copy(), ctrl.w_F.copy()
+    active = np.ones(ctrl.nf, dtype=bool)
+    qp.solve(a_d, F_ref, w, active)
+    tracemalloc.start()
+    try:
+        for _ in range(50):
+            assert qp.solve(a_d, F_ref, w, active) is not None
+        _, peak = tracemalloc.get_traced_memory()
+    finally:
+        tracemalloc.stop()
+    # no temporary of the size of the QP's matrices (24 x 35 and up: 6.7 kB and more; the
+    # broadcast product that scaled J by W_F^-1 buffered 7.8 kB per call); a NumPy reduction
+    # alone peaks at ~0.9 kB of small objects
+    assert peak < 2048, peak

@@ -94,6 +94,7 @@ class ControllerConfig:
     qp_warm_mu_eq: float = 1e-5
     qp_warm_mu_in: float = 1e-4
     qp_active_set_step: bool = True
+    qp_paper_closed_form: bool = True
     safe_reuse_ticks: int = 2
     safe_reanchor_ticks: int = 5
     safe_brake_acceleration: float = 30.0
@@ -203,6 +204,7 @@ class ControllerConfig:
             qp_warm_mu_eq=float(qp.get("warm_mu_eq", 1e-5)),
             qp_warm_mu_in=float(qp.get("warm_mu_in", 1e-4)),
             qp_active_set_step=bool(qp.get("active_set_step", True)),
+            qp_paper_closed_form=bool(qp.get("paper_closed_form", True)),
             safe_reuse_ticks=int(p.get("safe", {}).get("reuse_ticks", 2)),
             safe_reanchor_ticks=int(p.get("safe", {}).get("reanchor_ticks", 5)),
             safe_brake_acceleration=float(p.get("safe", {}).get("brake_acceleration", 30.0)),

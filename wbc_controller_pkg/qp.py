@@ -1,7 +1,7 @@
 """The whole-body QPs of PAPER.md §3 (Eqs. 29–44) and a physically consistent one beyond it.
 
-Both are ProxSuite dense QPs sized once and warm-started from the previous tick's result;
-every solve is gated on its status and on the finiteness of its result. The consistent QP
+Both are sized once (buffers and ProxSuite dense QPs, warm-started from the previous tick's
+result); every solve is gated on its status and on the finiteness of its result. The consistent QP
 first tries an active-set step (see ``ConsistentQP._active_set_step``): the KKT system of the
 last solution's active constraints, accepted only if it satisfies the QP's optimality
 conditions to ProxSuite's tolerance — the same optimum, without the solver's iterations; on
@@ -14,6 +14,9 @@ the recorded wall contact it answers 99% of the ticks, ProxSuite the rest.
 
 subject only to the equation of motion evaluated at the desired acceleration of Eq. 34,
 ``M a_d + h = S^T tau + J_c^T F`` (35 equalities).
+
+It is solved in closed form (one Cholesky solve of its KKT system, ``qp.paper_closed_form``)
+or, for comparison, by ProxSuite; see ``PaperQP``.
 
 ``ConsistentQP`` — what the paper leaves out:
 
@@ -59,6 +62,11 @@ _sum = np.add.reduce
 
 #: Stand-in for an unbounded inequality side, N or N m.
 BIG = 1e6
+#: ``QPResult.status`` of a solve refused because its data are not finite.
+STATUS_NON_FINITE = -2
+#: ``QPResult.status`` of a closed-form solve whose system is singular (not positive definite)
+#: or whose solution misses the equalities by more than ``qp.eps_abs``.
+STATUS_SINGULAR = -3
 
 
 def desired_acceleration(
@@ -151,13 +159,13 @@ class _BaseQP:
     def _finite_data(self, g: np.ndarray, b: np.ndarray, check=None) -> bool:
         """False (status -2) unless g, b (and ``check``) are finite: with M and J (finite when
         q is, checked by the caller) they carry every input of the QP."""
-        total = float(g.sum()) + float(b.sum())
+        total = float(_sum(g)) + float(_sum(b))
         if check is not None:
-            total += float(check.sum())
+            total += float(_sum(check))
         if math.isfinite(total):
             return True
         self.result.ok = False
-        self.result.status = -2
+        self.result.status = STATUS_NON_FINITE
         return False
 
     def _run(self, H, g, A, b, C, l, u) -> np.ndarray | None:
@@ -203,21 +211,70 @@ class PaperQP(_BaseQP):
     A contact that is not touching (the hand before contact) stays a variable, pinned to
     zero by a large weight (``w_inactive_force``, blended in by the controller) — the problem
     keeps its size, so the solver is built once.
+
+    Solved in closed form (``qp.paper_closed_form``, the default) or by ProxSuite. The QP
+
+        min_u  (u - u_r)^T W (u - u_r)   s.t.  A u = b,
+        W = diag(w_tau 1_29, w_F),  u_r = [0; F^(d)],  A = [S^T  J_c^T],  b = M a_d + h,
+
+    has a diagonal Hessian 2W (Eq. 29 weighs each component on its own) and equalities only,
+    so its optimum is one linear solve. Stationarity ``W (u - u_r) = A^T y`` gives
+    ``u = u_r + W^-1 A^T y``; the EoM then ask
+
+        (A W^-1 A^T) y = b - A u_r,   A W^-1 A^T = J_c^T W_F^-1 J_c + blockdiag(0_6, I_29 / w_tau),
+
+    a 35 x 35 symmetric positive definite system (when the contacts' base rows J_b^T span the
+    6 base wrenches) solved by Cholesky (LAPACK dposv), then ``F = F^(d) + W_F^-1 J_c y`` and
+    ``tau = y_j / w_tau``. Stationarity holds by construction; the EoM residual
+    ``|J_c^T F + S^T tau - b|_inf`` is checked against ``qp.eps_abs`` (ProxSuite's own stopping
+    test for this QP, whose dual residual is then zero to rounding), after one step of
+    iterative refinement if needed. A system that is not positive definite (the contacts
+    cannot balance the base) or whose solution misses the tolerance fails with status
+    :data:`STATUS_SINGULAR`, and non-finite data with :data:`STATUS_NON_FINITE`, as
+    ProxSuite's failures do: the controller then applies its fallback torque.
+
+    Measured on G1 (6 contacts, nf = 24), against ProxSuite's warm-started solve of the
+    same data: the same optimum to ~1e-13 N, N m (ProxSuite at eps_abs 1e-12), at ~1/5 of
+    its cost; of the three closed forms tried (this one; tau eliminated and a 24 x 24
+    Cholesky plus a 6 x 6 Schur complement; tau eliminated and a 30 x 30 KKT LU) this one
+    makes the fewest calls and was the fastest.
     """
 
     def __init__(self, dyn: RobotDynamics, cfg: ControllerConfig) -> None:
         super().__init__(dyn, cfg)
         na, nf, nv = self.na, self.nf, self.nv
         self.n = na + nf
-        self.qp = _make_qp(self.n, nv, 0, cfg)
+        self.closed_form = cfg.qp_paper_closed_form
+        if not self.closed_form:
+            self.qp = _make_qp(self.n, nv, 0, cfg)
+        # the problem data of the docstring: H = 2W, g = -2 W u_r, A, b (dense, for ProxSuite;
+        # in closed form filled only on request, see dense_data)
         self.H = np.zeros((self.n, self.n))
         self.g = np.zeros(self.n)
         self.A = np.zeros((nv, self.n))
         self.A[NB:, :na] = np.eye(na)  # S^T
-        self.b = np.zeros(nv)
-        self._w = np.zeros(self.n)
+        self.b = np.zeros(nv)  # M a_d + h, N / N m
+        self._w = np.zeros(self.n)  # the weights of Eq. 29 per variable (W's diagonal)
         self._w[:na] = cfg.w_torque
-        self._diag = np.arange(self.n)
+        self._wF = self._w[na:]
+        self._Fr = np.zeros(nf)  # F^(d), zero where pinned
+        self._H_diag = self.H.reshape(-1)[:: self.n + 1]  # a view of H's diagonal
+        assert np.shares_memory(self._H_diag, self.H)
+        # closed form (preallocated; every tick writes them in place)
+        self._winv = np.zeros(nf)  # W_F^-1
+        self._winv_col = self._winv[:, None]
+        # W_F^-1 spread over J's columns: a product with the column view itself would make
+        # NumPy buffer its zero stride (an 8 kB temporary per call); copyto does not
+        self._winv_rows = np.zeros((nf, nv))
+        self._JW = np.zeros((nf, nv))  # W_F^-1 J_c
+        self._S = np.zeros((nv, nv))  # A W^-1 A^T, then its Cholesky factor
+        self._S_joint_diag = self._S.reshape(-1)[:: nv + 1][NB:]  # a view of its diagonal
+        assert np.shares_memory(self._S_joint_diag, self._S)
+        self._y = np.zeros(nv)  # multipliers of the EoM rows
+        self._r = np.zeros(nv)  # EoM residual, N / N m
+        self._abs_r = np.zeros(nv)
+        self._inv_wt = 1.0 / cfg.w_torque
+        self._eps = cfg.qp_eps_abs
 
     def solve(
         self,
@@ -233,25 +290,94 @@ class PaperQP(_BaseQP):
         F_ref : ndarray, shape (nf,)
             Desired wrenches F^(d) (zero for F-bar), world axes, N and N m.
         w_F : ndarray, shape (nf,)
-            Weight per wrench component (w_F(d) or w_F).
+            Weight per wrench component (w_F(d) or w_F), per N^2 or (N m)^2.
         active : ndarray of bool, shape (nf,)
             False rows are pinned to zero (contact not touching).
+
+        Returns
+        -------
+        QPResult or None
+            None if the solve failed (``result.status``, ``result.ok`` False).
         """
-        dyn, na = self.dyn, self.na
-        self._w[na:] = np.where(active, w_F, self.cfg.w_inactive_force)
-        self.H[self._diag, self._diag] = 2.0 * self._w
-        self.g[:na] = 0.0
-        self.g[na:] = -2.0 * self._w[na:] * np.where(active, F_ref, 0.0)
-        self.A[:, na:] = dyn.J.T
-        self.b[:] = dyn.M @ a_d + dyn.h
-        x = self._run(self.H, self.g, self.A, self.b, None, None, None)
-        if x is None:
+        dyn = self.dyn
+        wF, Fr = self._wF, self._Fr
+        if active.all():  # the controller's case: no temporaries
+            wF[:] = w_F
+            Fr[:] = F_ref
+        else:
+            wF[:] = np.where(active, w_F, self.cfg.w_inactive_force)
+            Fr[:] = np.where(active, F_ref, 0.0)
+        b = np.dot(dyn.M, a_d, out=self.b)
+        b += dyn.h
+        if self.closed_form:
+            ok = self._closed_form()
+        else:
+            x = self._run(*self.dense_data(), None, None, None)
+            ok = x is not None
+            if ok:
+                self.result.tau[:] = x[: self.na]
+                self.result.F[:] = x[self.na :]
+        if not ok:
             return None
         r = self.result
-        r.tau[:] = x[:na]
-        r.F[:] = x[na:]
         r.a[:] = a_d
         return r
+
+    def dense_data(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """The QP of the last :meth:`solve` as ProxSuite takes it: H (n, n), g (n,), A (nv, n),
+        b (nv,) of ``min 1/2 u^T H u + g^T u s.t. A u = b`` (internal buffers)."""
+        na = self.na
+        np.multiply(self._w, 2.0, out=self._H_diag)
+        np.multiply(self._wF, self._Fr, out=self.g[na:])
+        self.g[na:] *= -2.0
+        self.A[:, na:] = self.dyn.J.T
+        return self.H, self.g, self.A, self.b
+
+    def _closed_form(self) -> bool:
+        """The optimum of the class docstring into result.tau, result.F; False on failure."""
+        t0 = time.perf_counter()
+        r = self.result
+        J, b, Fr, y = self.dyn.J, self.b, self._Fr, self._y
+        # J (and M) are finite when q is (checked by the controller): the weights, targets
+        # and b carry every other input
+        if not self._finite_data(self._wF, b, Fr):
+            r.solve_us = (time.perf_counter() - t0) * 1e6
+            return False
+        np.divide(1.0, self._wF, out=self._winv)
+        np.copyto(self._winv_rows, self._winv_col)
+        JW = np.multiply(J, self._winv_rows, out=self._JW)
+        S = np.matmul(J.T, JW, out=self._S)  # J^T W_F^-1 J
+        self._S_joint_diag += self._inv_wt  # + S S^T / w_tau
+        np.dot(Fr, J, out=y)
+        np.subtract(b, y, out=y)  # b - A u_r
+        # S is symmetric and C-ordered: S.T is the same matrix, Fortran-ordered, so LAPACK
+        # factors it in place (no copy); y is overwritten with the solution
+        L, _, info = dposv(S.T, y, lower=1, overwrite_a=1, overwrite_b=1)
+        ok = info == 0 and self._recover() <= self._eps  # (a NaN fails the test)
+        refined = 0
+        if info == 0 and not ok:
+            # one step of iterative refinement: the EoM residual is that of S y = b - A u_r
+            refined = 1
+            y += dpotrs(L, self._r, lower=1)[0]
+            ok = self._recover() <= self._eps
+        r.ok = ok
+        r.status = _SOLVED_INT if ok else STATUS_SINGULAR
+        r.iterations = refined
+        r.solve_us = (time.perf_counter() - t0) * 1e6
+        return ok
+
+    def _recover(self) -> float:
+        """F and tau from the multipliers y (class docstring) into the result, the EoM
+        residual ``b - J^T F - S^T tau`` into ``_r``; returns its largest magnitude, N / N m."""
+        J, y, res = self.dyn.J, self._y, self._r
+        tau, F = self.result.tau, self.result.F
+        np.dot(self._JW, y, out=F)
+        F += self._Fr
+        np.multiply(y[NB:], self._inv_wt, out=tau)
+        np.dot(F, J, out=res)
+        res[NB:] += tau
+        np.subtract(self.b, res, out=res)
+        return float(_max(np.abs(res, out=self._abs_r)))
 
 
 class ConsistentQP(_BaseQP):
