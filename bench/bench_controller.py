@@ -9,7 +9,9 @@ bare physics step is timed in the same run as the baseline (the machine is share
 compare ratios). ``consistent_wall`` is the consistent controller through the wall-contact
 scenario (reach, touch, press 10 N; 7.5 s), its ticks taken while the hand is in contact.
 ``consistent_proxsuite`` is the consistent controller with ``qp.active_set_step`` off: every
-tick solved by ProxSuite (the cost of the solver alone, for comparison).
+tick solved by ProxSuite (the cost of the solver alone, for comparison). ``paper`` solves the
+paper's QP in closed form (``qp.paper_closed_form``), ``paper_proxsuite`` by ProxSuite; the
+goal is a paper tick no dearer than the consistent one in the same run.
 
 Writes results/bench/controller.json. Usage: ``python bench/bench_controller.py [--seconds 3]``
 """
@@ -44,10 +46,20 @@ def stats(x: np.ndarray) -> dict[str, float]:
     }
 
 
-def run(mode: str, seconds: float, wall_contact: bool = False, active_set: bool = True) -> dict:
+def run(
+    mode: str,
+    seconds: float,
+    wall_contact: bool = False,
+    active_set: bool = True,
+    closed_form: bool = True,
+) -> dict:
     world = make_world()
     world.reset()
-    cfg = replace(load_controller_config().with_mode(mode), qp_active_set_step=active_set)
+    cfg = replace(
+        load_controller_config().with_mode(mode),
+        qp_active_set_step=active_set,
+        qp_paper_closed_form=closed_form,
+    )
     ctrl = WholeBodyController(cfg)
     traj, reach_start = None, 0.5
     if wall_contact:
@@ -109,10 +121,13 @@ def main() -> None:
     results = {mode: run(mode, args.seconds) for mode in ("paper", "consistent", "pd")}
     results["consistent_wall"] = run("consistent", args.seconds, wall_contact=True)
     results["consistent_proxsuite"] = run("consistent", args.seconds, active_set=False)
+    results["paper_proxsuite"] = run("paper", args.seconds, closed_form=False)
     results["closed_loop_rtf"] = results["consistent"]["closed_loop_rtf"]
     results["goal"] = {
         "consistent_tick_us_median": GOAL_MEDIAN_US,
         "consistent_tick_us_p99": GOAL_P99_US,
+        # the paper tick (closed form) at most the consistent one, measured in this run
+        "paper_tick_us_median": results["consistent"]["tick_us_median"],
     }
     OUT.parent.mkdir(parents=True, exist_ok=True)
     OUT.write_text(json.dumps(results, indent=2))
@@ -121,7 +136,8 @@ def main() -> None:
         f"{'build med':>9} {'solve med':>9} {'solve p99':>9} {'iter':>5} {'step%':>5} | "
         f"{'sim step':>8} {'RTF':>5} {'fb':>3}"
     )
-    for mode in ("paper", "consistent", "pd", "consistent_wall", "consistent_proxsuite"):
+    rows = ("paper", "consistent", "pd", "consistent_wall", "consistent_proxsuite")
+    for mode in rows + ("paper_proxsuite",):
         r = results[mode]
         print(
             f"{mode:<20} {r['tick_us_median']:9.1f} {r['tick_us_p99']:8.1f} "
@@ -137,6 +153,13 @@ def main() -> None:
         f"consistent tick: {c['tick_us_median']:.0f} us median / {c['tick_us_p99']:.0f} us p99 "
         f"(goal {GOAL_MEDIAN_US:.0f} / {GOAL_P99_US:.0f}); {ratio:.2f}x the physics step; "
         f"closed-loop RTF {c['closed_loop_rtf']:.2f}"
+    )
+    p, pp = results["paper"], results["paper_proxsuite"]
+    verdict = "<=" if p["tick_us_median"] <= c["tick_us_median"] else ">"
+    print(
+        f"paper tick (closed form): {p['tick_us_median']:.0f} us median / "
+        f"{p['tick_us_p99']:.0f} us p99 {verdict} consistent {c['tick_us_median']:.0f} us median; "
+        f"ProxSuite: {pp['tick_us_median']:.0f} / {pp['tick_us_p99']:.0f} us"
     )
     print(f"wrote {OUT}")
 
