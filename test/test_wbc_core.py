@@ -137,6 +137,40 @@ def test_min_jerk_is_rest_to_rest():
     np.testing.assert_allclose(v, 1.875 / 2.0)  # peak speed of a minimum-jerk move
 
 
+# ----------------------------------------------------------------------------- dynamics
+def test_dynamics_terms_match_pinocchio_from_scratch(cfg, model):
+    # M, h, the contact Jacobians, drifts and placements of RobotDynamics.update (crba in the
+    # WORLD convention, whose joint Jacobians stand in for computeJointJacobians) against
+    # Pinocchio's own algorithms on a fresh Data, at random states
+    ctrl = WholeBodyController(cfg)
+    dyn = ctrl.dyn
+    m = dyn.model
+    rng = np.random.default_rng(21)
+    lwa = pin.ReferenceFrame.LOCAL_WORLD_ALIGNED
+    for _ in range(5):
+        q = pin.neutral(m)
+        q[:3] = rng.normal(0.0, 0.5, 3)
+        q[3:7] = pin.Quaternion(pin.exp3(rng.normal(0.0, 1.0, 3))).coeffs()
+        q[7:] = rng.uniform(dyn.lower, dyn.upper)
+        v = rng.normal(0.0, 1.0, dyn.nv)
+        dyn.update(q, v)
+        ref = m.createData()
+        M = pin.crba(m, ref, q).copy()
+        M[np.tril_indices(dyn.nv, -1)] = M.T[np.tril_indices(dyn.nv, -1)]
+        np.testing.assert_allclose(dyn.M, M, rtol=0.0, atol=1e-12)
+        np.testing.assert_allclose(dyn.h, pin.nonLinearEffects(m, ref, q, v), rtol=0.0, atol=1e-10)
+        pin.forwardKinematics(m, ref, q, v, np.zeros(dyn.nv))
+        pin.updateFramePlacements(m, ref)
+        for i, (fid, s) in enumerate(zip(dyn.frame_ids, dyn.slices, strict=True)):
+            k = s.stop - s.start
+            J = pin.computeFrameJacobian(m, ref, q, fid, lwa)[:k]
+            np.testing.assert_allclose(dyn.J[s], J, rtol=0.0, atol=1e-12)
+            acc = pin.getFrameClassicalAcceleration(m, ref, fid, lwa).vector[:k]
+            np.testing.assert_allclose(dyn.dJv[s], acc, rtol=0.0, atol=1e-10)
+            np.testing.assert_allclose(dyn.oMc[i].homogeneous, ref.oMf[fid].homogeneous, atol=1e-12)
+        assert np.abs(dyn.J).max() > 0.1
+
+
 # ----------------------------------------------------------------------------- QPs
 def _eom_residual(ctrl: WholeBodyController, q, v) -> float:
     dyn = ctrl.dyn

@@ -95,8 +95,23 @@ class RobotDynamics:
         self._zero_v = np.zeros(self.nv)
         self._iu = np.triu_indices(self.nv, 1)
         self._il = np.tril_indices(self.nv, -1)
+        # Pinocchio 3's crba in the WORLD convention computes the joint Jacobians data.J on its
+        # way (the same ones computeJointJacobians does, which each tick then skips); checked
+        # here at a configuration away from neutral, else the separate call is kept.
+        self._crba_args = ()
+        self._crba_jacobians = False
+        if hasattr(pin, "Convention"):
+            q0 = pin.neutral(self.model)
+            q0[7:] = np.linspace(-0.5, 0.5, self.model.nq - 7)
+            q0[3:7] = pin.Quaternion(pin.exp3(np.array([0.1, -0.2, 0.3]))).coeffs()
+            ref = self.model.createData()
+            pin.computeJointJacobians(self.model, ref, q0)
+            d.J[:] = 0.0
+            pin.crba(self.model, d, q0, pin.Convention.WORLD)
+            self._crba_args = (pin.Convention.WORLD,)
+            self._crba_jacobians = bool(np.array_equal(d.J, ref.J)) and bool(np.any(ref.J))
         # Pinocchio 4's crba fills both triangles; older ones only the upper one.
-        M0 = pin.crba(self.model, d, pin.neutral(self.model))
+        M0 = pin.crba(self.model, d, pin.neutral(self.model), *self._crba_args)
         self._mirror_M = not np.allclose(M0, M0.T)
         # eigenpy hands out Data's members (M, nle, oMf[i]) as views of Pinocchio's own
         # storage, which the algorithms overwrite in place: M, h and oMc then need no copy per
@@ -138,7 +153,7 @@ class RobotDynamics:
         J_dot v if ``drift`` (else dJv keeps its last value: callers that do not use it skip
         a kinematics pass) of every contact, or of the indices ``drift_contacts`` only."""
         m, d, lwa = self.model, self.data, self._lwa
-        pin.crba(m, d, q)
+        pin.crba(m, d, q, *self._crba_args)  # WORLD convention: also data.J (see __init__)
         pin.nonLinearEffects(m, d, q, v)  # into d.nle
         if not self._alias:
             self.M[:] = d.M
@@ -146,7 +161,8 @@ class RobotDynamics:
                 iu = self._iu
                 self.M[iu[1], iu[0]] = self.M[iu]
             self.h[:] = d.nle
-        pin.computeJointJacobians(m, d, q)
+        if not self._crba_jacobians:
+            pin.computeJointJacobians(m, d, q)
         if drift:
             pin.forwardKinematics(m, d, q, v, self._zero_v)
         pin.updateFramePlacements(m, d)
