@@ -52,7 +52,7 @@ torque_controller:
       # paper: solve the QP of Eqs. 29-44 (diagonal cost, the 35 EoM rows as its only
       # constraints) in closed form: one 35 x 35 Cholesky solve of its KKT conditions, checked
       # against eps_abs (N, N m) on the EoM; singular -> the fallback, as a failed solve.
-      # false: ProxSuite's iterations (the same optimum to ~1e-7 N, N m, ~5x the cost).
+      # false: ProxSuite's iterations (the same optimum to ~1e-7 N, N m, 2-5x the solve's cost).
       paper_closed_form: true
     # A tick whose solve fails reuses the last solved torque for the first reuse_ticks failed
     # ticks in a row, then applies the fallback torque: gravity compensation plus the Eq. 45

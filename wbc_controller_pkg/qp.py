@@ -234,10 +234,12 @@ class PaperQP(_BaseQP):
     ProxSuite's failures do: the controller then applies its fallback torque.
 
     Measured on G1 (6 contacts, nf = 24), against ProxSuite's warm-started solve of the
-    same data: the same optimum to ~1e-13 N, N m (ProxSuite at eps_abs 1e-12), at ~1/5 of
-    its cost; of the three closed forms tried (this one; tau eliminated and a 24 x 24
-    Cholesky plus a 6 x 6 Schur complement; tau eliminated and a 30 x 30 KKT LU) this one
-    makes the fewest calls and was the fastest.
+    same data: the same optimum to ~1e-13 N, N m (ProxSuite at eps_abs 1e-12), at 1/5 (alone)
+    to 1/2.5 (bench_controller, closed loop) of its cost. Of the three closed forms tried —
+    this one; tau eliminated (``tau = (M a_d + h)_j - J_j^T F``) and a 24 x 24 Cholesky of
+    ``W_F + w_tau J_j J_j^T`` (diagonal plus a full-rank product, not low rank) with a 6 x 6
+    Schur complement for the base rows; tau eliminated and one 30 x 30 KKT LU — this one
+    makes the fewest calls and was the fastest (24 / 29 / 28 us, best of 5000 interleaved).
     """
 
     def __init__(self, dyn: RobotDynamics, cfg: ControllerConfig) -> None:
