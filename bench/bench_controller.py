@@ -11,7 +11,9 @@ scenario (reach, touch, press 10 N; 7.5 s), its ticks taken while the hand is in
 ``consistent_proxsuite`` is the consistent controller with ``qp.active_set_step`` off: every
 tick solved by ProxSuite (the cost of the solver alone, for comparison). ``paper`` solves the
 paper's QP in closed form (``qp.paper_closed_form``), ``paper_proxsuite`` by ProxSuite; the
-goal is a paper tick no dearer than the consistent one in the same run.
+goal is a paper tick no dearer than the consistent one in the same run. ``paper`` and
+``consistent`` run as two halves each, in the order paper, consistent, consistent, paper,
+their ticks pooled, so that a load drifting on the shared machine meets both alike.
 
 Writes results/bench/controller.json. Usage: ``python bench/bench_controller.py [--seconds 3]``
 """
@@ -85,40 +87,75 @@ def run(
         iters[k], touching[k] = st.qp_iterations, st.hand_active
     wall = time.perf_counter() - t_wall
     world.close()
-    skip = min(200, n // 10)  # the drop onto the seat and the first cold solve
+    skip = min(200, n // 5)  # the drop onto the seat and the first cold solve
     sl = np.zeros(n, dtype=bool)
     sl[skip:] = True
     if wall_contact:
         sl &= touching
     qp = ctrl._consistent if mode == "consistent" else None
-    return {
-        "ticks": int(sl.sum()),
-        "qp_iterations_mean": float(np.mean(iters[sl])),
-        # share of the run's consistent solves the active-set step gave (the rest: ProxSuite)
-        "active_set_share": (
-            getattr(qp, "active_set_solves", 0)
-            / max(getattr(qp, "active_set_solves", 0) + getattr(qp, "proxsuite_solves", 1), 1)
-            if qp is not None
-            else 0.0
-        ),
-        "tick_us_median": float(np.median(tick[sl])),
-        "tick_us_p99": float(np.percentile(tick[sl], 99)),
-        "tick_us_max": float(np.max(tick[sl])),
-        "dynamics_us": stats(dyn[sl]),
-        "qp_build_us": stats(build[sl]),
-        "qp_solve_us": stats(solve[sl]),
-        "sim_step_us": stats(step[sl]),
-        "closed_loop_rtf": seconds / wall,
-        "fallbacks": int(ctrl.stats.fallbacks),
-        "sim_seconds": seconds,
+    samples = {
+        "tick": tick[sl],
+        "dyn": dyn[sl],
+        "build": build[sl],
+        "solve": solve[sl],
+        "step": step[sl],
+        "iters": iters[sl],
     }
+    solves = (
+        (getattr(qp, "active_set_solves", 0), getattr(qp, "proxsuite_solves", 0))
+        if qp is not None
+        else (0, 0)
+    )
+    return summarize([(samples, solves, seconds, wall, int(ctrl.stats.fallbacks))])
+
+
+def summarize(parts: list) -> dict:
+    """The table row of one formulation from one run or several (their ticks pooled): each
+    part is (samples, (active-set solves, ProxSuite solves), sim seconds, wall seconds,
+    fallbacks)."""
+    s = {k: np.concatenate([p[0][k] for p in parts]) for k in parts[0][0]}
+    n_step = sum(p[1][0] for p in parts)
+    n_prox = sum(p[1][1] for p in parts)
+    seconds = sum(p[2] for p in parts)
+    return {
+        "ticks": len(s["tick"]),
+        "qp_iterations_mean": float(np.mean(s["iters"])),
+        # share of the run's consistent solves the active-set step gave (the rest: ProxSuite)
+        "active_set_share": n_step / max(n_step + n_prox, 1),
+        "tick_us_median": float(np.median(s["tick"])),
+        "tick_us_p99": float(np.percentile(s["tick"], 99)),
+        "tick_us_max": float(np.max(s["tick"])),
+        "dynamics_us": stats(s["dyn"]),
+        "qp_build_us": stats(s["build"]),
+        "qp_solve_us": stats(s["solve"]),
+        "sim_step_us": stats(s["step"]),
+        "closed_loop_rtf": seconds / sum(p[3] for p in parts),
+        "fallbacks": sum(p[4] for p in parts),
+        "sim_seconds": seconds,
+        "runs": len(parts),
+        "_parts": parts,
+    }
+
+
+def interleaved(seconds: float) -> tuple[dict, dict]:
+    """paper and consistent in the order P C C P, each run half the time, ticks pooled per
+    formulation: a load that drifts during the bench (a shared machine) weighs on both
+    alike, so their medians compare."""
+    half = seconds / 2.0
+    runs = [(mode, run(mode, half)) for mode in ("paper", "consistent", "consistent", "paper")]
+    pooled = {}
+    for mode in ("paper", "consistent"):
+        pooled[mode] = summarize([p for m, r in runs if m == mode for p in r["_parts"]])
+    return pooled["paper"], pooled["consistent"]
 
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--seconds", type=float, default=3.0, help="sim time per formulation, s")
     args = ap.parse_args()
-    results = {mode: run(mode, args.seconds) for mode in ("paper", "consistent", "pd")}
+    results = {}
+    results["paper"], results["consistent"] = interleaved(args.seconds)
+    results["pd"] = run("pd", args.seconds)
     results["consistent_wall"] = run("consistent", args.seconds, wall_contact=True)
     results["consistent_proxsuite"] = run("consistent", args.seconds, active_set=False)
     results["paper_proxsuite"] = run("paper", args.seconds, closed_form=False)
@@ -129,6 +166,9 @@ def main() -> None:
         # the paper tick (closed form) at most the consistent one, measured in this run
         "paper_tick_us_median": results["consistent"]["tick_us_median"],
     }
+    for r in results.values():
+        if isinstance(r, dict):
+            r.pop("_parts", None)  # the raw samples stay out of the JSON
     OUT.parent.mkdir(parents=True, exist_ok=True)
     OUT.write_text(json.dumps(results, indent=2))
     print(
