@@ -28,6 +28,11 @@ primitive_server:
       speed: 0.003             # m/s, creep speed into the surface (peak ~ +3 N per mm/s)
       ramp: 0.3                # s, smooth start and stop of the creep
       settle: 1.0              # s at rest at the pre-contact posture before the creep
+      # until the creep the link stays behind the stand-off plane (through the pre-contact
+      # point, normal to the surface): frames inside it are pulled back by posture goals
+      clearance_tolerance: 0.002  # m a frame may be inside the plane
+      clearance_margin: 0.01      # m behind the plane a pulled-back frame is put
+      clearance_passes: 6         # extra syntheses at most
     # motions start at rest at the current posture (/joint_states): a minimum-jerk transfer
     # from it to the synthesized motion's first frame (at rest), then the motion
     start_from_current: true

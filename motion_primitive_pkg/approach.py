@@ -31,6 +31,10 @@ class ApproachConfig:
     speed: float = 0.005  # m/s, creep speed
     ramp_s: float = 0.3  # s, smooth start and stop of the creep
     settle_s: float = 1.0  # s at rest at the pre-contact posture before the creep
+    #: before the creep the link stays behind the stand-off plane (primitive_server)
+    clearance_tolerance: float = 0.002  # m a frame may be inside it
+    clearance_margin: float = 0.01  # m behind it a pulled-back frame is put
+    clearance_passes: int = 6  # syntheses at most for it
 
     def __post_init__(self) -> None:
         if not (self.distance > 0 and self.speed > 0 and self.ramp_s >= 0 <= self.settle_s):

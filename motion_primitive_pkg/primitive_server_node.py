@@ -85,6 +85,11 @@ _DESCRIPTIONS = {
     "approach.speed": "guarded approach: creep speed of the link, m/s",
     "approach.ramp": "guarded approach: smooth start and stop of the creep, s",
     "approach.settle": "guarded approach: rest at the pre-contact posture before the creep, s",
+    "approach.clearance_tolerance": "guarded approach: how far a frame before the creep may "
+    "be inside the stand-off plane, m",
+    "approach.clearance_margin": "guarded approach: how far behind the stand-off plane a "
+    "pulled-back frame is put, m",
+    "approach.clearance_passes": "guarded approach: extra syntheses at most to keep clear",
     "start_from_current": "start every synthesized motion at rest at the robot's current "
     "posture (from /joint_states): a transfer to the motion's first frame, unless the request "
     "sets one of frames 0-2",
@@ -100,6 +105,8 @@ _DESCRIPTIONS = {
 START_FRAMES = (0, 1, 2)
 #: Last frames pinned to the pre-contact posture of a guarded touch (from the end).
 END_FRAMES = (-3, -2, -1)
+#: Frames per posture goal at most where a motion crosses a guarded touch's stand-off plane.
+CLEARANCE_SPACING = 10
 
 
 @dataclass(frozen=True)
@@ -388,6 +395,8 @@ class PrimitiveServer(Node):
             pinned = {g.frame % n_frames for g in pins}
             goals = [g for g in goals if g.frame % n_frames not in pinned] + pins
             res = run(goals, res.z)
+        if touch is not None and np.all(np.isfinite(res.z)):
+            res, goals = self._keep_clear(prim, res, goals, touch, n_frames, run, cfg)
         if not np.all(np.isfinite(res.z)):
             raise ValueError("synthesis diverged (non-finite trajectory)")
         missed, worst = self.resolvers[prim.name].check_reached(
@@ -437,6 +446,70 @@ class PrimitiveServer(Node):
                 f"{cfg.approach.speed * 1e3:.1f} mm/s)"
             )
         )
+
+    def _hand_path(self, prim: Primitive, z: np.ndarray, link: str) -> np.ndarray:
+        """World positions (K, 3) of ``link`` along the frames z (K, d) of ``prim`` (the
+        joints the primitive lacks at the seated posture)."""
+        names = self.ik.joint_names
+        order = [names.index(n) for n in prim.joint_names]
+        posture = posture_vector(names, SEATED_POSTURE)
+        out = np.empty((len(z), 3))
+        for k, frame in enumerate(z):
+            posture[order] = frame
+            out[k] = self.ik.frame_position(posture, link)
+        return out
+
+    def _keep_clear(self, prim, res, goals, touch, n_frames, run, cfg: ServerConfig):
+        """Keep a guarded touch's motion out of the stand-off until its end (Eq. 27 goals,
+        linearised by IK like the touch goal itself).
+
+        The motion ends at the pre-contact point p, ``approach.distance`` out along the
+        surface normal n, and the creep goes in from there. Before that the link must stay
+        behind the plane through p: a frame with (x - p) . n < -clearance_tolerance is
+        pulled back. For the worst such frame a posture goal (IK of the arm and waist from
+        that frame's posture) puts the link ``approach.clearance_margin`` behind the plane,
+        and the motion is synthesized again; at most ``approach.clearance_passes`` times.
+        Without it, a 3 s touch of a robot that had sat (and leant 6 deg forward) for 30 s
+        crossed the stand-off mid-motion and hit the wall at 62 N.
+        """
+        link, point, normal = touch
+        pre = point + cfg.approach.distance * normal
+        names = self.ik.joint_names
+        order = [names.index(n) for n in prim.joint_names]
+        joints = (*arm_joints_for(link), "waist_pitch_joint")
+        idx = [k for k, n in enumerate(prim.joint_names) if n in joints]
+        last_free = n_frames - len(END_FRAMES)
+        for _ in range(cfg.approach.clearance_passes):
+            depth = (self._hand_path(prim, res.z[:last_free], link) - pre) @ normal
+            inside = np.flatnonzero(depth < -cfg.approach.clearance_tolerance)
+            if not len(inside):
+                break
+            # the deepest frame of every CLEARANCE_SPACING frames inside the plane
+            frames = [
+                int(chunk[np.argmin(depth[chunk])])
+                for chunk in np.split(
+                    inside, np.flatnonzero(np.diff(inside // CLEARANCE_SPACING)) + 1
+                )
+            ]
+            new = []
+            for k in frames:
+                posture = posture_vector(names, SEATED_POSTURE)
+                posture[order] = res.z[k]
+                x = self._hand_path(prim, res.z[k : k + 1], link)[0]
+                target = x + (cfg.approach.clearance_margin - depth[k]) * normal
+                sol = self.ik.solve(target, posture, frame_name=link, joints=joints)
+                q = sol.posture[order]
+                new.append(
+                    synthesis.PostureGoal(
+                        frame=k, joints=tuple(idx), positions=tuple(float(q[i]) for i in idx)
+                    )
+                )
+            pinned = {g.frame for g in new}
+            goals = [g for g in goals if g.frame % n_frames not in pinned] + new
+            res = run(goals, res.z)
+            if not np.all(np.isfinite(res.z)):
+                break
+        return res, goals
 
     def _guarded_approach(
         self, prim: Primitive, q_pre: np.ndarray, touch, cfg: ServerConfig

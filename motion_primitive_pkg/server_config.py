@@ -57,6 +57,9 @@ _RANGES: dict[str, tuple[str, float, bool, float]] = {
     "approach.speed": ("float", 0.0, False, 1.0),
     "approach.ramp": ("float", 0.0, True, 60.0),
     "approach.settle": ("float", 0.0, True, 60.0),
+    "approach.clearance_tolerance": ("float", 0.0, True, 1.0),
+    "approach.clearance_margin": ("float", 0.0, True, 1.0),
+    "approach.clearance_passes": ("int", 0, True, 100),
     "transfer.max_speed": ("float", 0.0, False, 50.0),
     "transfer.min_duration": ("float", 0.0, True, 60.0),
 }
@@ -159,6 +162,9 @@ class ServerConfig:
                 speed=float(flat["approach.speed"]),
                 ramp_s=float(flat["approach.ramp"]),
                 settle_s=float(flat["approach.settle"]),
+                clearance_tolerance=float(flat["approach.clearance_tolerance"]),
+                clearance_margin=float(flat["approach.clearance_margin"]),
+                clearance_passes=int(flat["approach.clearance_passes"]),
             ),
             transfer=TransferConfig(
                 max_speed=float(flat["transfer.max_speed"]),

@@ -482,6 +482,13 @@ def test_touch_goals_use_the_measured_pelvis_pose(graph):
         req.goals = [g]
         res = call(node, clients["synthesize"], req)
         assert res.success, res.message
+        # a guarded touch from there keeps the hand behind the stand-off plane until the
+        # creep (without the clearance goals this motion crosses it by 3.7 cm: the wall)
+        g.normal.x = -1.0
+        req.goals = [g]
+        req.duration = 3.0
+        guarded = call(node, clients["synthesize"], req)
+        assert guarded.success, guarded.message
     finally:
         # back to the upright pelvis for the tests after this one
         o.x, o.y, o.z, o.w = 0.0, 0.0, 0.0, 1.0
@@ -497,3 +504,17 @@ def test_touch_goals_use_the_measured_pelvis_pose(graph):
     tol = load_params("primitive_server")["ik"]["tolerance"]
     assert np.linalg.norm(measured.frame_position(q) - point) < tol
     assert np.linalg.norm(upright.frame_position(q) - point) > 0.02  # the pose matters
+
+    approach = load_params("primitive_server")["approach"]
+    names = list(guarded.trajectory.joint_names)
+    order = [measured.joint_names.index(n) for n in names]
+    q = posture_vector(measured.joint_names, SEATED_POSTURE)
+    hand = []
+    for pt in guarded.trajectory.points:
+        q[order] = pt.positions
+        hand.append(measured.frame_position(q))
+    hand = np.array(hand)
+    creep = math.ceil((approach["distance"] / approach["speed"] + approach["ramp"]) * 100)
+    before = len(hand) - 1 - int(round(100 * approach["settle"])) - max(2, creep)
+    pre_x = point[0] - approach["distance"]  # the normal is -x
+    assert hand[:before, 0].max() <= pre_x + approach["clearance_tolerance"] + 1e-3
