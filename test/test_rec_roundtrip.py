@@ -238,8 +238,9 @@ def test_service_events_recorded(recording):
     assert all(list(r.names)[0] == "touch_wall" for r in responses)
 
 
-# A subscriber process: receives /joint_states and /clock of a replay, prints arrival times
-# (perf_counter, s) and contents as JSON.
+# A subscriber process: receives /joint_states and /clock of a replay, prints when the replay
+# published each /joint_states (its DDS source timestamp, s: the replay's pacing, not this
+# process's own scheduling, which on 2 busy cores delivers in bursts) and contents as JSON.
 SUBSCRIBER = textwrap.dedent(
     """
     import json, sys, time
@@ -252,8 +253,8 @@ SUBSCRIBER = textwrap.dedent(
     rclpy.init()
     node = rclpy.create_node("rec_test_sub")
     got = {"t": [], "positions": [], "clock_ns": [], "description": []}
-    def on_js(msg):
-        got["t"].append(time.perf_counter()); got["positions"].append(list(msg.position))
+    def on_js(msg, info):
+        got["t"].append(info["source_timestamp"] * 1e-9); got["positions"].append(list(msg.position))
     def on_clock(msg):
         got["clock_ns"].append(msg.clock.sec * 1_000_000_000 + msg.clock.nanosec)
     node.create_subscription(JointState, "/joint_states", on_js, 1000)
@@ -299,11 +300,10 @@ def test_replay_reproduces_the_run(recording, tmp_path, rate):
     assert got["positions"] == sent["positions"]  # same content, same order, none lost
     assert got["clock_ns"] == sent["stamps_ns"]  # the run's sim time again
     assert got["description"] == ["<robot name='g1'/>"]
-    # same spacing: arrival (wall) - recorded time (sim) / rate stays constant. Robust
-    # measures, as the subscriber shares 2 busy cores with everyone's tests and takes messages
-    # in bursts: most arrivals within 10 ms of their due time, and the speed between the 10th
-    # and 90th percentile messages within 20 % of the rate (publishing as fast as possible
-    # would be ~50x too fast)
+    # same spacing: publication (wall, the DDS source timestamp) - recorded time (sim) / rate
+    # stays constant: most messages within 10 ms of their due time, and the speed between
+    # the 10th and 90th percentile messages within 20 % of the rate (publishing as fast as
+    # possible would be ~50x too fast)
     t_rec = np.array(sent["stamps_ns"]) * 1e-9
     t_got = np.array(got["t"])
     lag = t_got - t_rec / rate
