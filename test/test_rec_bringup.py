@@ -13,6 +13,7 @@ import json
 import os
 import sys
 import textwrap
+import threading
 import time
 
 import pytest
@@ -287,14 +288,24 @@ def test_preset_subscriptions_adapt_to_the_publishers(tmp_path):
         [*rec.command, "-p", f"preset:={preset}"], stdout=subprocess.PIPE, stderr=subprocess.PIPE
     )
     result = tmp_path / "t.json"
+    lines: list[bytes] = []
+    reader = threading.Thread(target=lambda: lines.extend(recorder.stderr), daemon=True)
+    reader.start()
     try:
-        time.sleep(1.0)  # subscribed before the talker exists
+        # subscribed (the preset) before the talker exists: wait for it, not a fixed time
+        # (a loaded machine starts the recorder in more than a second)
+        deadline = time.monotonic() + 60.0
+        while not any(b"recording /talker/count" in x for x in list(lines)):
+            assert recorder.poll() is None and time.monotonic() < deadline, b"".join(lines)
+            time.sleep(0.05)
         pub = subprocess.Popen([PY, str(talker), str(result)])
         time.sleep(3.0)
         pub.send_signal(signal.SIGINT)
         pub.wait(20)
         recorder.send_signal(signal.SIGINT)
-        _, err = recorder.communicate(timeout=30)
+        recorder.wait(timeout=30)
+        reader.join(timeout=10)
+        err = b"".join(lines)
     finally:
         recorder.kill()
     assert recorder.returncode == 0, err
