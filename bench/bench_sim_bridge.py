@@ -151,8 +151,6 @@ def bench_tick(n: int) -> dict:
     rclpy.init()
     try:
         node = SimBridge()
-        node.command_timeout = 1e9  # the command set below stays in force
-        node._timeout_steps = 10**9
         w = node.world
         q0 = w.state().q
         gains = sm.inertia_capped_gains(w.pin_model, [q0], w.dt)
@@ -160,6 +158,7 @@ def bench_tick(n: int) -> dict:
         times, publish = [], []
         for k in range(n + 500):
             node._cmd[:] = ctl(w.state())  # outside the timed region
+            node._cmd_step = w.steps  # a command answering the current state (lock-step)
             t0 = time.perf_counter()
             node.tick()
             if k >= 500:

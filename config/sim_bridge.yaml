@@ -3,8 +3,11 @@
 # (scene.wall.x). Lengths m, masses kg, angles rad, stiffness N/m, damping N s/m.
 sim_bridge:
   ros__parameters:
-    step_mode: lockstep        # lockstep: one 1 ms step per /joint_commands; realtime: 1 kHz wall clock
-    command_timeout: 0.5       # s without a valid command -> damping torque (wall time)
+    # lockstep: one 1 ms step per state, with the first valid /joint_commands answering it
+    # (its header stamp = the state's); realtime: 1 kHz wall clock
+    step_mode: lockstep
+    command_timeout: 0.02      # s, realtime: a command older than this (since the state it
+                               # answers) is not applied: damping torque (lockstep waits)
     damping_gain: 2.0          # N m s/rad, the safe torque is -damping_gain * joint rate
     idle_publish_period: 0.1   # s (wall), lockstep: re-publish the state while waiting
     standard_topics_every: 10  # /joint_states, /base_state every n-th step (100 Hz)

@@ -4,7 +4,7 @@
 sim_bridge:
   ros__parameters:
     step_mode: lockstep
-    command_timeout: 0.5
+    command_timeout: 0.02      # s, realtime: oldest command applied (see sim_bridge.yaml)
     damping_gain: 2.0
     idle_publish_period: 0.1
     standard_topics_every: 10  # /joint_states, /base_state every n-th step (100 Hz)

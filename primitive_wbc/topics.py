@@ -34,7 +34,8 @@ BASE_STATE = "/base_state"  # nav_msgs/msg/Odometry
 #: (the three messages above, nested, same stamp), every step.
 ROBOT_STATE = "/robot_state"  # primitive_wbc_interfaces/msg/RobotState
 #: joint torque command by name: JointState with ``effort`` in N m (position/velocity empty).
-#: In lock-step mode each command received advances the world by one 1 ms step.
+#: Its header stamp names the /robot_state it answers: in lock-step mode the world steps once
+#: per state, with the first valid command answering it (see sim_bridge_pkg.sim_bridge_node).
 JOINT_COMMAND = "/joint_commands"  # sensor_msgs/msg/JointState
 ROBOT_DESCRIPTION = "/robot_description"  # std_msgs/msg/String, transient local
 #: the trajectory the controller tracks (transient local: latched for late joiners).

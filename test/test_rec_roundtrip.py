@@ -254,7 +254,8 @@ SUBSCRIBER = textwrap.dedent(
     node = rclpy.create_node("rec_test_sub")
     got = {"t": [], "positions": [], "clock_ns": [], "description": []}
     def on_js(msg, info):
-        got["t"].append(info["source_timestamp"] * 1e-9); got["positions"].append(list(msg.position))
+        got["t"].append(info["source_timestamp"] * 1e-9)
+        got["positions"].append(list(msg.position))
     def on_clock(msg):
         got["clock_ns"].append(msg.clock.sec * 1_000_000_000 + msg.clock.nanosec)
     node.create_subscription(JointState, "/joint_states", on_js, 1000)
