@@ -146,3 +146,14 @@ torque_controller:
       enabled: true
       ki: 30.0  # 1/s: F_cmd = F_d + xi, d xi/dt = ki (F_d - F_measured)
       limit: 8.0  # N, |xi| per axis (anti-windup clamp)
+    # /reference_trajectory (JointTrajectory, latched): checked before it is stored; a refused
+    # one is logged with the field at fault and the previous reference is kept. Its header
+    # stamp is its start, s of sim time (zero: the next tick).
+    trajectory:
+      max_points: 20000  # more are refused from the count alone, before any conversion
+      limit_tolerance: 0.02  # rad a point's position may lie beyond the URDF joint limits
+      # A trajectory that ended before the state being answered is never replayed (the topic
+      # is latched: a restarted controller receives the last one): the controller holds.
+      # One already under way is joined only if every joint it names is within this of its
+      # reference at that time, else the controller holds (logged).
+      max_join_error: 0.1  # rad

@@ -1,6 +1,7 @@
 """Core tests of the whole-body controller (no simulator, no ROS): reference sampler, QPs,
 fallback, hand-contact blending, configuration."""
 
+import re
 from dataclasses import replace
 
 import numpy as np
@@ -681,3 +682,131 @@ def test_paper_closed_form_allocates_no_arrays_per_tick(cfg):
     # broadcast product that scaled J by W_F^-1 buffered 7.8 kB per call); a NumPy reduction
     # alone peaks at ~0.9 kB of small objects
     assert peak < 2048, peak
+
+
+# ----------------------------------------------------------------------------- trajectories
+ELBOW = "right_elbow_joint"
+
+
+def elbow_move(t0: float, t1: float, q0: float, q1: float) -> QuinticTrajectory:
+    """A rest-to-rest move of the right elbow from q0 to q1 (rad), knots at t0 and t1 (s)."""
+    return QuinticTrajectory([t0, t1], [[q0], [q1]], [[0.0], [0.0]], [[0.0], [0.0]], [ELBOW])
+
+
+@pytest.fixture(scope="module")
+def pd_ctrl(cfg):
+    """A cheap controller (mode pd: no QP) for the trajectory rules; reset() per test."""
+    return WholeBodyController(replace(cfg, mode="pd", trajectory_max_points=50))
+
+
+def test_set_trajectory_refuses_bad_ones_and_keeps_the_reference(pd_ctrl):
+    ctrl = pd_ctrl
+    ctrl.reset()
+    q, v = seated_q(ctrl), np.zeros(ctrl.nv)
+    j = ctrl.joint_names.index(ELBOW)
+    lower, upper = ctrl.dyn.lower[j], ctrl.dyn.upper[j]
+    tol = ctrl.cfg.trajectory_limit_tolerance
+    ctrl.set_trajectory(elbow_move(0.5, 2.0, 0.3, 0.6))
+    ctrl.update(1.0, q, v)
+    assert ctrl.stats.trajectory_time_s == 0.0
+    many = np.linspace(0.0, 1.0, 51)
+    bad = {
+        "points: 51 points, more than trajectory.max_points": QuinticTrajectory(
+            many, np.full((51, 1), 0.3), names=[ELBOW]
+        ),
+        f"points[1].positions: {ELBOW} = {upper + 2 * tol:.4f} rad is beyond its limits": (
+            elbow_move(0.5, 1.0, 0.3, upper + 2 * tol)
+        ),
+        "points[0].positions": elbow_move(0.5, 1.0, lower - 2 * tol, 0.3),
+        "joint_names: trajectory names unknown joints: ['no_such_joint']": QuinticTrajectory(
+            [0.0, 1.0], [[0.0], [1.0]], names=["no_such_joint"]
+        ),
+        "joint_names: joints named more than once": QuinticTrajectory(
+            [0.0, 1.0], [[0.3, 0.3], [0.4, 0.4]], names=[ELBOW, ELBOW]
+        ),
+        "points[0].time_from_start": elbow_move(-0.5, 1.0, 0.3, 0.4),
+    }
+    for message, traj in bad.items():
+        with pytest.raises(ValueError, match=re.escape(message)):
+            ctrl.set_trajectory(traj)
+    with pytest.raises(ValueError, match="header.stamp"):
+        ctrl.set_trajectory(elbow_move(0.5, 1.0, 0.3, 0.4), float("nan"))
+    # the first trajectory goes on; a tick after the refusals is no refused trajectory
+    ctrl.update(1.5, q, v)
+    assert ctrl.stats.trajectory_time_s == 0.5
+    assert ctrl.stats.trajectories_refused == 0
+    # within the tolerance of a limit, and as many points as allowed: accepted
+    ctrl.set_trajectory(elbow_move(0.5, 1.0, 0.3, upper + 0.5 * tol))
+    ctrl.set_trajectory(QuinticTrajectory(many[:50], np.full((50, 1), 0.3), names=[ELBOW]))
+
+
+@pytest.mark.parametrize("running", [False, True])
+def test_a_trajectory_that_ended_is_never_replayed(pd_ctrl, running):
+    """The latched /reference_trajectory reaches a (re)started controller after its end: it
+    holds the measured posture (or, running, keeps its reference) instead of jumping to the
+    trajectory's end."""
+    ctrl = pd_ctrl
+    ctrl.reset()
+    q, v = seated_q(ctrl), np.zeros(ctrl.nv)
+    j = ctrl.joint_names.index(ELBOW)
+    q[7 + j] = 0.35
+    if running:
+        ctrl.set_trajectory(elbow_move(0.5, 30.0, 0.35, 0.5))
+        ctrl.update(4.0, q, v)
+    ctrl.set_trajectory(elbow_move(0.0, 1.0, 0.35, 1.2), start_time=2.0)  # ended at 3 s
+    ref_before = ctrl._q_ref[7:].copy()
+    for k in range(3):
+        ctrl.update(5.0 + 0.001 * k, q, v)
+        if running:
+            assert ctrl.stats.trajectory_time_s == pytest.approx(1.0 + 0.001 * k)
+        else:
+            assert ctrl.stats.trajectory_time_s == -1.0
+            np.testing.assert_array_equal(ctrl._q_ref[7:], q[7:])  # the measured posture
+    assert ctrl._q_ref[7 + j] < 0.5  # not the end of the stale trajectory (1.2 rad)
+    if running:
+        assert abs(ctrl._q_ref[7 + j] - ref_before[j]) < 0.01
+    assert ctrl.stats.trajectories_refused == 1
+    assert ctrl.trajectory_status.startswith("refused to replay")
+    assert "ended at 3.000 s" in ctrl.trajectory_status
+    # the next one, from now, is tracked
+    ctrl.set_trajectory(elbow_move(0.0, 1.0, 0.35, 0.4), start_time=None)
+    ctrl.update(6.0, q, v)
+    assert ctrl.stats.trajectory_time_s == 0.0
+    assert ctrl.trajectory_status.startswith("tracking")
+
+
+@pytest.mark.parametrize("offset, joins", [(0.05, True), (-0.05, True), (0.15, False)])
+def test_a_trajectory_under_way_is_joined_only_near_the_posture(pd_ctrl, offset, joins):
+    ctrl = pd_ctrl
+    ctrl.reset()
+    q, v = seated_q(ctrl), np.zeros(ctrl.nv)
+    j = ctrl.joint_names.index(ELBOW)
+    traj = elbow_move(0.0, 2.0, 0.3, 0.9)
+    at_1s = np.zeros(1)
+    traj.sample(1.0, at_1s, np.zeros(1), np.zeros(1))  # halfway: 0.6 rad
+    q[7 + j] = at_1s[0] + offset
+    ctrl.set_trajectory(traj, start_time=9.0)  # before the first state: pending
+    ctrl.update(10.0, q, v)  # 1 s into it
+    if joins:
+        assert ctrl.stats.trajectory_time_s == pytest.approx(1.0)
+        assert ctrl._q_ref[7 + j] == pytest.approx(at_1s[0])
+        assert ctrl.trajectory_status.startswith("joined")
+        assert ctrl.stats.trajectories_refused == 0
+    else:
+        assert ctrl.stats.trajectory_time_s == -1.0
+        np.testing.assert_array_equal(ctrl._q_ref[7:], q[7:])  # holds the measured posture
+        assert ctrl.stats.trajectories_refused == 1
+        assert f"{ELBOW} is 0.150 rad from its reference" in ctrl.trajectory_status
+        assert "trajectory.max_join_error (0.1 rad)" in ctrl.trajectory_status
+
+
+def test_a_trajectory_that_starts_later_waits_for_its_start(pd_ctrl):
+    ctrl = pd_ctrl
+    ctrl.reset()
+    q, v = seated_q(ctrl), np.zeros(ctrl.nv)
+    ctrl.set_trajectory(elbow_move(0.5, 1.0, 0.3, 0.4), start_time=12.0)
+    ctrl.update(10.0, q, v)
+    assert ctrl.stats.trajectory_time_s == pytest.approx(-2.0)
+    assert ctrl.stats.trajectories_refused == 0
+    ctrl.update(12.6, q, v)
+    assert ctrl.stats.trajectory_time_s == pytest.approx(0.6)

@@ -112,6 +112,9 @@ class ControllerConfig:
     force_loop_enabled: bool = True
     force_loop_ki: float = 30.0
     force_loop_limit: float = 8.0
+    trajectory_max_points: int = 20000
+    trajectory_limit_tolerance: float = 0.02
+    trajectory_max_join_error: float = 0.1
 
     def __post_init__(self) -> None:
         if self.mode not in MODES:
@@ -134,6 +137,10 @@ class ControllerConfig:
             raise ValueError("qp.warm_mu_eq and qp.warm_mu_in must be > 0")
         if self.mu <= 0 or self.force_loop_limit < 0 or self.hand_ramp_time < 0:
             raise ValueError("mu > 0, force_loop.limit >= 0, hand.ramp_time >= 0 required")
+        if self.trajectory_max_points < 1:
+            raise ValueError("trajectory.max_points must be >= 1")
+        if not (self.trajectory_limit_tolerance >= 0 and self.trajectory_max_join_error >= 0):
+            raise ValueError("trajectory.limit_tolerance and .max_join_error must be >= 0")
 
     def contact(self, link: str) -> ContactConfig:
         """The contact named ``link``."""
@@ -156,6 +163,7 @@ class ControllerConfig:
         c = p.get("contacts", {})
         h = p.get("hand", {})
         fl = p.get("force_loop", {})
+        tr = p.get("trajectory", {})
         contacts = []
         for name in c.get("names", []):
             d = c.get(name, {})
@@ -222,6 +230,9 @@ class ControllerConfig:
             force_loop_enabled=bool(fl.get("enabled", True)),
             force_loop_ki=float(fl.get("ki", 30.0)),
             force_loop_limit=float(fl.get("limit", 8.0)),
+            trajectory_max_points=int(tr.get("max_points", 20000)),
+            trajectory_limit_tolerance=float(tr.get("limit_tolerance", 0.02)),
+            trajectory_max_join_error=float(tr.get("max_join_error", 0.1)),
         )
 
 

@@ -31,6 +31,15 @@ its measured pose. A reference the QP cannot follow from where the robot now is 
 accelerations are not variables of the QP: a demand beyond the torque limits is infeasible)
 would otherwise keep every later solve failing.
 
+Reference trajectories
+----------------------
+:meth:`WholeBodyController.set_trajectory` checks a trajectory before it is stored (point
+count, joint names, joint limits) and the next tick decides on it with the state's time t:
+its start is an absolute time (None: t). One that ended before t is never replayed, one under
+way at t is joined only if the measured posture is within ``trajectory_max_join_error`` of
+its reference there; a refused one leaves the reference as it was (at start-up: the posture of
+the first state); ``trajectory_status`` says why, ``stats.trajectories_refused`` counts them.
+
 Closed force loop (consistent, beyond the paper's feed-forward)
 ---------------------------------------------------------------
 ``F_cmd = s F_d + xi``, ``d xi / dt = k_i (s F_d - F_measured)`` while touching, each axis
@@ -110,6 +119,8 @@ class ControllerStats:
     #: q_s - q of the joints at the last tick, rad (the two tracking errors below derive from it)
     tracking_error: np.ndarray = field(default_factory=lambda: np.zeros(0))
     trajectory_time_s: float = -1.0
+    #: trajectories refused at the tick (ended before it, or too far to join)
+    trajectories_refused: int = 0
     hand_active: bool = False
     hand_blend: float = 0.0
     force_integral: np.ndarray = field(default_factory=lambda: np.zeros(3))
@@ -248,6 +259,10 @@ class WholeBodyController:
         self._F_desired_hand = self.F_desired[self.hand_slice] if self.hand is not None else None
         self.reference: JointReference | None = None
         self._pending: tuple[QuinticTrajectory, float | None] | None = None
+        #: what the last pending trajectory became (started, joined or refused, and why),
+        #: and how many were decided on (reset() keeps both)
+        self.trajectory_status = ""
+        self.trajectory_decisions = 0
         self.reset()
 
     # ------------------------------------------------------------------ set-up
@@ -304,19 +319,116 @@ class WholeBodyController:
         return out
 
     def set_trajectory(self, trajectory: QuinticTrajectory, start_time: float | None = None):
-        """Track ``trajectory`` from ``start_time`` (s; None: the next update's time).
+        """Track ``trajectory`` from ``start_time`` (s of the state's clock; None: the next
+        update's time).
+
+        The trajectory is checked here, before it is stored (a refused one leaves the current
+        reference and any pending trajectory as they are, so the tick never raises on it), and
+        decided on at the next :meth:`update`, which knows the state's time t: one that ended
+        before t (``start_time + duration < t``) is never replayed (the controller keeps its
+        reference); one under way at t is joined only if every joint it names is within
+        ``trajectory_max_join_error`` (rad) of its reference at t. :attr:`trajectory_status`
+        says what was decided.
 
         Raises
         ------
         ValueError
-            The trajectory names a joint the robot does not have (checked here, before it
-            is stored: the tick never raises on it).
+            More than ``trajectory_max_points`` points; a joint the robot does not have, or
+            one named twice; a first point before the start; a position beyond the joint
+            limits (by more than ``trajectory_limit_tolerance`` rad); a start time that is
+            not finite. The message names the field (``points[k]`` is the k-th knot).
         """
+        cfg = self.cfg
+        k = len(trajectory.times)
+        if k > cfg.trajectory_max_points:
+            raise ValueError(f"points: {k} points, more than trajectory.max_points")
         known = set(self.joint_names)
         unknown = [n for n in trajectory.names if n not in known]
         if unknown:
-            raise ValueError(f"trajectory names unknown joints: {unknown}")
+            raise ValueError(f"joint_names: trajectory names unknown joints: {unknown}")
+        if len(set(trajectory.names)) != len(trajectory.names):
+            twice = sorted({n for n in trajectory.names if trajectory.names.count(n) > 1})
+            raise ValueError(f"joint_names: joints named more than once: {twice}")
+        if trajectory.times[0] < 0.0:
+            raise ValueError(
+                f"points[0].time_from_start: {trajectory.times[0]:.6g} s, before the start"
+            )
+        if start_time is not None and not math.isfinite(start_time):
+            raise ValueError(f"header.stamp: start time {start_time} is not finite")
+        idx = self.dyn.joint_index(trajectory.names)
+        tol = cfg.trajectory_limit_tolerance
+        lower, upper = self.dyn.lower[idx] - tol, self.dyn.upper[idx] + tol
+        p = trajectory.positions
+        out = (p < lower) | (p > upper)
+        if out.any():
+            knot, j = (int(x[0]) for x in np.nonzero(out))
+            name = trajectory.names[j]
+            raise ValueError(
+                f"points[{knot}].positions: {name} = {p[knot, j]:.4f} rad is beyond its "
+                f"limits [{lower[j] + tol:.4f}, {upper[j] - tol:.4f}] rad "
+                f"(tolerance {tol:g} rad)"
+            )
         self._pending = (trajectory, start_time)
+
+    def _start_pending(self, t: float, q: np.ndarray) -> None:
+        """Decide on the pending trajectory at the state time ``t`` (s), measured posture
+        ``q`` (36,): start, join or refuse it (:meth:`set_trajectory`). Never raises: a
+        refused trajectory leaves the reference as it was."""
+        traj, start = self._pending
+        self._pending = None
+        self.trajectory_decisions += 1
+        saved = self._ref[:, 7:].copy()  # the reference's buffer (a candidate samples into it)
+        try:
+            why = self._decide(traj, start, t, q)
+        except ValueError as e:  # checked in set_trajectory: not expected
+            why = f"refused a trajectory: {e}"
+        if why is None:
+            log.info("%s", self.trajectory_status)
+            return
+        self._ref[:, 7:] = saved
+        self.stats.trajectories_refused += 1
+        self.trajectory_status = why
+        log.info("%s", why)  # info: the node logs it as a warning
+
+    def _decide(
+        self, traj: QuinticTrajectory, start: float | None, t: float, q: np.ndarray
+    ) -> str | None:
+        """Start or join ``traj`` (and set :attr:`trajectory_status`); else why not."""
+        if start is None or start >= t:  # from now, or later
+            start = t if start is None else start
+            self.reference.set_trajectory(traj, start)
+            self.trajectory_status = (
+                f"tracking a trajectory of {traj.duration:.3f} s from {start:.3f} s"
+            )
+            return None
+        end = start + traj.duration
+        if end < t:
+            return (
+                f"refused to replay a trajectory that ended at {end:.3f} s (start "
+                f"{start:.3f} s + {traj.duration:.3f} s), before this state at {t:.3f} s: "
+                "holding the reference"
+            )
+        # under way: the reference it would give, sampled at t, against the measured posture
+        candidate = JointReference(self.joint_names, self.reference.qs, out=self._ref[:, 7:])
+        candidate.set_trajectory(traj, start)
+        qs = candidate.sample(t)[0]
+        idx = self.dyn.joint_index(traj.names)
+        err = np.abs(qs[idx] - q[7:][idx])
+        j = int(np.argmax(err))
+        worst, limit = float(err[j]), self.cfg.trajectory_max_join_error
+        if not worst <= limit:  # NaN refuses too
+            return (
+                f"refused to join a trajectory under way ({t - start:.3f} s of "
+                f"{traj.duration:.3f} s from {start:.3f} s): {traj.names[j]} is {worst:.3f} rad "
+                f"from its reference, more than trajectory.max_join_error ({limit:g} rad): "
+                "holding the reference"
+            )
+        self.reference = candidate
+        self.trajectory_status = (
+            f"joined a trajectory under way at {t - start:.3f} s of {traj.duration:.3f} s "
+            f"(from {start:.3f} s; largest joint error {worst:.3f} rad)"
+        )
+        return None
 
     # ------------------------------------------------------------------ the tick
     def _measured(self, measured: Mapping[str, Any] | None, local: bool = False) -> None:
@@ -442,9 +554,7 @@ class WholeBodyController:
             self._base_ref = q[:7].copy()
             self._q_ref[:7] = self._base_ref
         if self._pending is not None:
-            traj, start = self._pending
-            self._pending = None
-            self.reference.set_trajectory(traj, t if start is None else start)
+            self._start_pending(t, q)
         qs, vs, as_ = self.reference.sample(t)  # views of _q_ref[7:], _v_ref[6:], _a_ref[6:]
         np.subtract(qs, q[7:], out=self._err)  # the stats' tracking error
         st.trajectory_time_s = self.reference.progress(t)
