@@ -16,9 +16,11 @@ from rcl_interfaces.srv import SetParameters
 from rclpy.node import Node
 from rclpy.qos import QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import JointState
+from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
 
 from primitive_wbc import topics
 from primitive_wbc.cdr import read_stamp
+from primitive_wbc.node_utils import LATCHED_QOS
 from primitive_wbc.ros_env import isolated_ros_env, stop_process
 from primitive_wbc_interfaces.msg import ControllerDiagnostics, RobotState
 
@@ -78,13 +80,14 @@ def graph(tmp_path_factory):
         node = Listener()
         ex = rclpy.executors.SingleThreadedExecutor()
         ex.add_node(node)
+        procs = {"bridge": bridge, "ctrl": ctrl}  # the restart test replaces "ctrl"
         try:
-            yield node, ex, logdir
+            yield node, ex, logdir, procs
         finally:
             ex.shutdown()
             node.destroy_node()
             rclpy.try_shutdown()
-            stop(ctrl)
+            stop(procs["ctrl"])
             stop(bridge)
 
 
@@ -98,7 +101,7 @@ def spin_until(ex, cond, limit: float) -> bool:
 
 
 def test_lockstep_control_holds_the_seated_posture(graph):
-    node, ex, logdir = graph
+    node, ex, logdir, _ = graph
     ok = spin_until(
         ex, lambda: node.stamps and node.stamps[-1] >= SIM_TIME * 1e9 and node.diags, WALL_LIMIT
     )
@@ -125,7 +128,7 @@ def test_lockstep_control_holds_the_seated_posture(graph):
 
 
 def test_desired_wrench_changes_at_run_time(graph):
-    node, ex, _ = graph
+    node, ex, _, _ = graph
     assert node.set_params.wait_for_service(timeout_sec=10.0)
     value = ParameterValue(
         type=ParameterType.PARAMETER_DOUBLE_ARRAY, double_array_value=[0.0, 0.0, 50.0]
@@ -164,7 +167,7 @@ def test_malformed_robot_state_is_dropped_control_goes_on(graph):
     dropped; the controller keeps answering the bridge."""
     from rclpy.serialization import serialize_message
 
-    node, ex, logdir = graph
+    node, ex, logdir, _ = graph
     pub = node.create_publisher(
         RobotState,
         topics.ROBOT_STATE,
@@ -190,3 +193,135 @@ def test_malformed_robot_state_is_dropped_control_goes_on(graph):
     assert "/robot_state: truncated message" in text
     assert "/robot_state: not little-endian" in text
     assert "/robot_state: unknown joints" in text
+
+
+# ----------------------------------------------------------------------------- trajectories
+def joint_trajectory(names, times, positions, stamp_s: float = 0.0) -> JointTrajectory:
+    """A JointTrajectory of positions only (rad) at ``times`` (s), starting at ``stamp_s``."""
+    msg = JointTrajectory()
+    msg.header.stamp.sec, msg.header.stamp.nanosec = divmod(int(round(stamp_s * 1e9)), 10**9)
+    msg.joint_names = list(names)
+    for tk, pk in zip(times, positions, strict=True):
+        pt = JointTrajectoryPoint(positions=[float(x) for x in pk])
+        pt.time_from_start.sec, pt.time_from_start.nanosec = divmod(int(round(tk * 1e9)), 10**9)
+        msg.points.append(pt)
+    return msg
+
+
+def test_trajectory_counts_and_fields_named():
+    from rclpy.serialization import serialize_message
+
+    from wbc_controller_pkg.torque_controller_node import trajectory_counts, trajectory_from_msg
+
+    for names, k in ((["a"], 3), (["ab", "abcde", "x"], 7), ([], 0)):
+        msg = joint_trajectory(names, np.arange(k) * 0.1, np.zeros((k, len(names))))
+        msg.header.frame_id = "frame"[: k % 5]
+        assert trajectory_counts(serialize_message(msg)) == (len(names), k)
+    with pytest.raises(ValueError, match="truncated"):
+        trajectory_counts(serialize_message(msg)[:-3])
+    big = joint_trajectory(["a"], np.arange(5) * 0.1, np.zeros((5, 1)))
+    with pytest.raises(ValueError, match=r"points: 5 points, more than trajectory.max_points"):
+        trajectory_from_msg(big, max_points=4)
+    for times, pos, field in (
+        ([0.0, 0.1, 0.1], [[0.0], [0.1], [0.2]], r"points\[2\].time_from_start"),
+        ([0.0, 0.1, 0.2], [[0.0], [np.nan], [0.2]], r"points\[1\].positions\[0\] \(a\)"),
+        ([0.0, 0.1], [[0.0], [0.1, 0.2]], r"points\[1\].positions: 2 values for 1"),
+    ):
+        msg = joint_trajectory(["a"], times, pos)
+        with pytest.raises(ValueError, match=field):
+            trajectory_from_msg(msg)
+    msg = joint_trajectory(["a"], [0.0, 0.1], [[0.0], [0.1]])
+    msg.points[1].velocities = [np.inf]
+    msg.points[0].velocities = [0.0]
+    with pytest.raises(ValueError, match=r"points\[1\].velocities\[0\] \(a\)"):
+        trajectory_from_msg(msg)
+
+
+def wait_for_log(ex, path, text: str, limit: float) -> bool:
+    return spin_until(ex, lambda: text in path.read_text(), limit)
+
+
+def test_bad_trajectories_are_refused_control_goes_on(graph):
+    """A 200 000-point trajectory (refused from its count), one beyond the joint limits and
+    one of an unknown joint: each is logged naming the field, the controller keeps its
+    reference (a trajectory under way) and keeps answering the bridge."""
+    node, ex, logdir, _ = graph
+    log = logdir / "ctrl.log"
+    pub = node.create_publisher(JointTrajectory, topics.REFERENCE_TRAJECTORY, LATCHED_QOS)
+    assert spin_until(ex, lambda: pub.get_subscription_count() >= 1, 10.0)
+    elbow = "right_elbow_joint"
+    # the reference before: hold the elbow for 2 min (first knot after the start: the
+    # reference is prepended, no jump)
+    pub.publish(joint_trajectory([elbow], [1.0, 120.0], [[0.3], [0.3]]))
+    assert wait_for_log(ex, log, "reference trajectory: 2 points", WALL_LIMIT)
+    assert spin_until(ex, lambda: node.diags and node.diags[-1].trajectory_time_s > 0.0, 30.0)
+    n = 200_000
+    huge = joint_trajectory([elbow], np.arange(n) * 1e-3, np.full((n, 1), 0.3))
+    beyond = joint_trajectory([elbow], [1.0, 2.0], [[0.3], [5.0]])
+    stranger = joint_trajectory(["no_such_joint"], [1.0, 2.0], [[0.0], [0.1]])
+    expected = (
+        (
+            huge,
+            "rejected /reference_trajectory: points: 200000 points, more than "
+            "trajectory.max_points (20000)",
+        ),
+        (
+            beyond,
+            f"rejected /reference_trajectory: points[1].positions: {elbow} = 5.0000 rad "
+            "is beyond its limits",
+        ),
+        (
+            stranger,
+            "rejected /reference_trajectory: joint_names: trajectory names unknown "
+            "joints: ['no_such_joint']",
+        ),
+    )
+    for msg, line in expected:  # one at a time: the latched publisher keeps only the last
+        pub.publish(msg)
+        assert wait_for_log(ex, log, line, WALL_LIMIT), f"no {line!r} in {log}"
+    node.destroy_publisher(pub)
+    text = log.read_text()
+    assert text.count("reference trajectory: ") == 1  # only the first one was taken
+    ticks, t_traj = node.diags[-1].ticks, node.diags[-1].trajectory_time_s
+    assert spin_until(ex, lambda: node.diags[-1].ticks > ticks + 200, 30.0)
+    d = node.diags[-1]
+    # the first trajectory is still tracked, from its own start
+    assert d.trajectory_time_s > t_traj + 0.15
+    assert d.fallbacks == 0 and d.qp_status == 0
+
+
+def test_restarted_controller_does_not_replay_a_trajectory_that_ended(graph):
+    """A controller restarted after the end of the latched trajectory (stamped before the
+    states it receives) holds the measured posture: it never jumps to the old motion's end."""
+    node, ex, logdir, procs = graph
+    assert spin_until(ex, lambda: node.stamps, WALL_LIMIT)
+    stop(procs["ctrl"])  # the bridge waits for the next controller
+    t_world = node.stamps[-1] * 1e-9
+    assert t_world > 1.0
+    # from 0.2 s to 0.7 s of sim time: the right elbow raised by 0.9 rad
+    pub = node.create_publisher(JointTrajectory, topics.REFERENCE_TRAJECTORY, LATCHED_QOS)
+    pub.publish(joint_trajectory(["right_elbow_joint"], [0.0, 0.5], [[0.3], [1.2]], stamp_s=0.2))
+    spin_until(ex, lambda: False, 1.0)  # the old controller's last diagnostics
+    n_old = len(node.diags)
+    with open(logdir / "ctrl2.log", "w") as lc:
+        procs["ctrl"] = start("wbc_controller_pkg.torque_controller_node", lc, "mode:=consistent")
+
+    def restarted() -> list[ControllerDiagnostics]:
+        """The diagnostics from the first whose tick count went down (the new controller's;
+        a late one of the old controller may come first)."""
+        last = node.diags[n_old - 1].ticks if n_old else 2**63
+        for i in range(n_old, len(node.diags)):
+            if node.diags[i].ticks < last:
+                return node.diags[i:]
+            last = node.diags[i].ticks
+        return []
+
+    assert spin_until(ex, lambda: restarted() and restarted()[-1].ticks > 300, WALL_LIMIT), (
+        f"the restarted controller did not run; logs in {logdir}"
+    )
+    new = restarted()
+    assert all(d.trajectory_time_s == -1.0 for d in new)  # holding, no trajectory
+    assert new[-1].fallbacks == 0 and new[-1].tracking_error_max_rad < 0.35
+    text = (logdir / "ctrl2.log").read_text()
+    assert "refused to replay a trajectory that ended at 0.700 s" in text
+    node.destroy_publisher(pub)

@@ -11,8 +11,16 @@ command lost at discovery); the bridge ignores the copy if it has stepped alread
 older than the last one means the simulation was reset: the controller forgets its
 reference and holds the measured posture (it never replays a motion of the old run).
 ``/reference_trajectory`` (JointTrajectory, transient local) is tracked from its header
-stamp (zero: from the next tick); before one arrives the controller holds the posture of its
-first state. ``/torque_controller/diagnostics`` (ControllerDiagnostics) goes out every
+stamp, an absolute sim time (zero: from the next tick); before one arrives the controller
+holds the posture of its first state. A trajectory is checked before it is stored: more than
+``trajectory.max_points`` points are refused from the count in the serialized message alone
+(before it is deserialized), then unknown or repeated joints, positions beyond the joint
+limits, non-finite numbers and knot times that do not increase; the log line names the field
+and the previous reference is kept. The first tick after it arrives decides with the state's
+time: one that has ended is never replayed (the topic is latched: a restarted controller
+receives the last one), one under way is joined only if the measured posture is within
+``trajectory.max_join_error`` of it (:meth:`WholeBodyController.set_trajectory`).
+``/torque_controller/diagnostics`` (ControllerDiagnostics) goes out every
 ``diagnostics_period`` s of sim time. Time is the stamp of the state being answered: the node
 needs no ``/clock`` (the bring-up runs it without ``use_sim_time``, see
 :mod:`primitive_wbc.topics`).
@@ -29,11 +37,13 @@ read at start-up; at run time ``mode`` and each contact's desired ``force`` / ``
 
 from __future__ import annotations
 
+import struct
 import time
 
 import numpy as np
 from rcl_interfaces.msg import SetParametersResult
 from rclpy.node import Node
+from rclpy.serialization import deserialize_message
 from sensor_msgs.msg import JointState
 from trajectory_msgs.msg import JointTrajectory
 
@@ -54,23 +64,89 @@ def _stamp_s(stamp) -> float:
     return stamp.sec + 1e-9 * stamp.nanosec
 
 
-def trajectory_from_msg(msg: JointTrajectory) -> QuinticTrajectory:
+_U32 = struct.Struct("<I")
+
+
+def trajectory_counts(data: bytes) -> tuple[int, int]:
+    """(joint names, points) of a serialized JointTrajectory, read from its CDR counts alone.
+
+    Raises
+    ------
+    ValueError
+        Not little-endian plain CDR, or shorter than its own counts say.
+    """
+    if bytes(data[:2]) != b"\x00\x01":
+        raise ValueError(f"not little-endian plain CDR (encapsulation {bytes(data[:2]).hex()})")
+    body = memoryview(data)[4:]  # CDR alignment counts from after the encapsulation
+    n = len(body)
+
+    def u32(pos: int) -> tuple[int, int]:
+        pos = (pos + 3) & ~3
+        if pos + 4 > n:
+            raise ValueError("truncated message")
+        return _U32.unpack_from(body, pos)[0], pos + 4
+
+    length, pos = u32(8)  # after header.stamp: header.frame_id
+    names, pos = u32(pos + length)
+    for _ in range(names):
+        length, pos = u32(pos)
+        pos += length
+    points, _ = u32(pos)
+    return names, points
+
+
+def _first_bad(ok: np.ndarray) -> tuple[int, ...]:
+    return tuple(int(x[0]) for x in np.nonzero(~ok))
+
+
+def trajectory_from_msg(msg: JointTrajectory, max_points: int | None = None) -> QuinticTrajectory:
     """JointTrajectory -> QuinticTrajectory (velocities/accelerations used when every point
-    has them, else estimated; see :mod:`wbc_controller_pkg.reference`)."""
+    has them, else estimated; see :mod:`wbc_controller_pkg.reference`).
+
+    Raises
+    ------
+    ValueError
+        Naming the field: no points or more than ``max_points`` (checked before any
+        conversion), a point without one position per joint name, a number that is not
+        finite, knot times that do not increase.
+    """
     pts = msg.points
     if not pts:
-        raise ValueError("empty trajectory")
-    n = len(msg.joint_names)
+        raise ValueError("points: empty trajectory")
+    if max_points is not None and len(pts) > max_points:
+        raise ValueError(f"points: {len(pts)} points, more than trajectory.max_points")
+    names = list(msg.joint_names)
+    n = len(names)
+    for k, p in enumerate(pts):
+        if len(p.positions) != n:
+            raise ValueError(
+                f"points[{k}].positions: {len(p.positions)} values for {n} joint_names"
+            )
     t = np.array([p.time_from_start.sec + 1e-9 * p.time_from_start.nanosec for p in pts])
-    pos = np.array([list(p.positions) for p in pts], dtype=float)
-    if pos.shape != (len(pts), n):
-        raise ValueError("every point needs one position per joint name")
-    vel = acc = None
+    bad = np.nonzero(np.diff(t) <= 0.0)[0]
+    if len(bad):
+        k = int(bad[0]) + 1
+        raise ValueError(
+            f"points[{k}].time_from_start: {t[k]:.9g} s, not after points[{k - 1}]'s "
+            f"{t[k - 1]:.9g} s (knot times must increase strictly)"
+        )
+    fields = {"positions": np.array([p.positions for p in pts], dtype=float)}
     if all(len(p.velocities) == n for p in pts):
-        vel = np.array([list(p.velocities) for p in pts], dtype=float)
+        fields["velocities"] = np.array([p.velocities for p in pts], dtype=float)
         if all(len(p.accelerations) == n for p in pts):
-            acc = np.array([list(p.accelerations) for p in pts], dtype=float)
-    return QuinticTrajectory(t, pos, vel, acc, names=list(msg.joint_names))
+            fields["accelerations"] = np.array([p.accelerations for p in pts], dtype=float)
+    for field, x in fields.items():
+        ok = np.isfinite(x)
+        if not ok.all():
+            k, j = _first_bad(ok)
+            raise ValueError(f"points[{k}].{field}[{j}] ({names[j]}): {x[k, j]} is not finite")
+    return QuinticTrajectory(
+        t,
+        fields["positions"],
+        fields.get("velocities"),
+        fields.get("accelerations"),
+        names=names,
+    )
 
 
 class TorqueControllerNode(Node):
@@ -114,9 +190,15 @@ class TorqueControllerNode(Node):
         self.pub_diag = self.create_publisher(
             ControllerDiagnostics, topics.CONTROLLER_DIAGNOSTICS, 10
         )
+        # raw: a trajectory's size is checked from its counts before it is deserialized
         self.create_subscription(
-            JointTrajectory, topics.REFERENCE_TRAJECTORY, self.trajectory_callback, latched
+            JointTrajectory,
+            topics.REFERENCE_TRAJECTORY,
+            self.trajectory_callback,
+            latched,
+            raw=True,
         )
+        self._decisions_logged = 0  # the controller's trajectory decisions logged
         self.create_subscription(
             RobotState, topics.ROBOT_STATE, self.robot_state_callback, reliable, raw=True
         )
@@ -140,22 +222,40 @@ class TorqueControllerNode(Node):
         )
 
     # ---- inputs -------------------------------------------------------------------------
-    def trajectory_callback(self, msg: JointTrajectory) -> None:
+    def trajectory_callback(self, data: bytes) -> None:
+        """A JointTrajectory (CDR): checked, then handed to the controller, or refused with
+        one log line naming the field (the current reference is kept)."""
         try:
-            traj = trajectory_from_msg(msg)
-        except ValueError as e:
-            self.get_logger().error(f"rejected /reference_trajectory: {e}")
-            return
-        start = _stamp_s(msg.header.stamp)
-        try:
-            self.ctrl.set_trajectory(traj, start if start > 0.0 else None)
+            traj, start = self._trajectory(data)
+            self.ctrl.set_trajectory(traj, start)
         except ValueError as e:
             self.get_logger().error(f"rejected /reference_trajectory: {e}")
             return
         self.get_logger().info(
-            f"reference trajectory: {len(msg.points)} points, {traj.duration:.2f} s, "
+            f"reference trajectory: {len(traj.times)} points, {traj.duration:.2f} s, "
             f"{len(traj.names)} joints"
         )
+
+    def _trajectory(self, data: bytes) -> tuple[QuinticTrajectory, float | None]:
+        """The trajectory of a serialized JointTrajectory and its start (s; None: zero)."""
+        max_points = self.cfg.trajectory_max_points
+        if bytes(data[:2]) == b"\x00\x01":  # else: counted after deserialization
+            names, points = trajectory_counts(data)
+            if points > max_points:
+                raise ValueError(
+                    f"points: {points} points, more than trajectory.max_points ({max_points})"
+                )
+            if names > len(self.joint_names):
+                raise ValueError(
+                    f"joint_names: {names} names, the robot has {len(self.joint_names)} joints"
+                )
+        try:
+            msg = deserialize_message(data, JointTrajectory)
+        except Exception as e:  # rclpy raises its own types on bad bytes
+            raise ValueError(f"not a JointTrajectory ({e})") from e
+        traj = trajectory_from_msg(msg, max_points)
+        start = _stamp_s(msg.header.stamp)
+        return traj, (start if start > 0.0 else None)
 
     def robot_state_callback(self, data: bytes) -> None:
         """RobotState (CDR): one control step per new stamp; a malformed one is logged and
@@ -199,6 +299,8 @@ class TorqueControllerNode(Node):
         self.rejected_commands = int(views["loop.rejected_commands"][0])
         t = key[0] + 1e-9 * key[1]
         tau = self.ctrl.update(t, self.q, self.v, self._wrench, wrench_frame="local")
+        if self.ctrl.trajectory_decisions != self._decisions_logged:
+            self._log_trajectory_decision()
         self.cmd.set_stamp(*key)
         self.cmd.views["effort"][:] = tau
         self._last_key = key
@@ -207,6 +309,14 @@ class TorqueControllerNode(Node):
         if t >= self._next_diag:
             self._next_diag = t + self.diagnostics_period
             self.publish_diagnostics(key)
+
+    def _log_trajectory_decision(self) -> None:
+        self._decisions_logged = self.ctrl.trajectory_decisions
+        status = self.ctrl.trajectory_status
+        if status.startswith("refused"):
+            self.get_logger().warning(f"/reference_trajectory: {status}")
+        else:
+            self.get_logger().info(f"/reference_trajectory: {status}")
 
     def _set_layout(self, joints: list[str], links: list[str], views: dict) -> str | None:
         """Map a state's joint and contact names to ours; an error message if they don't fit.
