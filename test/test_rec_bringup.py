@@ -259,12 +259,22 @@ def test_recorder_stops_while_publishers_keep_going(tmp_path):
         [*rec.command, "-p", "drain_max:=1.0"], stdout=subprocess.PIPE, stderr=subprocess.PIPE
     )
     pub = subprocess.Popen([PY, str(talker), str(tmp_path / "t.json")])
+    lines: list[bytes] = []
+    reader = threading.Thread(target=lambda: lines.extend(recorder.stderr), daemon=True)
+    reader.start()
     try:
-        time.sleep(3.0)
+        # recording the talker (a loaded machine takes seconds to start a recorder)
+        deadline = time.monotonic() + 60.0
+        while not any(b"recording /talker/count" in x for x in list(lines)):
+            assert recorder.poll() is None and time.monotonic() < deadline, b"".join(lines)
+            time.sleep(0.05)
+        time.sleep(1.0)
         recorder.send_signal(signal.SIGINT)
         t0 = time.monotonic()
-        _, err = recorder.communicate(timeout=20)
+        recorder.wait(timeout=20)
         assert time.monotonic() - t0 < 5.0
+        reader.join(timeout=10)
+        err = b"".join(lines)
     finally:
         recorder.kill()
         pub.send_signal(signal.SIGINT)
