@@ -35,7 +35,6 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
-from primitive_wbc import topics  # noqa: E402
 from primitive_wbc.graph_runs import (  # noqa: E402
     busy_load,
     reach_trajectory,
@@ -44,19 +43,9 @@ from primitive_wbc.graph_runs import (  # noqa: E402
     stray_publisher,
 )
 from primitive_wbc.loop_check import check_bag, compare_states, state_series  # noqa: E402
+from primitive_wbc.report import last_diagnostics  # noqa: E402
 
 CONDITIONS = ("quiet", "loaded", "stray")
-
-
-def last_diagnostics(bag: Path):
-    from mcap_ros2.reader import read_ros2_messages
-
-    last = None
-    for m in read_ros2_messages(
-        str(next(Path(bag).glob("*.mcap"))), topics=[topics.CONTROLLER_DIAGNOSTICS]
-    ):
-        last = m.ros_msg
-    return last
 
 
 def run_condition(name: str, sim_s: float, work: Path, trajectory) -> tuple[dict, dict]:

@@ -94,6 +94,21 @@ def read_run(bag_dir: Path | str, hand_link: str = robot.HAND_CONTACT_LINK) -> R
     )
 
 
+def last_diagnostics(bag_dir: Path | str):
+    """The last ``/torque_controller/diagnostics`` of a recorded run (decoded by ``mcap``'s
+    ROS 2 reader; its counts are totals since the controller started), or None."""
+    from mcap_ros2.reader import read_ros2_messages
+
+    bag_dir = Path(bag_dir)
+    files = sorted(bag_dir.glob("*.mcap")) if bag_dir.is_dir() else [bag_dir]
+    if not files or not files[0].is_file():
+        raise FileNotFoundError(f"no .mcap file in {bag_dir}")
+    last = None
+    for m in read_ros2_messages(str(files[0]), topics=[topics.CONTROLLER_DIAGNOSTICS]):
+        last = m.ros_msg
+    return last
+
+
 def plot_hand_force(traces: dict[str, RunTrace], desired_normal_n: float, path: Path) -> Path:
     """Fig. 6 on our runs: hand force components (wall frame) over time, one panel a run."""
     import matplotlib

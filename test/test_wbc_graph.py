@@ -23,7 +23,6 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from primitive_wbc import topics
 from primitive_wbc.graph_runs import busy_load, reach_trajectory, run_scripted, scripted_graph
 from primitive_wbc.loop_check import check_bag, compare_states, state_series
 
@@ -62,14 +61,10 @@ def _robot_states(bag) -> tuple[np.ndarray, np.ndarray]:
 
 
 def _diagnostics_fallbacks(bag) -> int:
-    from mcap_ros2.reader import read_ros2_messages
+    from primitive_wbc.report import last_diagnostics
 
-    last = 0
-    for m in read_ros2_messages(
-        str(next(bag.glob("*.mcap"))), topics=[topics.CONTROLLER_DIAGNOSTICS]
-    ):
-        last = m.ros_msg.fallbacks
-    return last
+    last = last_diagnostics(bag)
+    return 0 if last is None else int(last.fallbacks)
 
 
 @pytest.mark.parametrize("mode", ["consistent", "paper", "pd"])
