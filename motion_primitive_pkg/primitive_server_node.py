@@ -105,8 +105,12 @@ _DESCRIPTIONS = {
 START_FRAMES = (0, 1, 2)
 #: Last frames pinned to the pre-contact posture of a guarded touch (from the end).
 END_FRAMES = (-3, -2, -1)
-#: Frames per posture goal at most where a motion crosses a guarded touch's stand-off plane.
+#: Frames between the posture goals that keep a guarded touch's motion behind its
+#: stand-off plane (0.1 s at 100 frames/s).
 CLEARANCE_SPACING = 10
+#: Frames before a guarded touch's pinned end without clearance goals: they converge onto
+#: the pre-contact posture, and a goal there whips the arm into the pinned end.
+CLEARANCE_END_FRAMES = 20
 
 
 @dataclass(frozen=True)
@@ -466,9 +470,10 @@ class PrimitiveServer(Node):
         The motion ends at the pre-contact point p, ``approach.distance`` out along the
         surface normal n, and the creep goes in from there. Before that the link must stay
         behind the plane through p: a frame with (x - p) . n < -clearance_tolerance is
-        pulled back. For the worst such frame a posture goal (IK of the arm and waist from
-        that frame's posture) puts the link ``approach.clearance_margin`` behind the plane,
-        and the motion is synthesized again; at most ``approach.clearance_passes`` times.
+        pulled back: posture goals (IK of the arm and waist from
+        the frame's posture) puts the link ``approach.clearance_margin`` behind the plane at
+        the frames of a grid (every :data:`CLEARANCE_SPACING`) around the crossing, and the
+        motion is synthesized again; at most ``approach.clearance_passes`` times.
         Without it, a 3 s touch of a robot that had sat (and leant 6 deg forward) for 30 s
         crossed the stand-off mid-motion and hit the wall at 62 N.
         """
@@ -479,33 +484,32 @@ class PrimitiveServer(Node):
         joints = (*arm_joints_for(link), "waist_pitch_joint")
         idx = [k for k, n in enumerate(prim.joint_names) if n in joints]
         last_free = n_frames - len(END_FRAMES)
+        clear: dict[int, synthesis.PostureGoal] = {}  # frame -> its clearance goal
         for _ in range(cfg.approach.clearance_passes):
-            depth = (self._hand_path(prim, res.z[:last_free], link) - pre) @ normal
+            path = self._hand_path(prim, res.z[:last_free], link)
+            depth = (path - pre) @ normal
             inside = np.flatnonzero(depth < -cfg.approach.clearance_tolerance)
             if not len(inside):
                 break
-            # the deepest frame of every CLEARANCE_SPACING frames inside the plane
-            frames = [
-                int(chunk[np.argmin(depth[chunk])])
-                for chunk in np.split(
-                    inside, np.flatnonzero(np.diff(inside // CLEARANCE_SPACING)) + 1
-                )
-            ]
-            new = []
-            for k in frames:
+            # goals on a grid of CLEARANCE_SPACING frames around the frames inside the plane
+            # (goals at neighbouring frames, with postures a few hundredths of a radian
+            # apart, would make the motion jerk between them)
+            grid = {int(f) for f in (inside // CLEARANCE_SPACING) * CLEARANCE_SPACING}
+            grid |= {f + CLEARANCE_SPACING for f in grid}
+            for f in sorted(g for g in grid if g < last_free - CLEARANCE_END_FRAMES):
+                if f in clear and depth[f] >= cfg.approach.clearance_margin:
+                    continue
                 posture = posture_vector(names, SEATED_POSTURE)
-                posture[order] = res.z[k]
-                x = self._hand_path(prim, res.z[k : k + 1], link)[0]
-                target = x + (cfg.approach.clearance_margin - depth[k]) * normal
-                sol = self.ik.solve(target, posture, frame_name=link, joints=joints)
-                q = sol.posture[order]
-                new.append(
-                    synthesis.PostureGoal(
-                        frame=k, joints=tuple(idx), positions=tuple(float(q[i]) for i in idx)
-                    )
+                posture[order] = res.z[f]
+                push = max(cfg.approach.clearance_margin - depth[f], 0.0)
+                sol = self.ik.solve(
+                    path[f] + push * normal, posture, frame_name=link, joints=joints
                 )
-            pinned = {g.frame for g in new}
-            goals = [g for g in goals if g.frame % n_frames not in pinned] + new
+                q = sol.posture[order]
+                clear[f] = synthesis.PostureGoal(
+                    frame=f, joints=tuple(idx), positions=tuple(float(q[i]) for i in idx)
+                )
+            goals = [g for g in goals if g.frame % n_frames not in clear] + list(clear.values())
             res = run(goals, res.z)
             if not np.all(np.isfinite(res.z)):
                 break

@@ -483,7 +483,8 @@ def test_touch_goals_use_the_measured_pelvis_pose(graph):
         res = call(node, clients["synthesize"], req)
         assert res.success, res.message
         # a guarded touch from there keeps the hand behind the stand-off plane until the
-        # creep (without the clearance goals this motion crosses it by 3.7 cm: the wall)
+        # last frames before the creep (without the clearance goals this motion crosses it
+        # by 3.7 cm mid-way: the wall)
         g.normal.x = -1.0
         req.goals = [g]
         req.duration = 3.0
@@ -517,4 +518,12 @@ def test_touch_goals_use_the_measured_pelvis_pose(graph):
     creep = math.ceil((approach["distance"] / approach["speed"] + approach["ramp"]) * 100)
     before = len(hand) - 1 - int(round(100 * approach["settle"])) - max(2, creep)
     pre_x = point[0] - approach["distance"]  # the normal is -x
-    assert hand[:before, 0].max() <= pre_x + approach["clearance_tolerance"] + 1e-3
+    from motion_primitive_pkg.primitive_server_node import (
+        CLEARANCE_END_FRAMES,
+        CLEARANCE_SPACING,
+        END_FRAMES,
+    )
+
+    # the frames that converge onto the end are free (and the grid spacing before them)
+    free = before - CLEARANCE_END_FRAMES - len(END_FRAMES) - CLEARANCE_SPACING
+    assert hand[:free, 0].max() <= pre_x + approach["clearance_tolerance"] + 1e-3
