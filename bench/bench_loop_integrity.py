@@ -135,9 +135,11 @@ def main() -> None:
         if not ns.skip_touch:
             for duration in (3.0, 0.0):
                 print(f"== README touch, duration {duration:g} s, after {ns.seated:g} s seated")
-                doc["readme_touch"][f"duration_{duration:g}"] = touch_after_seated(
-                    duration, ns.seated, work
-                )
+                try:
+                    row = touch_after_seated(duration, ns.seated, work)
+                except RuntimeError as e:  # a run that did not execute is a result too
+                    row = {"duration_s": duration, "sent_after_s": ns.seated, "error": str(e)}
+                doc["readme_touch"][f"duration_{duration:g}"] = row
     finally:
         shutil.rmtree(work, ignore_errors=True)
 
@@ -149,6 +151,9 @@ def main() -> None:
             f"{r['qp_fallbacks']:>9} {r['rtf']:>6.2f} {r['same_as_quiet']}"
         )
     for name, r in doc["readme_touch"].items():
+        if "error" in r:
+            print(f"README touch {name}: FAILED ({r['error']})")
+            continue
         print(
             f"README touch {name}: fallbacks {r['qp_fallbacks']}, delay max "
             f"{r['max_delay_steps']}, force error {r['force_mean_error_pct']:.3f} %, "
