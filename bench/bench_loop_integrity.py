@@ -117,17 +117,23 @@ def main() -> None:
     ap.add_argument("--sim", type=float, default=20.0, help="s of sim time per condition")
     ap.add_argument("--seated", type=float, default=30.0, help="s seated before the touch")
     ap.add_argument("--skip-touch", action="store_true")
+    ap.add_argument(
+        "--touch-only", action="store_true", help="only the README touches (updates the JSON)"
+    )
     ns = ap.parse_args()
     work = Path(tempfile.mkdtemp(prefix="bench_loop_"))
     doc: dict = {"sim_s": ns.sim, "conditions": {}, "readme_touch": {}}
     try:
+        out = ROOT / "results" / "bench" / "loop_integrity.json"
+        if ns.touch_only and out.exists():
+            doc["conditions"] = json.loads(out.read_text())["conditions"]
         trajectory = reach_trajectory()
         series = {}
-        for name in CONDITIONS:
+        for name in () if ns.touch_only else CONDITIONS:
             print(f"== {name}: {ns.sim:g} s of sim time", flush=True)
             row, series[name] = run_condition(name, ns.sim, work, trajectory)
             doc["conditions"][name] = row
-        for name in CONDITIONS:
+        for name in () if ns.touch_only else CONDITIONS:
             same = compare_states(series["quiet"], series[name])
             doc["conditions"][name]["same_as_quiet"] = same["identical"]
             doc["conditions"][name]["states_compared"] = same["states_compared"]

@@ -32,7 +32,7 @@ primitive_server:
       # point, normal to the surface): frames inside it are pulled back by posture goals
       clearance_tolerance: 0.002  # m a frame may be inside the plane
       clearance_margin: 0.01      # m behind the plane a pulled-back frame is put
-      clearance_passes: 6         # extra syntheses at most
+      clearance_passes: 0         # extra syntheses at most (0: off; see the README)
     # motions start at rest at the current posture (/joint_states): a minimum-jerk transfer
     # from it to the synthesized motion's first frame (at rest), then the motion
     start_from_current: true

@@ -482,15 +482,29 @@ def test_touch_goals_use_the_measured_pelvis_pose(graph):
         req.goals = [g]
         res = call(node, clients["synthesize"], req)
         assert res.success, res.message
-        # a guarded touch from there keeps the hand behind the stand-off plane until the
-        # last frames before the creep (without the clearance goals this motion crosses it
-        # by 3.7 cm mid-way: the wall)
+        # with approach.clearance_passes (off by default: see the README), a guarded touch
+        # from there keeps the hand behind the stand-off plane until the last frames before
+        # the creep (without the clearance goals this motion crosses it by 3.7 cm mid-way)
+        from rcl_interfaces.msg import Parameter, ParameterType, ParameterValue
+        from rcl_interfaces.srv import SetParameters
+
+        cli = node.create_client(SetParameters, "/primitive_server/set_parameters")
+        value = ParameterValue(type=ParameterType.PARAMETER_INTEGER, integer_value=6)
+        set_req = SetParameters.Request(
+            parameters=[Parameter(name="approach.clearance_passes", value=value)]
+        )
+        assert call(node, cli, set_req).results[0].successful
         g.normal.x = -1.0
         req.goals = [g]
         req.duration = 3.0
         guarded = call(node, clients["synthesize"], req)
         assert guarded.success, guarded.message
     finally:
+        if "cli" in locals():
+            value = ParameterValue(type=ParameterType.PARAMETER_INTEGER, integer_value=0)
+            call(node, cli, SetParameters.Request(
+                parameters=[Parameter(name="approach.clearance_passes", value=value)]
+            ))  # fmt: skip
         # back to the upright pelvis for the tests after this one
         o.x, o.y, o.z, o.w = 0.0, 0.0, 0.0, 1.0
         p.x, p.y, p.z = load_params("primitive_server")["ik"]["base_position"]
