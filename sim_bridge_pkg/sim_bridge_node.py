@@ -539,7 +539,11 @@ class SimBridge(Node):
                 next_tick = now
 
     def close(self) -> None:
-        """Release the physics world."""
+        """Let reliable subscribers (the recorder) acknowledge the last states (at most
+        0.5 s), then release the physics world."""
+        from rclpy.duration import Duration
+
+        self._pub_state.wait_for_all_acked(Duration(seconds=0.5))
         self.world.close()
 
 

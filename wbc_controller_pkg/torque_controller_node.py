@@ -58,6 +58,8 @@ from wbc_controller_pkg.reference import QuinticTrajectory
 
 #: Seconds (wall) after which a re-published state is answered again.
 RESEND_AFTER_S = 0.05
+#: Seconds (wall) a stopping node waits for its reliable subscribers to acknowledge.
+ACK_WAIT_S = 0.5
 
 
 def _stamp_s(stamp) -> float:
@@ -348,6 +350,15 @@ class TorqueControllerNode(Node):
     def _publish(self) -> None:
         self.pub_cmd.publish(self.cmd.data())
         self._last_sent_wall = time.monotonic()
+
+    def close(self) -> None:
+        """At shutdown: let every reliable subscriber (the recorder) acknowledge the last
+        commands before the publisher goes, at most ``ACK_WAIT_S`` each; a command the
+        bridge applied but the bag lacks would leave its step unaccounted for."""
+        from rclpy.duration import Duration
+
+        for pub in (self.pub_cmd, self.pub_diag):
+            pub.wait_for_all_acked(Duration(seconds=ACK_WAIT_S))
 
     # ---- diagnostics --------------------------------------------------------------------
     def publish_diagnostics(self, stamp) -> None:
