@@ -54,7 +54,6 @@ log = logging.getLogger(__name__)
 _SOLVED = proxsuite.proxqp.QPSolverOutput.PROXQP_SOLVED
 _SOLVED_INT = int(_SOLVED.value)
 _WARM = proxsuite.proxqp.InitialGuess.WARM_START_WITH_PREVIOUS_RESULT
-_COLD = proxsuite.proxqp.InitialGuess.NO_INITIAL_GUESS
 # reductions without ndarray methods' Python-level wrappers
 _max = np.maximum.reduce
 _min = np.minimum.reduce
@@ -133,14 +132,13 @@ class QPResult:
 
 
 def _make_qp(n: int, n_eq: int, n_in: int, cfg: ControllerConfig):
-    """A dense ProxSuite QP of these sizes, its workspace allocated here, once.
+    """A dense ProxSuite QP of these sizes (settings of ``cfg``; ``init`` on the first solve).
 
-    ``init`` (re)allocates ProxSuite's workspace, and the dense solve's last bits depend on
-    where that memory lands (measured: the same QP solved by two objects of the same
-    process gave two results 1e-13 apart, one per alignment of their buffers). So ``init``
-    runs only here, on placeholder data of the right sizes, and every solve after it is an
-    ``update`` (:meth:`_BaseQP._run`): a controller then computes the same torques from the
-    same states whatever else its process allocated in between.
+    ProxSuite's dense solve depends, in its last bits, on where its workspace lands in memory
+    (the same QP solved by two objects of one process: two results 1e-13 apart), and ``init``
+    (the first solve, and every cold restart) re-allocates it. Runs stay bit-reproducible
+    because the consistent QP does not pass those bits on: see
+    :meth:`ConsistentQP._solve` (polish by the KKT solve of the active set, or rounding).
     """
     qp = proxsuite.proxqp.dense.QP(n, n_eq, n_in)
     s = qp.settings
@@ -151,13 +149,6 @@ def _make_qp(n: int, n_eq: int, n_in: int, cfg: ControllerConfig):
     s.max_iter_in = cfg.qp_max_iter  # a failing solve must stay cheap (default 1500 inner)
     s.verbose = False
     s.initial_guess = _WARM
-    if n_in:
-        qp.init(
-            np.eye(n), np.zeros(n), np.zeros((n_eq, n)), np.zeros(n_eq),
-            np.zeros((n_in, n)), -np.ones(n_in), np.ones(n_in),
-        )  # fmt: skip
-    else:
-        qp.init(np.eye(n), np.zeros(n), np.zeros((n_eq, n)), np.zeros(n_eq), None, None, None)
     return qp
 
 
