@@ -309,7 +309,14 @@ def test_preset_subscriptions_adapt_to_the_publishers(tmp_path):
             assert recorder.poll() is None and time.monotonic() < deadline, b"".join(lines)
             time.sleep(0.05)
         pub = subprocess.Popen([PY, str(talker), str(result)])
-        time.sleep(3.0)
+        # the talker's discovery decides when the recorder adapts (seconds on a loaded machine):
+        # wait for both adaptations, then let it record a while
+        wanted = (b"QoS differs from the preset, resubscribing", b"/clock is rosgraph_msgs")
+        deadline = time.monotonic() + 60.0
+        while not all(any(w in x for x in list(lines)) for w in wanted):
+            assert recorder.poll() is None and time.monotonic() < deadline, b"".join(lines)
+            time.sleep(0.05)
+        time.sleep(1.0)
         pub.send_signal(signal.SIGINT)
         pub.wait(20)
         recorder.send_signal(signal.SIGINT)
