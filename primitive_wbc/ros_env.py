@@ -143,6 +143,41 @@ def network_mode(env: dict[str, str] | None = None) -> str:
     return value
 
 
+_claimed: dict[int, object] = {}
+
+
+def claim_domain(first: int | None = None) -> int:
+    """A ``ROS_DOMAIN_ID`` (1..101) no other process on this machine has claimed.
+
+    Tries the domains from ``first`` (default: one from the pid) upwards, taking an exclusive
+    ``flock`` on ``<tmp>/primitive_wbc-domain-<id>.lock`` for each until one is free; the lock
+    is held until this process exits (the kernel drops it, even on kill -9). Two test runs
+    or graphs started at once on one machine therefore never share a domain, where a domain
+    from the pid alone collided (pids 100 apart).
+
+    Raises
+    ------
+    RuntimeError
+        When all 101 domains are claimed.
+    """
+    import fcntl  # POSIX only, as the rest of the graph
+
+    start = (os.getpid() % 100) if first is None else first - 1
+    for k in range(101):
+        domain = (start + k) % 101 + 1
+        if domain in _claimed:
+            return domain
+        f = open(Path(tempfile.gettempdir()) / f"primitive_wbc-domain-{domain}.lock", "a")
+        try:
+            fcntl.flock(f, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except OSError:
+            f.close()
+            continue
+        _claimed[domain] = f  # kept open: the lock lives as long as this process
+        return domain
+    raise RuntimeError("all ROS domains 1..101 are claimed by other processes on this machine")
+
+
 def isolated_ros_env(
     domain_id: int | None = None,
     base: dict[str, str] | None = None,
@@ -153,7 +188,7 @@ def isolated_ros_env(
     Parameters
     ----------
     domain_id
-        ``ROS_DOMAIN_ID`` (0..101); default: the environment's, else one from the pid.
+        ``ROS_DOMAIN_ID`` (0..101); default: the environment's, else :func:`claim_domain`.
         Two runs on one machine with different domain ids never see each other's topics.
     base
         The environment to copy (default ``os.environ``).
@@ -168,7 +203,7 @@ def isolated_ros_env(
     """
     env = dict(os.environ if base is None else base)
     if domain_id is None:
-        domain_id = int(env.get("ROS_DOMAIN_ID", "0")) or (os.getpid() % 100) + 1
+        domain_id = int(env.get("ROS_DOMAIN_ID", "0")) or claim_domain()
     if not 0 <= domain_id <= 101:
         raise ValueError(f"ROS_DOMAIN_ID must be in 0..101, got {domain_id}")
     if network is None:

@@ -5,8 +5,7 @@ The pytest process takes the environment of :func:`primitive_wbc.ros_env.isolate
 imports rclpy, so its own nodes and the processes it starts share it.
 """
 
-import os
+from primitive_wbc.ros_env import claim_domain, use_isolated_ros_env
 
-from primitive_wbc.ros_env import use_isolated_ros_env
-
-use_isolated_ros_env(os.getpid() % 100 + 1)
+# a domain no other test run or graph on this machine holds (file lock, see claim_domain)
+use_isolated_ros_env(claim_domain())

@@ -55,6 +55,30 @@ def test_default_is_the_loopback_profile_on_its_own_domain():
         isolated_ros_env(500, base={})
 
 
+def test_two_processes_never_claim_the_same_domain():
+    """The domain a test run or graph takes is locked for its lifetime: a second process
+    asking for the same first choice gets another one, and gets it back once the first ends."""
+    code = "import sys, time; from primitive_wbc.ros_env import claim_domain; "
+    hold = subprocess.Popen(
+        [PY, "-c", code + "print(claim_domain(77), flush=True); time.sleep(60)"],
+        stdout=subprocess.PIPE,
+        text=True,
+    )
+    try:
+        held = int(hold.stdout.readline())
+        other = subprocess.run(
+            [PY, "-c", code + f"print(claim_domain({held}))"], capture_output=True, text=True
+        )
+        assert int(other.stdout) != held, other.stderr
+    finally:
+        hold.kill()
+        hold.wait()
+    again = subprocess.run(
+        [PY, "-c", code + f"print(claim_domain({held}))"], capture_output=True, text=True
+    )
+    assert int(again.stdout) == held, again.stderr
+
+
 def test_profile_allows_loopback_only():
     root = ET.parse(loopback_profile()).getroot()
     ns = {"p": root.tag[1:].split("}")[0]}
