@@ -100,7 +100,9 @@ def touch_after_seated(duration_s: float, seated_s: float, work: Path) -> dict:
         timeout=600.0,
     )
     trace = report.read_run(run["bag"])
-    stats = report.contact_statistics(trace.t, trace.force_wall, 10.0, report.ContactWindow())
+    stats = report.contact_statistics(
+        trace.t, trace.force_wall, 10.0, report.ContactWindow(), trace.hand_wall
+    )
     diag = last_diagnostics(Path(run["bag"]))
     loop = check_bag(run["bag"])
     return {
@@ -112,6 +114,8 @@ def touch_after_seated(duration_s: float, seated_s: float, work: Path) -> dict:
         "force_mean_error_pct": stats["force_mean_error_pct"],
         "force_std_pct": stats["force_std_pct"],
         "first_contact_peak_ratio": stats["first_contact_peak_ratio"],
+        "approach_speed_mps": stats["approach_speed_mps"],
+        "pre_touch_max_force_n": stats["pre_touch_max_force_n"],
         "contact": stats["contact"],
     }
 

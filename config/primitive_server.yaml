@@ -25,7 +25,9 @@ primitive_server:
       base_quaternion: [0.0, 0.0, 0.0, 1.0]  # x, y, z, w
     approach:                  # guarded approach of a touch goal with a surface normal
       distance: 0.03           # m, pre-contact stand-off along the normal
-      speed: 0.003             # m/s, creep speed into the surface (peak ~ +3 N per mm/s)
+      # m/s along the normal: a person's brisk touch; the first contact stays bounded by the
+      # rubber fingertip (sim_bridge scene.robot.fingertip) and the controller's contact switch
+      speed: 0.03
       ramp: 0.3                # s, smooth start and stop of the creep
       settle: 1.0              # s at rest at the pre-contact posture before the creep
       # until the creep the link stays behind the stand-off plane (through the pre-contact

@@ -67,6 +67,19 @@ sim_bridge:
           restitution: 0.0
           contact_stiffness: 0.0
           contact_damping: 0.0
+        # The hand's contact link (right_hand_contact, the r = 0.02 m fingertip sphere): G1's
+        # hand is rubber. Hertz contact of a rubber sphere on a rigid plane (K. L. Johnson,
+        # Contact Mechanics, 1985, ch. 4): F = 4/3 E* sqrt(R) d^1.5, E* = E / (1 - nu^2); with
+        # natural rubber's E ~ 2 MPa, nu = 0.5, R = 0.02 m, the paper's 10 N indents it
+        # d = 0.73 mm and the tangent stiffness there is 1.5 F / d = 2.0e4 N/m. Damping
+        # 150 N s/m: damping ratio ~0.5 against the arm's ~1 kg effective mass at the hand
+        # (rubber is lossy). contact_stiffness: 0.0 gives the rigid contact (measured too:
+        # bench_wall_contact).
+        fingertip:
+          friction: 1.0
+          restitution: 0.0
+          contact_stiffness: 2.0e+4
+          contact_damping: 150.0
         # Links that collide with the environment (["all"]: every link). G1's collision
         # meshes are dense (up to 19 k triangles): with every link colliding a step costs
         # ~1.8x as much (measured 630 vs 350 us on a loaded 2-core machine). In this scene

@@ -139,7 +139,9 @@ torque_controller:
       on_threshold: 0.5  # N
       off_threshold: 0.1  # N
       off_ticks: 30  # ticks below off_threshold before the contact is dropped
-      ramp_time: 0.4  # s, desired force ramp (smoothstep) after contact
+      # s, desired force ramp (smoothstep) after contact: short, so that the force holds
+      # within 2 % in < 0.3 s of the touch (0.1 s: 0.23 s at 3 cm/s, peak 1.05x, rubber tip)
+      ramp_time: 0.1
       force_max: 40.0  # N, upper bound of the hand's normal force in the QP
     # Closed force loop (consistent): integral of the measured hand force error, bounded.
     force_loop:

@@ -28,7 +28,7 @@ class ApproachConfig:
     """Guarded approach of a touch goal with a surface normal."""
 
     distance: float = 0.03  # m, pre-contact stand-off along the normal
-    speed: float = 0.005  # m/s, creep speed
+    speed: float = 0.03  # m/s, creep speed
     ramp_s: float = 0.3  # s, smooth start and stop of the creep
     settle_s: float = 1.0  # s at rest at the pre-contact posture before the creep
     #: before the creep the link stays behind the stand-off plane (primitive_server)

@@ -49,6 +49,8 @@ class ContactWindow:
     settle_s: float = 0.5  # s
     min_contact_s: float = 0.2  # s
     gap_s: float = 0.05  # s
+    hold_band: float = 0.02  # time to hold: until the normal force stays within this fraction
+    approach_s: float = 0.02  # s before the onset over which the approach speed is taken
 
 
 def contact_statistics(
@@ -56,6 +58,7 @@ def contact_statistics(
     force_wall: np.ndarray,
     desired_normal_n: float,
     window: ContactWindow = ContactWindow(),
+    hand_position_wall: np.ndarray | None = None,
 ) -> dict:
     """Table 1's statistics of a hand force trace, plus our error measures.
 
@@ -64,23 +67,33 @@ def contact_statistics(
     t : (K,) s
     force_wall : (K, 3) N, in the wall's frame, normal first.
     desired_normal_n : N, the desired normal force.
+    hand_position_wall : (K, 3) m, optional
+        The hand contact point in the wall's axes (normal first), for the approach speed.
 
     Returns
     -------
     dict with ``mean`` and ``std`` (3 components, N, over the hold), ``force_mean_error_pct``
     and ``force_std_pct`` (of the normal component, % of the desired force),
     ``first_contact_peak_ratio`` (peak normal force in the transition over the desired),
-    ``contact_time_s`` (onset) and ``hold_samples``. ``contact`` is False and the figures NaN
-    when the hand never touched.
+    ``contact_time_s`` (onset), ``hold_samples``, ``pre_touch_max_force_n`` (the largest
+    hand force magnitude before the onset: anything the hand met on its way, N),
+    ``time_to_hold_s`` (from the onset until the normal force stays within ``hold_band`` of
+    the desired to the end of the trace; NaN if it never does) and ``approach_speed_mps``
+    (the hand's speed into the wall over the ``approach_s`` before the onset; NaN without
+    ``hand_position_wall``). ``contact`` is False and the figures NaN when the hand never
+    touched (``pre_touch_max_force_n`` then covers the whole trace).
     """
     t = np.asarray(t, dtype=float)
     f = np.asarray(force_wall, dtype=float)
     if t.ndim != 1 or f.shape != (t.size, 3):
         raise ValueError(f"expected t (K,) and force (K, 3), got {t.shape} and {f.shape}")
+    if hand_position_wall is not None and np.shape(hand_position_wall) != (t.size, 3):
+        raise ValueError(f"hand_position_wall must be (K, 3), got {np.shape(hand_position_wall)}")
     if desired_normal_n <= 0:
         raise ValueError(f"desired normal force must be > 0 N, got {desired_normal_n}")
     onset = touch_onset(t, f[:, 0], window)
     nan3 = [float("nan")] * 3
+    magnitude = np.linalg.norm(f, axis=1)
     if onset is None:
         return {
             "contact": False,
@@ -91,8 +104,26 @@ def contact_statistics(
             "first_contact_peak_ratio": float("nan"),
             "contact_time_s": float("nan"),
             "hold_samples": 0,
+            "pre_touch_max_force_n": float(magnitude.max()) if t.size else 0.0,
+            "time_to_hold_s": float("nan"),
+            "approach_speed_mps": float("nan"),
         }
     t_c = t[onset]
+    outside = np.flatnonzero(
+        np.abs(f[onset:, 0] - desired_normal_n) > window.hold_band * desired_normal_n
+    )
+    if outside.size == 0:
+        time_to_hold = 0.0
+    elif onset + outside[-1] + 1 < t.size:
+        time_to_hold = float(t[onset + outside[-1] + 1] - t_c)
+    else:
+        time_to_hold = float("nan")  # still outside the band at the end
+    speed = float("nan")
+    if hand_position_wall is not None:
+        k = int(np.searchsorted(t, t_c - window.approach_s))
+        if k < onset:  # the normal coordinate decreases towards the wall
+            p_n = np.asarray(hand_position_wall, dtype=float)[:, 0]
+            speed = float(-(p_n[onset] - p_n[k]) / (t[onset] - t[k]))
     transition = (t >= t_c) & (t < t_c + window.settle_s)
     hold = t >= t_c + window.settle_s
     if not hold.any():
@@ -108,6 +139,9 @@ def contact_statistics(
         "first_contact_peak_ratio": float(f[transition, 0].max() / desired_normal_n),
         "contact_time_s": float(t_c),
         "hold_samples": int(hold.sum()),
+        "pre_touch_max_force_n": float(magnitude[:onset].max()) if onset else 0.0,
+        "time_to_hold_s": time_to_hold,
+        "approach_speed_mps": speed,
     }
 
 

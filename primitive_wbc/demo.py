@@ -260,7 +260,9 @@ def main(args=None) -> int:
             log.info("run %s target %s with the %s controller", name, targets[name].point, mode)
             run = run_touch(targets[name], mode, ns.bags, ns.results / "logs", hold_s=ns.hold)
             trace = report.read_run(run["bag"])
-            stats = report.contact_statistics(trace.t, trace.force_wall, desired, window)
+            stats = report.contact_statistics(
+                trace.t, trace.force_wall, desired, window, trace.hand_wall
+            )
             results["runs"][name][mode] = stats | run
             traces[f"{name} target, {MODE_LABELS[mode]}"] = trace
             log.info(

@@ -39,6 +39,7 @@ class RunTrace:
     force_wall: np.ndarray  # (K, 3) N, hand force in the wall's frame (normal first)
     joint_names: list[str]
     q: np.ndarray  # (K, 36) Pinocchio configuration: base pose (m, quaternion), joints (rad)
+    hand_wall: np.ndarray | None = None  # (K, 3) m, the hand contact link's origin, wall axes
 
 
 def _stamp_s(header) -> float:
@@ -66,7 +67,7 @@ def read_run(bag_dir: Path | str, hand_link: str = robot.HAND_CONTACT_LINK) -> R
     data = model.createData()
     fid = model.getFrameId(hand_link)
     order = None
-    t, qs, forces = [], [], []
+    t, qs, forces, hands = [], [], [], []
     for m in read_ros2_messages(str(files[0]), topics=[topics.ROBOT_STATE]):
         msg = m.ros_msg
         if order is None:
@@ -83,6 +84,7 @@ def read_run(bag_dir: Path | str, hand_link: str = robot.HAND_CONTACT_LINK) -> R
         t.append(_stamp_s(msg.header))
         qs.append(q)
         forces.append(R_WALL_WORLD @ f_world)
+        hands.append(R_WALL_WORLD @ data.oMf[fid].translation)
     if not t:
         raise ValueError(f"{files[0]}: no {topics.ROBOT_STATE} messages")
     by_time = np.argsort(t, kind="stable")
@@ -91,6 +93,7 @@ def read_run(bag_dir: Path | str, hand_link: str = robot.HAND_CONTACT_LINK) -> R
         force_wall=np.asarray(forces)[by_time],
         joint_names=robot.joint_names(model),
         q=np.asarray(qs)[by_time],
+        hand_wall=np.asarray(hands)[by_time],
     )
 
 

@@ -212,6 +212,11 @@ class SceneConfig:
         Links whose contact wrenches are reported.
     robot_surface : SurfaceConfig
         Friction and stiffness of the robot's links.
+    fingertip : SurfaceConfig
+        Friction and compliance of the hand's contact link (G1's hand is rubber): replaces
+        ``robot_surface`` on that link. Bullet puts the two bodies' contact stiffnesses in
+        series (``1 / (1/k_a + 1/k_b)``; a body without one counts as rigid), so the
+        fingertip's stiffness is the hand-wall contact's whatever the wall's.
     collision_links : tuple[str, ...]
         Robot links that collide with the environment; the others have no collision at
         all. ``("all",)``: every link with a collision shape. A cost trade-off: G1's
@@ -248,6 +253,7 @@ class SceneConfig:
         robot.HAND_CONTACT_LINK,
     )
     robot_surface: SurfaceConfig = field(default_factory=SurfaceConfig)
+    fingertip: SurfaceConfig = field(default_factory=SurfaceConfig)
     collision_links: tuple[str, ...] = ("all",)
     hull_tolerance: float = 0.001
     extra_mass: dict[str, float] = field(default_factory=dict)
@@ -272,6 +278,7 @@ class SceneConfig:
             posture={str(k): float(v) for k, v in (rob.get("posture") or {}).items()},
             contact_links=tuple(str(x) for x in p.get("contact_links", d.contact_links)),
             robot_surface=SurfaceConfig.from_params(rob.get("surface")),
+            fingertip=SurfaceConfig.from_params(rob.get("fingertip", rob.get("surface"))),
             collision_links=tuple(str(x) for x in rob.get("collision_links", ("all",))),
             hull_tolerance=float(rob.get("hull_tolerance", d.hull_tolerance)),
             extra_mass={str(k): float(v) for k, v in (p.get("extra_mass") or {}).items()},
@@ -665,7 +672,8 @@ class SimWorld:
             kw["mass"] = mass
             kw["localInertiaDiagonal"] = list(inertia)
             pb.changeDynamics(body, link, **kw, **cid)
-            self._apply_surface(body, link, cfg.robot_surface)
+            fingertip = name == robot.HAND_CONTACT_LINK
+            self._apply_surface(body, link, cfg.fingertip if fingertip else cfg.robot_surface)
 
     def _set_collisions(self) -> None:
         links = self.config.collision_links

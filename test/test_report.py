@@ -63,3 +63,25 @@ def test_wall_frame_is_the_papers_for_a_wall_facing_minus_x():
     assert np.linalg.det(R) == pytest.approx(1.0)
     np.testing.assert_allclose(R[0], [0, 1, 0])
     np.testing.assert_allclose(R[2], [0, 0, 1])
+
+
+def test_touch_figures_pre_touch_force_time_to_hold_and_approach_speed():
+    """The brisk-touch figures of issue 11, on a trace whose answers are known."""
+    t, f = _trace()
+    f[(t >= 0.3) & (t < 0.33)] = [3.0, 4.0, 0.0]  # a 5 N brush on the way (not the touch)
+    # after the onset at 1.0 s: 0.15 s of a ramp, then inside 2 % except one sample at 1.4 s
+    ramp = (t >= 1.0) & (t < 1.15)
+    f[ramp, 0] = 10.0 * (t[ramp] - 1.0) / 0.15 + 1.5
+    f[np.argmin(np.abs(t - 1.4)), 0] = 10.5
+    # the hand nears the wall (normal coordinate decreasing) at 3 cm/s, then stops on it
+    p = np.zeros((t.size, 3))
+    p[:, 0] = np.where(t < 1.0, 0.03 * (1.0 - t), 0.0)
+    s = contact_statistics(t, f, 10.0, hand_position_wall=p)
+    assert s["pre_touch_max_force_n"] == pytest.approx(5.0)
+    assert s["time_to_hold_s"] == pytest.approx(0.401, abs=1e-6)
+    assert s["approach_speed_mps"] == pytest.approx(0.03, rel=1e-6)
+    assert np.isnan(contact_statistics(t, f, 10.0)["approach_speed_mps"])  # no positions
+    f[-1, 0] = 12.0  # out of the band at the end: it never holds
+    assert np.isnan(contact_statistics(t, f, 10.0)["time_to_hold_s"])
+    with pytest.raises(ValueError, match="hand_position_wall"):
+        contact_statistics(t, f, 10.0, hand_position_wall=p[:, :2])

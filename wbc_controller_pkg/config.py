@@ -107,7 +107,7 @@ class ControllerConfig:
     hand_on_threshold: float = 0.5
     hand_off_threshold: float = 0.1
     hand_off_ticks: int = 30
-    hand_ramp_time: float = 0.4
+    hand_ramp_time: float = 0.1
     hand_force_max: float = 40.0
     force_loop_enabled: bool = True
     force_loop_ki: float = 30.0
@@ -225,7 +225,7 @@ class ControllerConfig:
             hand_on_threshold=float(h.get("on_threshold", 0.5)),
             hand_off_threshold=float(h.get("off_threshold", 0.1)),
             hand_off_ticks=int(h.get("off_ticks", 30)),
-            hand_ramp_time=float(h.get("ramp_time", 0.4)),
+            hand_ramp_time=float(h.get("ramp_time", 0.1)),
             hand_force_max=float(h.get("force_max", 40.0)),
             force_loop_enabled=bool(fl.get("enabled", True)),
             force_loop_ki=float(fl.get("ki", 30.0)),
