@@ -21,10 +21,8 @@ the next request.
 
 from __future__ import annotations
 
-import math
 import sys
 import time
-from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
@@ -39,26 +37,19 @@ from sensor_msgs.msg import JointState
 from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
 
 from motion_primitive_pkg import recognition, synthesis
-from motion_primitive_pkg.approach import creep_frames, unit_normal
-from motion_primitive_pkg.goals import GoalResolver, GoalSpec, ReachIK, arm_joints_for
-from motion_primitive_pkg.hmm import LeftToRightHMM
+from motion_primitive_pkg.goals import ReachIK
+from motion_primitive_pkg.plan import PlanError, Planner, PlanRequest, Primitive, RequestGoal
 from motion_primitive_pkg.server_config import (
-    MAX_ITERATIONS_LIMIT,
     READ_ONLY,
     ServerConfig,
     check_parameter,
-    request_weight,
 )
-from motion_primitive_pkg.transfer import transfer_frames
 from primitive_wbc import params as wbc_params
 from primitive_wbc import topics
 from primitive_wbc.node_utils import LATCHED_QOS, spin_node
 from primitive_wbc.robot import (
-    SEATED_POSTURE,
-    joint_limits,
     joint_names,
     load_pinocchio_model,
-    posture_vector,
 )
 from primitive_wbc_interfaces.srv import ListPrimitives, Recognize, Synthesize
 
@@ -98,35 +89,6 @@ _DESCRIPTIONS = {
     "transfer.max_speed": "peak joint speed of the transfer from the current posture, rad/s",
     "transfer.min_duration": "shortest transfer from the current posture, s",
 }
-
-#: Frames pinned to the motion's own first posture when it starts from the current one
-#: (zero velocity and acceleration at the start under the third-difference jerk term; the
-#: transfer reaches that posture at rest).
-START_FRAMES = (0, 1, 2)
-#: Last frames pinned to the pre-contact posture of a guarded touch (from the end).
-END_FRAMES = (-3, -2, -1)
-#: Frames between the posture goals that keep a guarded touch's motion behind its
-#: stand-off plane (0.1 s at 100 frames/s).
-CLEARANCE_SPACING = 10
-#: Frames before a guarded touch's pinned end without clearance goals: they converge onto
-#: the pre-contact posture, and a goal there whips the arm into the pinned end.
-CLEARANCE_END_FRAMES = 20
-
-
-@dataclass(frozen=True)
-class Primitive:
-    """One primitive of the library as the server uses it."""
-
-    name: str
-    hmm: LeftToRightHMM
-    joint_names: tuple[str, ...]
-    frame_rate: float  # frames/s
-    description: str = ""
-
-    @property
-    def mean_duration(self) -> float:
-        """Expected duration of the motion, s."""
-        return (self.hmm.expected_duration_frames() - 1.0) / self.frame_rate
 
 
 def _field(obj: Any, name: str, default: Any = None) -> Any:
@@ -228,14 +190,8 @@ class PrimitiveServer(Node):
         self.ik = ReachIK(p["ik"]["base_position"], p["ik"]["base_quaternion"], model=model)
         #: the pelvis pose of task-space goals until a /base_state arrives
         self._configured_base = self.ik.base.copy()
-        lower, upper, _ = joint_limits(model)
-        robot_names = joint_names(model)
-        self.resolvers = {}
-        for prim in self.primitives.values():
-            idx = [robot_names.index(n) for n in prim.joint_names]
-            self.resolvers[prim.name] = GoalResolver(
-                list(prim.joint_names), lower[idx], upper[idx], self.ik, self.config.ik_tolerance
-            )
+        #: the plan of every Synthesize request (pure core, motion_primitive_pkg.plan)
+        self.planner = Planner(self.primitives, self.ik, self.rng)
         self.get_logger().info(
             f"{len(self.primitives)} primitives ({', '.join(self.primitives)}) "
             f"loaded in {time.monotonic() - t0:.2f} s"
@@ -293,247 +249,51 @@ class PrimitiveServer(Node):
     def parameters_applied_callback(self, params) -> None:
         """Apply an accepted change: the next request uses it."""
         self.config = self._config_with(params)
-        for resolver in self.resolvers.values():
-            resolver.ik_tolerance = self.config.ik_tolerance
         self.get_logger().info(
             "parameters set: " + ", ".join(f"{p.name} = {p.value!r}" for p in params)
         )
 
     # ------------------------------------------------------------------ synthesize
     def _synthesize(self, request: Synthesize.Request, response: Synthesize.Response) -> None:
+        """Convert the request, plan it (:mod:`motion_primitive_pkg.plan`), convert back."""
         base = self._measured_base() if self.start_from_current else None
-        self.ik.base[:] = self._configured_base if base is None else base
+        current = self.current_posture() if self.start_from_current else None
         cfg = self.config
-        prim = self.primitives.get(request.primitive)
-        if prim is None:
-            raise ValueError(
-                f"unknown primitive {request.primitive!r} (known: {', '.join(self.primitives)})"
-            )
-        duration = float(request.duration)
-        if not math.isfinite(duration) or duration < 0.0:
-            raise ValueError(f"duration must be >= 0 s (0 = the primitive's), got {duration}")
-        if duration == 0.0:
-            duration = prim.mean_duration
-        if duration > cfg.max_duration:
-            raise ValueError(f"duration {duration:.3g} s exceeds the limit {cfg.max_duration} s")
-        n_frames = int(round(duration * prim.frame_rate)) + 1
-        if n_frames < prim.hmm.n_states:
-            raise ValueError(
-                f"duration {duration:.3g} s is too short for {prim.name!r}: it needs at least "
-                f"{(prim.hmm.n_states - 1) / prim.frame_rate:.3g} s "
-                f"({prim.hmm.n_states} frames at {prim.frame_rate:g} frames/s)"
-            )
-        w_g = request_weight("w_g", request.w_g, cfg.w_g)
-        w_d = request_weight("w_d", request.w_d, cfg.w_d)
-        if len(request.goals) > cfg.max_goals:
-            raise ValueError(f"{len(request.goals)} goals exceed the limit of {cfg.max_goals}")
-        init = request.init or "mean"
-        if init not in ("mean", "random"):
-            raise ValueError(f"init must be 'mean' or 'random', got {init!r}")
-        max_it = int(request.max_iterations) or cfg.max_iterations
-        if max_it > MAX_ITERATIONS_LIMIT:
-            raise ValueError(f"max_iterations {max_it} exceeds {MAX_ITERATIONS_LIMIT}")
-        layout = synthesis.mean_layout(prim.hmm, n_frames)
-        specs, touch = [], None
-        for g in request.goals:
-            point = (g.point.x, g.point.y, g.point.z) if g.link else None
-            normal = unit_normal((g.normal.x, g.normal.y, g.normal.z))
-            if normal is not None:
-                if not g.link:
-                    raise ValueError("a goal with a normal needs a link and a point")
-                if g.frame not in (-1, n_frames - 1):
-                    raise ValueError(
-                        f"a guarded touch (normal) must be at the last frame, got frame {g.frame}"
-                    )
-                if touch is not None:
-                    raise ValueError("at most one goal may have a normal")
-                touch = (g.link, np.array(point), normal)
-                # the primitive's motion ends at the pre-contact point
-                point = tuple(np.array(point) + cfg.approach.distance * normal)
-            specs.append(
-                GoalSpec(
-                    frame=g.frame,
+        plan_request = PlanRequest(
+            primitive=request.primitive,
+            duration=float(request.duration),
+            goals=tuple(
+                RequestGoal(
+                    frame=int(g.frame),
                     joint_names=tuple(g.joint_names),
                     positions=tuple(g.positions),
                     link=g.link,
-                    point=point,
+                    point=(g.point.x, g.point.y, g.point.z),
+                    normal=(g.normal.x, g.normal.y, g.normal.z),
                 )
-            )
-        request_goals = self.resolvers[prim.name].resolve(specs, n_frames, layout)
-        goals = list(request_goals)
-        q_current = self._start_posture(prim, request_goals)
-
-        def run(goals, init):
-            return synthesis.synthesize(
-                prim.hmm,
-                n_frames,
-                goals,
-                w_g=w_g,
-                w_d=w_d,
-                init=init,
-                max_iterations=max_it,
-                rtol=cfg.rtol,
-                random_state=self.rng,
-            )
-
-        res = run(goals, init)
-        if (q_current is not None or touch is not None) and np.all(np.isfinite(res.z)):
-            # The motion starts at rest at its own first posture (the transfer brings the
-            # robot there) and a guarded touch arrives at its pre-contact posture at rest
-            # (the creep starts from zero velocity): pin every joint's first / last frames
-            # to where the first pass put them (zero velocity and acceleration under the
-            # jerk term) and synthesize again from that result.
-            idx = tuple(range(len(prim.joint_names)))
-            pins = []
-            if q_current is not None:
-                first = tuple(float(x) for x in res.z[0])
-                pins += [
-                    synthesis.PostureGoal(frame=f, joints=idx, positions=first)
-                    for f in START_FRAMES
-                ]
-            if touch is not None:
-                rest = tuple(float(x) for x in res.z[-1])
-                pins += [
-                    synthesis.PostureGoal(frame=f, joints=idx, positions=rest) for f in END_FRAMES
-                ]
-            pinned = {g.frame % n_frames for g in pins}
-            goals = [g for g in goals if g.frame % n_frames not in pinned] + pins
-            res = run(goals, res.z)
-        if touch is not None and np.all(np.isfinite(res.z)):
-            res, goals = self._keep_clear(prim, res, goals, touch, n_frames, run, cfg)
-        if not np.all(np.isfinite(res.z)):
-            raise ValueError("synthesis diverged (non-finite trajectory)")
-        missed, worst = self.resolvers[prim.name].check_reached(
-            specs, request_goals, res.z, cfg.goal_tolerance
+                for g in request.goals
+            ),
+            w_g=float(request.w_g),
+            w_d=float(request.w_d),
+            init=request.init,
+            max_iterations=int(request.max_iterations),
         )
-        if missed is not None:
-            response.goal_error_rad = float(max(worst, res.goal_error_max))
-            raise ValueError(f"{missed}; w_g = {w_g:g}, w_d = {w_d:g} rad^-2")
-        z = (
-            res.z
-            if touch is None
-            else np.vstack([res.z, self._guarded_approach(prim, res.z[-1], touch, cfg)])
-        )
-        # The joints the motion does not move (a reach primitive's legs: constant channels,
-        # the posture they were retargeted in) are left out: the controller holds them where
-        # it holds them now, instead of being sent back to the demonstrations' posture.
-        moving = np.ptp(z, axis=0) > cfg.still_joint_tolerance
-        if not moving.any():
-            moving[:] = True
-        z = z[:, moving]
-        names = tuple(n for n, m in zip(prim.joint_names, moving, strict=True) if m)
-        n_transfer = 0
-        if q_current is not None:
-            transfer = transfer_frames(q_current[moving], z[0], cfg.transfer, prim.frame_rate)
-            n_transfer = len(transfer)
-            z = np.vstack([transfer, z])
-        response.trajectory = trajectory_message(names, z, prim.frame_rate)
+        try:
+            plan = self.planner.plan(
+                plan_request, cfg, current, self._configured_base if base is None else base
+            )
+        except PlanError as exc:
+            response.goal_error_rad = exc.goal_error_rad
+            raise
+        res = plan.result
+        response.trajectory = trajectory_message(plan.joint_names, plan.z, plan.frame_rate)
         response.log_likelihood = float(res.log_likelihood)
-        response.log_likelihood_per_frame = float(res.log_likelihood / n_frames)
+        response.log_likelihood_per_frame = float(res.log_likelihood / plan.n_frames)
         response.psi = float(res.psi[-1])
         response.iterations = int(res.iterations)
         response.goal_error_rad = float(res.goal_error_max)
         response.success = True
-        response.message = (
-            (
-                f"a transfer of {n_transfer} frames from the current posture, then "
-                if n_transfer
-                else ""
-            )
-            + f"{prim.name}: {n_frames} frames ({duration:.3g} s), {len(goals)} goals, "
-            f"{res.iterations} iterations, max goal error {res.goal_error_max:.2e} rad"
-            + (
-                ""
-                if touch is None
-                else f", then a guarded approach of {len(z) - n_frames} "
-                f"frames ({cfg.approach.distance * 1e3:.0f} mm at "
-                f"{cfg.approach.speed * 1e3:.1f} mm/s)"
-            )
-        )
-
-    def _hand_path(self, prim: Primitive, z: np.ndarray, link: str) -> np.ndarray:
-        """World positions (K, 3) of ``link`` along the frames z (K, d) of ``prim`` (the
-        joints the primitive lacks at the seated posture)."""
-        names = self.ik.joint_names
-        order = [names.index(n) for n in prim.joint_names]
-        posture = posture_vector(names, SEATED_POSTURE)
-        out = np.empty((len(z), 3))
-        for k, frame in enumerate(z):
-            posture[order] = frame
-            out[k] = self.ik.frame_position(posture, link)
-        return out
-
-    def _keep_clear(self, prim, res, goals, touch, n_frames, run, cfg: ServerConfig):
-        """Keep a guarded touch's motion out of the stand-off until its end (Eq. 27 goals,
-        linearised by IK like the touch goal itself).
-
-        The motion ends at the pre-contact point p, ``approach.distance`` out along the
-        surface normal n, and the creep goes in from there. Before that the link must stay
-        behind the plane through p: a frame with (x - p) . n < -clearance_tolerance is
-        pulled back: posture goals (IK of the arm and waist from
-        the frame's posture) puts the link ``approach.clearance_margin`` behind the plane at
-        the frames of a grid (every :data:`CLEARANCE_SPACING`) around the crossing, and the
-        motion is synthesized again; at most ``approach.clearance_passes`` times.
-        Without it, a 3 s touch of a robot that had sat (and leant 6 deg forward) for 30 s
-        crossed the stand-off mid-motion and hit the wall at 62 N.
-        """
-        link, point, normal = touch
-        pre = point + cfg.approach.distance * normal
-        names = self.ik.joint_names
-        order = [names.index(n) for n in prim.joint_names]
-        joints = (*arm_joints_for(link), "waist_pitch_joint")
-        idx = [k for k, n in enumerate(prim.joint_names) if n in joints]
-        last_free = n_frames - len(END_FRAMES)
-        clear: dict[int, synthesis.PostureGoal] = {}  # frame -> its clearance goal
-        for _ in range(cfg.approach.clearance_passes):
-            path = self._hand_path(prim, res.z[:last_free], link)
-            depth = (path - pre) @ normal
-            inside = np.flatnonzero(depth < -cfg.approach.clearance_tolerance)
-            if not len(inside):
-                break
-            # goals on a grid of CLEARANCE_SPACING frames around the frames inside the plane
-            # (goals at neighbouring frames, with postures a few hundredths of a radian
-            # apart, would make the motion jerk between them)
-            grid = {int(f) for f in (inside // CLEARANCE_SPACING) * CLEARANCE_SPACING}
-            grid |= {f + CLEARANCE_SPACING for f in grid}
-            for f in sorted(g for g in grid if g < last_free - CLEARANCE_END_FRAMES):
-                if f in clear and depth[f] >= cfg.approach.clearance_margin:
-                    continue
-                posture = posture_vector(names, SEATED_POSTURE)
-                posture[order] = res.z[f]
-                push = max(cfg.approach.clearance_margin - depth[f], 0.0)
-                sol = self.ik.solve(
-                    path[f] + push * normal, posture, frame_name=link, joints=joints
-                )
-                q = sol.posture[order]
-                clear[f] = synthesis.PostureGoal(
-                    frame=f, joints=tuple(idx), positions=tuple(float(q[i]) for i in idx)
-                )
-            goals = [g for g in goals if g.frame % n_frames not in clear] + list(clear.values())
-            res = run(goals, res.z)
-            if not np.all(np.isfinite(res.z)):
-                break
-        return res, goals
-
-    def _guarded_approach(
-        self, prim: Primitive, q_pre: np.ndarray, touch, cfg: ServerConfig
-    ) -> np.ndarray:
-        """Creep frames (k, d) from the pre-contact posture ``q_pre`` to the touch point."""
-        link, point, _ = touch
-        names = self.ik.joint_names
-        order = [names.index(n) for n in prim.joint_names]
-        posture = posture_vector(names, SEATED_POSTURE)  # joints the primitive lacks
-        posture[order] = q_pre
-        # the arm alone runs out of reach within centimetres of the primitive's end
-        # posture: the creep may lean the waist too
-        joints = (*arm_joints_for(link), "waist_pitch_joint")
-        sol = self.ik.solve(point, posture, frame_name=link, joints=joints)
-        if sol.error_m > cfg.ik_tolerance:
-            raise ValueError(
-                f"touch point {point.round(3).tolist()} out of reach of {link} "
-                f"({sol.error_m * 1e3:.0f} mm)"
-            )
-        return creep_frames(q_pre, sol.posture[order], cfg.approach, prim.frame_rate)
+        response.message = plan.summary(request.primitive, len(request.goals), cfg)
 
     def base_state_callback(self, raw: bytes) -> None:
         """Keep the robot's latest base state (serialized) for task-space goals."""
@@ -565,24 +325,6 @@ class PrimitiveServer(Node):
         if len(msg.name) != len(msg.position):
             return {}
         return dict(zip(msg.name, msg.position, strict=True))
-
-    def _start_posture(self, prim: Primitive, goals: list) -> np.ndarray | None:
-        """The current posture (d,) a motion must start from (``start_from_current``), or
-        None: the request sets one of the first frames itself, or no joint state has
-        arrived yet.
-
-        The demonstrations begin wherever the human's arm was; a motion the robot executes
-        must begin where the robot is, at rest: a transfer
-        (:mod:`motion_primitive_pkg.transfer`) goes from there to the motion's start.
-        """
-        if not self.start_from_current or any(g.frame in START_FRAMES for g in goals):
-            return None
-        current = self.current_posture()
-        if not all(n in current for n in prim.joint_names):
-            if current:
-                self.get_logger().warning("joint states lack some joints: motion not anchored")
-            return None
-        return np.array([float(current[n]) for n in prim.joint_names])
 
     def synthesize_callback(self, request, response):
         """Synthesize service: never raises; bad requests get success = false."""

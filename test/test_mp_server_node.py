@@ -532,7 +532,7 @@ def test_touch_goals_use_the_measured_pelvis_pose(graph):
     creep = math.ceil((approach["distance"] / approach["speed"] + approach["ramp"]) * 100)
     before = len(hand) - 1 - int(round(100 * approach["settle"])) - max(2, creep)
     pre_x = point[0] - approach["distance"]  # the normal is -x
-    from motion_primitive_pkg.primitive_server_node import (
+    from motion_primitive_pkg.plan import (
         CLEARANCE_END_FRAMES,
         CLEARANCE_SPACING,
         END_FRAMES,

@@ -1,0 +1,469 @@
+"""The plan of a Synthesize request: goals, synthesis, pinned start, guarded touch, transfer.
+
+What primitive_server does with a request, as a pure core (no rclpy import): the node
+converts the message into a :class:`PlanRequest`, calls :meth:`Planner.plan` and converts
+the :class:`Plan` back. Steps (Takano & Nakamura 2017, Eq. 27 for the synthesis):
+
+1. Check the request (primitive, duration, weights, goals; ``ValueError`` names the
+   problem) and resolve its goals into posture goals (:class:`~.goals.GoalResolver`: IK of
+   "touch here" points from the measured pelvis pose). A goal with a surface normal is a
+   guarded touch: the primitive's motion ends at the pre-contact point, ``approach.distance``
+   out along the normal.
+2. Synthesize (Eq. 27), then pin the first frames (the motion starts at rest at its own
+   first posture; a transfer brings the robot there) and, for a guarded touch, the last
+   frames (it arrives at the pre-contact posture at rest), and synthesize again from that.
+3. Check that the goals are met (``synthesis.goal_tolerance`` rad, ``ik.tolerance`` m).
+4. Append the guarded approach (:mod:`~.approach`), leave out the joints the motion does not
+   move, and prepend the minimum-jerk transfer from the current posture (:mod:`~.transfer`).
+
+Angles rad, lengths m, times s.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from motion_primitive_pkg import synthesis
+from motion_primitive_pkg.approach import creep_frames, unit_normal
+from motion_primitive_pkg.goals import GoalResolver, GoalSpec, ReachIK, arm_joints_for
+from motion_primitive_pkg.hmm import LeftToRightHMM
+from motion_primitive_pkg.server_config import (
+    MAX_ITERATIONS_LIMIT,
+    ServerConfig,
+    request_weight,
+)
+from motion_primitive_pkg.transfer import transfer_frames
+from primitive_wbc.robot import SEATED_POSTURE, joint_limits, posture_vector
+
+#: Frames pinned to the motion's own first posture when it starts from the current one
+#: (zero velocity and acceleration at the start under the third-difference jerk term; the
+#: transfer reaches that posture at rest).
+START_FRAMES = (0, 1, 2)
+#: Last frames pinned to the pre-contact posture of a guarded touch (from the end).
+END_FRAMES = (-3, -2, -1)
+#: Frames between the posture goals that keep a guarded touch's motion behind its
+#: stand-off plane (0.1 s at 100 frames/s).
+CLEARANCE_SPACING = 10
+#: Frames before a guarded touch's pinned end without clearance goals: they converge onto
+#: the pre-contact posture, and a goal there whips the arm into the pinned end.
+CLEARANCE_END_FRAMES = 20
+
+
+@dataclass(frozen=True)
+class Primitive:
+    """One primitive of the library as the server uses it."""
+
+    name: str
+    hmm: LeftToRightHMM
+    joint_names: tuple[str, ...]
+    frame_rate: float  # frames/s
+    description: str = ""
+
+    @property
+    def mean_duration(self) -> float:
+        """Expected duration of the motion, s."""
+        return (self.hmm.expected_duration_frames() - 1.0) / self.frame_rate
+
+
+@dataclass(frozen=True)
+class RequestGoal:
+    """One goal of a request (the fields of ``primitive_wbc_interfaces/Goal``).
+
+    A posture (``joint_names``, ``positions``, rad) or a point for a link (``link``,
+    ``point``, world m); a non-zero ``normal`` (world) makes a point goal a guarded touch.
+    """
+
+    frame: int = -1
+    joint_names: tuple[str, ...] = ()
+    positions: tuple[float, ...] = ()
+    link: str = ""
+    point: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    normal: tuple[float, float, float] = (0.0, 0.0, 0.0)
+
+
+@dataclass(frozen=True)
+class PlanRequest:
+    """A Synthesize request (``primitive_wbc_interfaces/srv/Synthesize``) without ROS.
+
+    ``duration`` 0 = the primitive's mean, s; weights <= 0 = the server's, rad^-2;
+    ``max_iterations`` 0 = the server's.
+    """
+
+    primitive: str
+    duration: float = 0.0
+    goals: tuple[RequestGoal, ...] = ()
+    w_g: float = 0.0
+    w_d: float = 0.0
+    init: str = "mean"
+    max_iterations: int = 0
+
+
+@dataclass
+class Plan:
+    """The answer to a request: the trajectory to execute and how it was made.
+
+    Attributes
+    ----------
+    joint_names : tuple of str
+        The joints the trajectory drives (the others are held by the controller).
+    z : ndarray (K, len(joint_names)), rad
+        Transfer + synthesized motion + guarded approach, at ``frame_rate``.
+    frame_rate : float
+        frames/s.
+    n_frames : int
+        Frames of the synthesized motion (l).
+    n_transfer, n_approach : int
+        Frames of the transfer before it and of the guarded approach after it.
+    result : SynthesisResult
+        The last synthesis (all of the primitive's joints).
+    w_g, w_d : float
+        The weights used, rad^-2.
+    goals : list of PostureGoal
+        All posture goals of the last synthesis (request's, pins, clearance).
+    """
+
+    joint_names: tuple[str, ...]
+    z: np.ndarray
+    frame_rate: float
+    n_frames: int
+    n_transfer: int
+    n_approach: int
+    result: synthesis.SynthesisResult
+    w_g: float
+    w_d: float
+    goals: list = field(default_factory=list)
+
+    def summary(self, prim: str, n_goals: int, cfg: ServerConfig) -> str:
+        """One line for the response message and the log."""
+        res = self.result
+        return (
+            (
+                f"a transfer of {self.n_transfer} frames from the current posture, then "
+                if self.n_transfer
+                else ""
+            )
+            + f"{prim}: {self.n_frames} frames ({(self.n_frames - 1) / self.frame_rate:.3g} s),"
+            f" {n_goals} goals, {res.iterations} iterations, max goal error "
+            f"{res.goal_error_max:.2e} rad"
+            + (
+                ""
+                if not self.n_approach
+                else f", then a guarded approach of {self.n_approach} "
+                f"frames ({cfg.approach.distance * 1e3:.0f} mm at "
+                f"{cfg.approach.speed * 1e3:.1f} mm/s)"
+            )
+        )
+
+
+class PlanError(ValueError):
+    """A request that cannot be planned; ``goal_error_rad`` when the synthesis missed."""
+
+    def __init__(self, message: str, goal_error_rad: float = 0.0) -> None:
+        super().__init__(message)
+        self.goal_error_rad = float(goal_error_rad)
+
+
+class Planner:
+    """Plans Synthesize requests for a library of primitives on G1 (see module doc).
+
+    Parameters
+    ----------
+    primitives : dict name -> Primitive
+    ik : ReachIK
+        G1's IK (its ``base`` is set per request to the measured pelvis pose).
+    rng : numpy Generator
+        For ``init: random``.
+    """
+
+    def __init__(
+        self, primitives: dict[str, Primitive], ik: ReachIK, rng: np.random.Generator
+    ) -> None:
+        self.primitives = primitives
+        self.ik = ik
+        self.rng = rng
+        lower, upper, _ = joint_limits(ik.model)
+        self.resolvers: dict[str, GoalResolver] = {}
+        for prim in primitives.values():
+            idx = [ik.joint_names.index(n) for n in prim.joint_names]
+            self.resolvers[prim.name] = GoalResolver(
+                list(prim.joint_names), lower[idx], upper[idx], ik
+            )
+
+    # ------------------------------------------------------------------ request
+    def _frames(self, prim: Primitive, duration: float, cfg: ServerConfig) -> int:
+        if not math.isfinite(duration) or duration < 0.0:
+            raise PlanError(f"duration must be >= 0 s (0 = the primitive's), got {duration}")
+        if duration == 0.0:
+            duration = prim.mean_duration
+        if duration > cfg.max_duration:
+            raise PlanError(f"duration {duration:.3g} s exceeds the limit {cfg.max_duration} s")
+        n_frames = int(round(duration * prim.frame_rate)) + 1
+        if n_frames < prim.hmm.n_states:
+            raise PlanError(
+                f"duration {duration:.3g} s is too short for {prim.name!r}: it needs at least "
+                f"{(prim.hmm.n_states - 1) / prim.frame_rate:.3g} s "
+                f"({prim.hmm.n_states} frames at {prim.frame_rate:g} frames/s)"
+            )
+        return n_frames
+
+    def _specs(self, goals, n_frames: int, cfg: ServerConfig):
+        """Request goals -> GoalSpecs (a guarded touch's point moved out to the
+        pre-contact point) and the touch (link, point (3,), unit normal (3,)) or None."""
+        specs, touch = [], None
+        for g in goals:
+            point = tuple(float(c) for c in g.point) if g.link else None
+            normal = unit_normal(g.normal)
+            if normal is not None:
+                if not g.link:
+                    raise PlanError("a goal with a normal needs a link and a point")
+                if g.frame not in (-1, n_frames - 1):
+                    raise PlanError(
+                        f"a guarded touch (normal) must be at the last frame, got frame {g.frame}"
+                    )
+                if touch is not None:
+                    raise PlanError("at most one goal may have a normal")
+                touch = (g.link, np.array(point), normal)
+                # the primitive's motion ends at the pre-contact point
+                point = tuple(np.array(point) + cfg.approach.distance * normal)
+            specs.append(
+                GoalSpec(
+                    frame=int(g.frame),
+                    joint_names=tuple(g.joint_names),
+                    positions=tuple(g.positions),
+                    link=g.link,
+                    point=point,
+                )
+            )
+        return specs, touch
+
+    # ------------------------------------------------------------------ plan
+    def plan(
+        self,
+        request: PlanRequest,
+        cfg: ServerConfig,
+        current: dict[str, float] | None = None,
+        base: np.ndarray | None = None,
+    ) -> Plan:
+        """Plan ``request`` (see module doc).
+
+        Parameters
+        ----------
+        cfg : ServerConfig
+            The server's validated parameters.
+        current : dict joint name -> rad, optional
+            The robot's posture: the motion starts there (a transfer), unless the request
+            sets one of frames 0-2 or ``current`` lacks a joint of the primitive.
+        base : (7,) m and quaternion x, y, z, w, optional
+            Pelvis pose for task-space goals (None: the IK's configured one).
+
+        Raises
+        ------
+        PlanError
+            A ``ValueError`` naming the problem of a bad request or a missed goal.
+        """
+        if base is not None:
+            self.ik.base[:] = base
+        prim = self.primitives.get(request.primitive)
+        if prim is None:
+            raise PlanError(
+                f"unknown primitive {request.primitive!r} (known: {', '.join(self.primitives)})"
+            )
+        n_frames = self._frames(prim, float(request.duration), cfg)
+        w_g = request_weight("w_g", request.w_g, cfg.w_g)
+        w_d = request_weight("w_d", request.w_d, cfg.w_d)
+        if len(request.goals) > cfg.max_goals:
+            raise PlanError(f"{len(request.goals)} goals exceed the limit of {cfg.max_goals}")
+        init = request.init or "mean"
+        if init not in ("mean", "random"):
+            raise PlanError(f"init must be 'mean' or 'random', got {init!r}")
+        max_it = int(request.max_iterations) or cfg.max_iterations
+        if max_it > MAX_ITERATIONS_LIMIT:
+            raise PlanError(f"max_iterations {max_it} exceeds {MAX_ITERATIONS_LIMIT}")
+        layout = synthesis.mean_layout(prim.hmm, n_frames)
+        specs, touch = self._specs(request.goals, n_frames, cfg)
+        resolver = self.resolvers[prim.name]
+        resolver.ik_tolerance = cfg.ik_tolerance
+        try:
+            request_goals = resolver.resolve(specs, n_frames, layout)
+        except PlanError:
+            raise
+        except ValueError as exc:  # the resolver names the goal and its problem
+            raise PlanError(str(exc)) from exc
+        goals = list(request_goals)
+        q_current = self._start_posture(prim, request_goals, current)
+
+        def run(goals, init):
+            return synthesis.synthesize(
+                prim.hmm,
+                n_frames,
+                goals,
+                w_g=w_g,
+                w_d=w_d,
+                init=init,
+                max_iterations=max_it,
+                rtol=cfg.rtol,
+                random_state=self.rng,
+            )
+
+        res = run(goals, init)
+        if (q_current is not None or touch is not None) and np.all(np.isfinite(res.z)):
+            # The motion starts at rest at its own first posture (the transfer brings the
+            # robot there) and a guarded touch arrives at its pre-contact posture at rest
+            # (the creep starts from zero velocity): pin every joint's first / last frames
+            # to where the first pass put them (zero velocity and acceleration under the
+            # jerk term) and synthesize again from that result.
+            idx = tuple(range(len(prim.joint_names)))
+            pins = []
+            if q_current is not None:
+                first = tuple(float(x) for x in res.z[0])
+                pins += [
+                    synthesis.PostureGoal(frame=f, joints=idx, positions=first)
+                    for f in START_FRAMES
+                ]
+            if touch is not None:
+                rest = tuple(float(x) for x in res.z[-1])
+                pins += [
+                    synthesis.PostureGoal(frame=f, joints=idx, positions=rest) for f in END_FRAMES
+                ]
+            pinned = {g.frame % n_frames for g in pins}
+            goals = [g for g in goals if g.frame % n_frames not in pinned] + pins
+            res = run(goals, res.z)
+        if touch is not None and np.all(np.isfinite(res.z)):
+            res, goals = self._keep_clear(prim, res, goals, touch, n_frames, run, cfg)
+        if not np.all(np.isfinite(res.z)):
+            raise PlanError("synthesis diverged (non-finite trajectory)")
+        missed, worst = resolver.check_reached(specs, request_goals, res.z, cfg.goal_tolerance)
+        if missed is not None:
+            raise PlanError(
+                f"{missed}; w_g = {w_g:g}, w_d = {w_d:g} rad^-2",
+                goal_error_rad=max(worst, res.goal_error_max),
+            )
+        z = res.z
+        n_approach = 0
+        if touch is not None:
+            creep = self._guarded_approach(prim, res.z[-1], touch, cfg)
+            n_approach = len(creep)
+            z = np.vstack([z, creep])
+        # The joints the motion does not move (a reach primitive's legs: constant channels,
+        # the posture they were retargeted in) are left out: the controller holds them where
+        # it holds them now, instead of being sent back to the demonstrations' posture.
+        moving = np.ptp(z, axis=0) > cfg.still_joint_tolerance
+        if not moving.any():
+            moving[:] = True
+        z = z[:, moving]
+        names = tuple(n for n, m in zip(prim.joint_names, moving, strict=True) if m)
+        n_transfer = 0
+        if q_current is not None:
+            transfer = transfer_frames(q_current[moving], z[0], cfg.transfer, prim.frame_rate)
+            n_transfer = len(transfer)
+            z = np.vstack([transfer, z])
+        return Plan(
+            joint_names=names,
+            z=z,
+            frame_rate=prim.frame_rate,
+            n_frames=n_frames,
+            n_transfer=n_transfer,
+            n_approach=n_approach,
+            result=res,
+            w_g=w_g,
+            w_d=w_d,
+            goals=goals,
+        )
+
+    # ------------------------------------------------------------------ pieces
+    def _start_posture(
+        self, prim: Primitive, goals: list, current: dict[str, float] | None
+    ) -> np.ndarray | None:
+        """The current posture (d,) the motion must start from, or None: the request sets
+        one of the first frames itself, or no (complete) posture is known."""
+        if not current or any(g.frame in START_FRAMES for g in goals):
+            return None
+        if not all(n in current for n in prim.joint_names):
+            return None
+        return np.array([float(current[n]) for n in prim.joint_names])
+
+    def full_posture(self, prim: Primitive, frame: np.ndarray) -> np.ndarray:
+        """G1's whole joint posture (29,) for a frame (d,) of ``prim`` (the joints it lacks
+        at the seated posture), rad."""
+        return self.posture_of(prim.joint_names, frame)
+
+    def posture_of(self, names, frame: np.ndarray) -> np.ndarray:
+        """G1's whole joint posture (29,), rad, for ``frame`` (angles of the joints
+        ``names``); the other joints at the seated posture (what the controller holds)."""
+        posture = posture_vector(self.ik.joint_names, SEATED_POSTURE)
+        posture[[self.ik.joint_names.index(n) for n in names]] = frame
+        return posture
+
+    def link_path(self, prim: Primitive, z: np.ndarray, link: str) -> np.ndarray:
+        """World positions (K, 3), m, of ``link`` along the frames z (K, d) of ``prim``."""
+        return np.array([self.ik.frame_position(self.full_posture(prim, f), link) for f in z])
+
+    def _keep_clear(self, prim, res, goals, touch, n_frames, run, cfg: ServerConfig):
+        """Keep a guarded touch's motion out of the stand-off until its end (Eq. 27 goals,
+        linearised by IK like the touch goal itself).
+
+        The motion ends at the pre-contact point p, ``approach.distance`` out along the
+        surface normal n, and the creep goes in from there. Before that the link must stay
+        behind the plane through p: a frame with (x - p) . n < -clearance_tolerance is
+        pulled back: posture goals (IK of the arm and waist from the frame's posture) put
+        the link ``approach.clearance_margin`` behind the plane at the frames of a grid
+        (every :data:`CLEARANCE_SPACING`) around the crossing, and the motion is
+        synthesized again; at most ``approach.clearance_passes`` times.
+        """
+        link, point, normal = touch
+        pre = point + cfg.approach.distance * normal
+        order = [self.ik.joint_names.index(n) for n in prim.joint_names]
+        joints = (*arm_joints_for(link), "waist_pitch_joint")
+        idx = [k for k, n in enumerate(prim.joint_names) if n in joints]
+        last_free = n_frames - len(END_FRAMES)
+        clear: dict[int, synthesis.PostureGoal] = {}  # frame -> its clearance goal
+        for _ in range(cfg.approach.clearance_passes):
+            path = self.link_path(prim, res.z[:last_free], link)
+            depth = (path - pre) @ normal
+            inside = np.flatnonzero(depth < -cfg.approach.clearance_tolerance)
+            if not len(inside):
+                break
+            # goals on a grid of CLEARANCE_SPACING frames around the frames inside the plane
+            # (goals at neighbouring frames, with postures a few hundredths of a radian
+            # apart, would make the motion jerk between them)
+            grid = {int(f) for f in (inside // CLEARANCE_SPACING) * CLEARANCE_SPACING}
+            grid |= {f + CLEARANCE_SPACING for f in grid}
+            for f in sorted(g for g in grid if g < last_free - CLEARANCE_END_FRAMES):
+                if f in clear and depth[f] >= cfg.approach.clearance_margin:
+                    continue
+                push = max(cfg.approach.clearance_margin - depth[f], 0.0)
+                sol = self.ik.solve(
+                    path[f] + push * normal,
+                    self.full_posture(prim, res.z[f]),
+                    frame_name=link,
+                    joints=joints,
+                )
+                q = sol.posture[order]
+                clear[f] = synthesis.PostureGoal(
+                    frame=f, joints=tuple(idx), positions=tuple(float(q[i]) for i in idx)
+                )
+            goals = [g for g in goals if g.frame % n_frames not in clear] + list(clear.values())
+            res = run(goals, res.z)
+            if not np.all(np.isfinite(res.z)):
+                break
+        return res, goals
+
+    def _guarded_approach(
+        self, prim: Primitive, q_pre: np.ndarray, touch, cfg: ServerConfig
+    ) -> np.ndarray:
+        """Creep frames (k, d) from the pre-contact posture ``q_pre`` to the touch point."""
+        link, point, _ = touch
+        order = [self.ik.joint_names.index(n) for n in prim.joint_names]
+        # the arm alone runs out of reach within centimetres of the primitive's end
+        # posture: the creep may lean the waist too
+        joints = (*arm_joints_for(link), "waist_pitch_joint")
+        sol = self.ik.solve(point, self.full_posture(prim, q_pre), frame_name=link, joints=joints)
+        if sol.error_m > cfg.ik_tolerance:
+            raise PlanError(
+                f"touch point {point.round(3).tolist()} out of reach of {link} "
+                f"({sol.error_m * 1e3:.0f} mm)"
+            )
+        return creep_frames(q_pre, sol.posture[order], cfg.approach, prim.frame_rate)
