@@ -7,7 +7,14 @@ primitive_server:
   ros__parameters:
     library: ""                # primitive library file; "" = the embedded default library
     synthesis:
-      w_g: 1.0e+7              # rad^-2, goal weight (>> node precisions <= 1/min_covar = 1e3)
+      # how a request without its own w_g / w_d gets them: "precision" (w_g from the
+      # primitive's precision for the goal_pull at the goal frame, a deformation term that
+      # spreads the goal over `spread` s, w_d as below), "paper" (w_g = w_d = 100) or
+      # "fixed" (w_g, w_d as below); synthesis.py Weights
+      weights: precision
+      goal_pull: 0.999         # fraction of the way to a goal at its frame (precision)
+      spread: 0.2              # s, how far before a goal frame the motion bends (precision)
+      w_g: 1.0e+7              # rad^-2, goal weight of "fixed"
       w_d: 1.0e+6              # rad^-2, jerk weight (third differences per frame)
       max_iterations: 50       # EM iterations at most
       rtol: 1.0e-3             # stop when Psi gains less than rtol * |Psi| in an iteration

@@ -73,12 +73,31 @@ class Fig4Result:
     left_arm_dev_rad: dict[str, float]
     ik_error_m: tuple[float, float]
     timings_ms: dict[str, float]
+    weights: synthesis.Weights | None = None
+
+    def peak_ratios(self) -> dict[str, dict[str, float]]:
+        """Peak joint speed and peak jerk over the goal joints (finite differences at the
+        frame rate) of the low / high motions over the goal-free one's."""
+        idx = [self.names.index(j) for j in self.goal_joints]
+
+        def peaks(z):
+            dt = 1.0 / self.frame_rate
+            v = np.abs(np.diff(z[:, idx], axis=0)).max() / dt  # rad/s
+            j = np.abs(np.diff(z[:, idx], n=3, axis=0)).max() / dt**3  # rad/s^3
+            return v, j
+
+        v0, j0 = peaks(self.free.z)
+        out: dict[str, dict[str, float]] = {"peak_speed_ratio": {}, "peak_jerk_ratio": {}}
+        for k, r in (("low", self.low), ("high", self.high)):
+            v, j = peaks(r.z)
+            out["peak_speed_ratio"][k] = float(v / v0)
+            out["peak_jerk_ratio"][k] = float(j / j0)
+        return out
 
 
 def fig4(
     primitive: Any,
-    w_g: float = synthesis.DEFAULT_W_G,
-    w_d: float = synthesis.DEFAULT_W_D,
+    weights: synthesis.Weights | None = None,
     y: float | None = None,
 ) -> Fig4Result:
     """Synthesize the three motions of Fig. 4 from the touch primitive.
@@ -87,10 +106,14 @@ def fig4(
     ----------
     primitive : library Primitive
         ``hmm``, ``joint_names`` (G1's order) and ``frame_rate``.
+    weights : synthesis.Weights, optional
+        How w_g, w_d (and the deformation weight) are chosen; default the ``precision``
+        preset (primitive_server's default).
     y : float, optional
         Lateral coordinate of both targets, m; default that of the hand at the
         primitive's final mean posture.
     """
+    weights = weights or synthesis.Weights()
     hmm: LeftToRightHMM = primitive.hmm
     names = list(primitive.joint_names)
     ik = ReachIK()
@@ -107,7 +130,9 @@ def fig4(
     for label, sol in (("free", None), ("low", sols[0]), ("high", sols[1])):
         goals = [] if sol is None else [synthesis.PostureGoal(-1, idx, tuple(sol.positions))]
         t0 = time.perf_counter()
-        results[label] = synthesis.synthesize(hmm, n_frames, goals, w_g=w_g, w_d=w_d)
+        results[label] = synthesis.synthesize_weighted(
+            hmm, n_frames, goals, weights, float(primitive.frame_rate)
+        )
         timings[label] = 1e3 * (time.perf_counter() - t0)
     hand_err = [
         float(np.linalg.norm(ik.frame_position(results[k].z[-1]) - np.array([TARGET_X, y, z])))
@@ -132,6 +157,7 @@ def fig4(
         left_arm_dev_rad=dict(zip(LEFT_ARM, per_joint.tolist(), strict=True)),
         ik_error_m=(sols[0].error_m, sols[1].error_m),
         timings_ms=timings,
+        weights=weights,
     )
 
 
@@ -250,8 +276,17 @@ def main(argv: list[str] | None = None) -> dict:
         "primitive": TOUCH,
         "n_frames": len(res.free.z),
         "frame_rate": res.frame_rate,
-        "w_g": synthesis.DEFAULT_W_G,
-        "w_d": synthesis.DEFAULT_W_D,
+        "weights": res.weights.preset,
+        "goal_pull": res.weights.pull,
+        "spread_s": res.weights.spread_s,
+        "w_g": {"low": res.low.w_g, "high": res.high.w_g},
+        "w_d": res.low.w_d,
+        "w_s": {"low": res.low.w_s, "high": res.high.w_s},
+        **res.peak_ratios(),
+        "log_likelihood_per_frame": {
+            k: r.log_likelihood / len(r.z)
+            for k, r in (("free", res.free), ("low", res.low), ("high", res.high))
+        },
         "targets_m": {"low": [TARGET_X, None, LOW_Z], "high": [TARGET_X, None, HIGH_Z]},
         "goal_joints": list(res.goal_joints),
         "goal_error_rad_low": res.low.goal_error_max,
@@ -279,7 +314,8 @@ def main(argv: list[str] | None = None) -> dict:
     }
     print(
         f"Fig. 4 ({TOUCH}, {len(res.free.z)} frames at {res.frame_rate:g} frames/s, "
-        f"w_g = {synthesis.DEFAULT_W_G:g}, w_d = {synthesis.DEFAULT_W_D:g}):"
+        f"weights {res.weights.preset}: w_g = {res.low.w_g:.3g} / {res.high.w_g:.3g}, "
+        f"w_d = {res.low.w_d:g}, w_s = {res.low.w_s:.3g} rad^-2):"
     )
     print(
         f"  {'':6s} {'r. sh. pitch final':>19s} {'goal err (rad)':>15s} "
@@ -294,6 +330,15 @@ def main(argv: list[str] | None = None) -> dict:
             f"  {k:6s} {r.z[-1, rsp]:19.3f} {r.goal_error_max:15.2e} "
             f"{'' if e is None else f'{1e3 * e:.1f}':>14s} {r.iterations:11d}"
         )
+    ratios = res.peak_ratios()
+    print(
+        "  peak speed / jerk ratio (goal / no goal): "
+        + ", ".join(
+            f"{k} {ratios['peak_speed_ratio'][k]:.2f} / {ratios['peak_jerk_ratio'][k]:.2f}"
+            for k in ("low", "high")
+        )
+        + " (goal <= 1.5 / <= 2)"
+    )
     print(f"  left arm max deviation between the three: {res.left_arm_max_dev_rad:.4f} rad")
     print(
         "    per joint: "

@@ -22,7 +22,7 @@ Angles rad, lengths m, times s.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
@@ -274,6 +274,11 @@ class Planner:
         n_frames = self._frames(prim, float(request.duration), cfg)
         w_g = request_weight("w_g", request.w_g, cfg.w_g)
         w_d = request_weight("w_d", request.w_d, cfg.w_d)
+        weights = cfg.weights
+        if request.w_g > 0.0 or request.w_d > 0.0:  # the request's own: fixed
+            weights = replace(weights, preset="fixed", w_g=w_g, w_d=w_d)
+        else:
+            weights = replace(weights, w_d=w_d)
         if len(request.goals) > cfg.max_goals:
             raise PlanError(f"{len(request.goals)} goals exceed the limit of {cfg.max_goals}")
         init = request.init or "mean"
@@ -295,6 +300,23 @@ class Planner:
         goals = list(request_goals)
         q_current = self._start_posture(prim, request_goals, current)
 
+        # the first pass chooses the weights (Weights preset: with "precision", w_g and
+        # the deformation term's w_s and reference from the goal-free motion); the later
+        # passes (pins, clearance) keep them
+        res = synthesis.synthesize_weighted(
+            prim.hmm,
+            n_frames,
+            goals,
+            weights,
+            prim.frame_rate,
+            init=init,
+            max_iterations=max_it,
+            rtol=cfg.rtol,
+            random_state=self.rng,
+        )
+        w_g, w_d = res.w_g, res.w_d
+        w_s, reference = res.w_s, res.reference
+
         def run(goals, init):
             return synthesis.synthesize(
                 prim.hmm,
@@ -306,9 +328,11 @@ class Planner:
                 max_iterations=max_it,
                 rtol=cfg.rtol,
                 random_state=self.rng,
+                w_s=w_s,
+                reference=reference,
             )
 
-        res = run(goals, init)
+        anchored = w_s > 0.0 and not any(g.frame % n_frames in (0, 1, 2) for g in goals)
         if (q_current is not None or touch is not None) and np.all(np.isfinite(res.z)):
             # The motion starts at rest at its own first posture (the transfer brings the
             # robot there) and a guarded touch arrives at its pre-contact posture at rest
@@ -316,17 +340,24 @@ class Planner:
             # to where the first pass put them (zero velocity and acceleration under the
             # jerk term) and synthesize again from that result.
             idx = tuple(range(len(prim.joint_names)))
+            pin = synthesis.pin_weight(w_g, w_d, w_s)
             pins = []
             if q_current is not None:
                 first = tuple(float(x) for x in res.z[0])
                 pins += [
-                    synthesis.PostureGoal(frame=f, joints=idx, positions=first)
+                    synthesis.PostureGoal(frame=f, joints=idx, positions=first, weight=pin)
+                    for f in START_FRAMES
+                ]
+            elif anchored:  # keep the primitive's own start (synthesize_weighted)
+                pins += [
+                    synthesis.PostureGoal(f, idx, tuple(float(x) for x in res.z[f]), pin)
                     for f in START_FRAMES
                 ]
             if touch is not None:
                 rest = tuple(float(x) for x in res.z[-1])
                 pins += [
-                    synthesis.PostureGoal(frame=f, joints=idx, positions=rest) for f in END_FRAMES
+                    synthesis.PostureGoal(frame=f, joints=idx, positions=rest, weight=pin)
+                    for f in END_FRAMES
                 ]
             pinned = {g.frame % n_frames for g in pins}
             goals = [g for g in goals if g.frame % n_frames not in pinned] + pins

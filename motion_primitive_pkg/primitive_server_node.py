@@ -57,7 +57,10 @@ NODE_NAME = "primitive_server"
 
 _DESCRIPTIONS = {
     "library": "primitive library file; empty = the embedded default library",
-    "synthesis.w_g": "default goal weight of Psi, rad^-2",
+    "synthesis.weights": "how a request without weights gets them: precision, paper or fixed",
+    "synthesis.goal_pull": "precision weights: fraction of the way to a goal at its frame",
+    "synthesis.spread": "precision weights: how far before a goal frame the motion bends, s",
+    "synthesis.w_g": "goal weight of Psi (weights: fixed), rad^-2",
     "synthesis.w_d": "default jerk weight of Psi, rad^-2",
     "synthesis.max_iterations": "default maximum of EM iterations",
     "synthesis.rtol": "stop when Psi gains less than rtol * |Psi|",

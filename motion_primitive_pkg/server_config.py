@@ -21,6 +21,7 @@ from dataclasses import dataclass
 from typing import Any
 
 from motion_primitive_pkg.approach import ApproachConfig
+from motion_primitive_pkg.synthesis import WEIGHT_PRESETS, Weights
 from motion_primitive_pkg.transfer import TransferConfig
 
 #: Largest goal or jerk weight (rad^-2) a parameter or a request may set. The node
@@ -45,6 +46,8 @@ READ_ONLY = (
 _RANGES: dict[str, tuple[str, float, bool, float]] = {
     "synthesis.w_g": ("float", 0.0, False, MAX_WEIGHT),
     "synthesis.w_d": ("float", 0.0, False, MAX_WEIGHT),
+    "synthesis.goal_pull": ("float", 0.0, False, 0.999999),
+    "synthesis.spread": ("float", 0.0, False, 10.0),
     "synthesis.max_iterations": ("int", 1, True, MAX_ITERATIONS_LIMIT),
     "synthesis.rtol": ("float", 0.0, True, 1.0),
     "synthesis.max_duration": ("float", 0.0, False, 3600.0),
@@ -73,6 +76,10 @@ def check_parameter(name: str, value: Any, at_startup: bool = False) -> str | No
     """
     if name in READ_ONLY:
         return None if at_startup else f"{name} applies at start-up only (read-only at run time)"
+    if name == "synthesis.weights":
+        if value not in WEIGHT_PRESETS:
+            return f"{name} must be one of {', '.join(WEIGHT_PRESETS)}, got {value!r}"
+        return None
     spec = _RANGES.get(name)
     if spec is None:
         return None
@@ -98,7 +105,11 @@ class ServerConfig:
     Attributes
     ----------
     w_g, w_d : float
-        Default goal and jerk weights of Psi (Eq. 27), rad^-2.
+        Default goal and jerk weights of Psi (Eq. 27), rad^-2 (``weights.w_g``, ``.w_d``).
+    weights : synthesis.Weights
+        How a request without weights of its own gets them: the ``precision`` preset
+        (goal pull ``synthesis.goal_pull`` at the goal frame, deformation spread
+        ``synthesis.spread`` s), ``paper`` (100 / 100) or ``fixed`` (w_g, w_d).
     max_iterations : int
         Default maximum of EM iterations.
     rtol : float
@@ -125,6 +136,7 @@ class ServerConfig:
 
     w_g: float
     w_d: float
+    weights: Weights
     max_iterations: int
     rtol: float
     max_duration: float
@@ -143,12 +155,19 @@ class ServerConfig:
             reason = check_parameter(name, value, at_startup=True)
             if reason is not None:
                 raise ValueError(f"parameter {reason}")
-        missing = [n for n in _RANGES if n not in flat]
+        missing = [n for n in (*_RANGES, "synthesis.weights") if n not in flat]
         if missing:
             raise ValueError(f"parameters missing: {', '.join(missing)}")
         return cls(
             w_g=float(flat["synthesis.w_g"]),
             w_d=float(flat["synthesis.w_d"]),
+            weights=Weights(
+                preset=str(flat["synthesis.weights"]),
+                w_g=float(flat["synthesis.w_g"]),
+                w_d=float(flat["synthesis.w_d"]),
+                pull=float(flat["synthesis.goal_pull"]),
+                spread_s=float(flat["synthesis.spread"]),
+            ),
             max_iterations=int(flat["synthesis.max_iterations"]),
             rtol=float(flat["synthesis.rtol"]),
             max_duration=float(flat["synthesis.max_duration"]),

@@ -74,11 +74,14 @@ class PostureGoal:
         Indices of the constrained joints in the primitive's joint order.
     positions : tuple of float
         Goal angles of those joints, rad.
+    weight : float
+        Its own goal weight, rad^-2 (pins: :func:`pin_weight`); 0 = the synthesis' w_g.
     """
 
     frame: int
     joints: tuple[int, ...]
     positions: tuple[float, ...]
+    weight: float = 0.0  # rad^-2, this goal's own w_g (0: the synthesis' w_g)
 
 
 @dataclass
@@ -112,6 +115,10 @@ class SynthesisResult:
         Psi of *every* EM iterate in the order computed, the initial guess first,
         including a last one that was dropped from ``psi``: the raw iteration, whose
         monotonicity (Eq. 27 never decreases Psi) tests check.
+    w_g, w_d, w_s : float
+        The goal, jerk and deformation weights used, rad^-2.
+    reference : ndarray (l, d) or None
+        The deformation term's reference (the goal-free motion), rad.
     """
 
     z: np.ndarray
@@ -126,6 +133,10 @@ class SynthesisResult:
     mask: np.ndarray = field(default_factory=lambda: np.zeros((0, 0), dtype=bool))
     hmm: LeftToRightHMM | None = None
     psi_iterates: list[float] = field(default_factory=list)
+    w_g: float = 0.0
+    w_d: float = 0.0
+    w_s: float = 0.0
+    reference: np.ndarray | None = None
 
     @property
     def goal_error_max(self) -> float:
@@ -329,11 +340,28 @@ def psi(
     z_g: np.ndarray,
     w_g: float,
     w_d: float,
+    w_s: float = 0.0,
+    reference: np.ndarray | None = None,
 ) -> float:
-    """Psi(z) of Eq. 27 from ``ln P(z | lambda)`` (nats) and the trajectory (l, d), rad."""
-    goal = 0.5 * w_g * float(np.sum(mask * (z - z_g) ** 2))
+    """Psi(z) of Eq. 27 from ``ln P(z | lambda)`` (nats) and the trajectory (l, d), rad
+    (with the deformation term ``-(w_s / 2) (z - z_ref)^T L (z - z_ref)`` when ``w_s > 0``)."""
+    goal = 0.5 * float(np.sum(w_g * mask * (z - z_g) ** 2))
     jerk = np.diff(z, n=3, axis=0)
-    return float(log_likelihood - goal - 0.5 * w_d * float(np.sum(jerk * jerk)))
+    out = log_likelihood - goal - 0.5 * w_d * float(np.sum(jerk * jerk))
+    if w_s > 0.0 and reference is not None:
+        dj = np.diff(z - reference, n=3, axis=0)
+        out -= 0.5 * w_s * float(np.sum(dj * dj))
+    return float(out)
+
+
+def apply_jerk(z: np.ndarray) -> np.ndarray:
+    """``L z`` = ``D^T D z`` per joint channel for a trajectory (l, d), rad (D: third
+    differences)."""
+    dz = np.diff(z, n=3, axis=0)  # rows r: -x_r + 3 x_{r+1} - 3 x_{r+2} + x_{r+3}
+    out = np.zeros_like(z, dtype=float)
+    for a, c in enumerate((-1.0, 3.0, -3.0, 1.0)):
+        out[a : a + len(dz)] += c * dz
+    return out
 
 
 def mean_layout(hmm: LeftToRightHMM, n_frames: int) -> np.ndarray:
@@ -374,6 +402,8 @@ def synthesize(
     max_iterations: int = 50,
     rtol: float = 1e-3,
     random_state: int | np.random.Generator | None = None,
+    w_s: float = 0.0,
+    reference: np.ndarray | None = None,
 ) -> SynthesisResult:
     """Synthesize a motion of ``n_frames`` frames from ``hmm`` meeting ``goals`` (Eq. 27).
 
@@ -403,6 +433,14 @@ def synthesize(
         stops increasing at all (or ``max_iterations``).
     random_state : int or Generator, optional
         Seed of the random initial guess.
+    w_s : float
+        Weight of the deformation term (beyond the paper, :func:`natural_weights`),
+        rad^-2: Psi gains ``-(w_s / 2) (z - z_ref)^T L (z - z_ref)``, the jerk of the
+        deformation from ``reference``; the Eq. 27 system gains ``w_s L`` on its left and
+        ``w_s L z_ref`` on its right (same banded structure, each step still does not
+        decrease Psi).
+    reference : ndarray (l, d), optional
+        z_ref, rad: the goal-free motion (needed when ``w_s > 0``).
 
     Returns
     -------
@@ -418,6 +456,25 @@ def synthesize(
     if not (w_g >= 0.0 and w_d >= 0.0 and np.isfinite(w_g) and np.isfinite(w_d)):
         raise ValueError(f"weights must be finite and >= 0, got w_g={w_g}, w_d={w_d}")
     mask, z_g = goal_arrays(list(goals or []), n_frames, d)
+    if any(g.weight > 0.0 for g in goals or []):
+        # Delta_g with a weight per entry: w_g * mask becomes an (l, d) array
+        weight = np.full((n_frames, d), float(w_g))
+        for g in goals:
+            if g.weight > 0.0:
+                if not (np.isfinite(g.weight) and g.weight <= 1e12):
+                    raise ValueError(f"goal weight must be finite and <= 1e12, got {g.weight}")
+                weight[g.frame % n_frames, list(g.joints)] = g.weight
+        w_g_entries = weight
+    else:
+        w_g_entries = w_g
+    if not (w_s >= 0.0 and np.isfinite(w_s)):
+        raise ValueError(f"w_s must be finite and >= 0, got {w_s}")
+    if w_s > 0.0:
+        if reference is None or np.shape(reference) != (n_frames, d):
+            raise ValueError(f"w_s > 0 needs a reference trajectory of shape {(n_frames, d)}")
+        reference = np.asarray(reference, dtype=float)
+    else:
+        reference = None
     if isinstance(init, np.ndarray):
         if init.shape != (n_frames, d):
             raise ValueError(f"init must have shape {(n_frames, d)}, got {init.shape}")
@@ -430,31 +487,36 @@ def synthesize(
         raise ValueError(f"init must be 'mean', 'random' or an array, got {init!r}")
 
     with blas_one_thread():
-        res = _em(hmm, z, mask, z_g, w_g, w_d, max_iterations, rtol)
+        res = _em(hmm, z, mask, z_g, w_g_entries, w_d, max_iterations, rtol, w_s, reference)
     res.hmm = hmm
+    res.w_g, res.w_d, res.w_s = float(w_g), float(w_d), float(w_s)
+    res.reference = reference
     return res
 
 
-def _em(hmm, z, mask, z_g, w_g, w_d, max_iterations, rtol) -> SynthesisResult:
+def _em(
+    hmm, z, mask, z_g, w_g, w_d, max_iterations, rtol, w_s=0.0, reference=None
+) -> SynthesisResult:
     """The EM iteration of Eq. 27 from z^(0) = ``z`` (see :func:`synthesize`)."""
     t_fb = t_solve = 0.0
     t0 = time.perf_counter()
     fb = hmm.forward_backward(z)
     t_fb += time.perf_counter() - t0
-    psis = [psi(fb.log_likelihood, z, mask, z_g, w_g, w_d)]
+    psis = [psi(fb.log_likelihood, z, mask, z_g, w_g, w_d, w_s, reference)]
+    rhs_ref = w_s * apply_jerk(reference) if w_s > 0.0 else 0.0
     raw = list(psis)
     converged = False
     it = 0
     for it in range(1, max_iterations + 1):
         t0 = time.perf_counter()
         blocks, rhs = system_terms(hmm, fb.gamma, mask, z_g, w_g)
-        z_new = solve_banded(blocks, rhs, w_d, pin_threads=False)
+        z_new = solve_banded(blocks, rhs + rhs_ref, w_d + w_s, pin_threads=False)
         t1 = time.perf_counter()
         fb_new = hmm.forward_backward(z_new)
         t2 = time.perf_counter()
         t_solve += t1 - t0
         t_fb += t2 - t1
-        p_new = psi(fb_new.log_likelihood, z_new, mask, z_g, w_g, w_d)
+        p_new = psi(fb_new.log_likelihood, z_new, mask, z_g, w_g, w_d, w_s, reference)
         raw.append(p_new)
         gain = p_new - psis[-1]
         if not np.isfinite(p_new) or gain < -1e-9 * max(1.0, abs(psis[-1])):
@@ -481,6 +543,159 @@ def _em(hmm, z, mask, z_g, w_g, w_d, max_iterations, rtol) -> SynthesisResult:
         forward_backward_ms=1e3 * t_fb,
         mask=mask,
         psi_iterates=raw,
+    )
+
+
+# ---------------------------------------------------------------------- weights
+#: The paper's weights (section 2 of PAPER.md): w_g = w_d = 100, rad^-2.
+PAPER_W_G = PAPER_W_D = 100.0
+#: Weight presets of :class:`Weights`.
+WEIGHT_PRESETS = ("precision", "paper", "fixed")
+
+
+@dataclass(frozen=True)
+class Weights:
+    """How the goal, jerk and deformation weights of Psi are chosen.
+
+    ``fixed``: ``w_g``, ``w_d`` as given (rad^-2), no deformation term. ``paper``: the
+    paper's w_g = w_d = 100. ``precision`` (the default; :func:`natural_weights`): ``w_d``
+    as given (the motion's own smoothness), the goal-free motion as the reference of a
+    deformation term whose weight ``w_s`` makes the deformation spread over ``spread_s``
+    before a goal frame, and ``w_g`` such that the goal's pull at its frame is ``pull``.
+    """
+
+    preset: str = "precision"
+    w_g: float = DEFAULT_W_G  # rad^-2 (fixed)
+    w_d: float = DEFAULT_W_D  # rad^-2 (fixed, precision)
+    pull: float = 0.999  # fraction of the way to the goal at its frame (precision)
+    spread_s: float = 0.2  # s, correlation length of the deformation (precision)
+
+    def __post_init__(self) -> None:
+        if self.preset not in WEIGHT_PRESETS:
+            raise ValueError(f"weights must be one of {WEIGHT_PRESETS}, got {self.preset!r}")
+        if not 0.0 < self.pull < 1.0:
+            raise ValueError(f"goal pull must be in (0, 1), got {self.pull}")
+        if not self.spread_s > 0.0:
+            raise ValueError(f"spread must be > 0 s, got {self.spread_s}")
+
+
+def pin_weight(w_g: float, w_d: float, w_s: float = 0.0) -> float:
+    """Goal weight (rad^-2) of a pin (a frame held at a posture: a motion's start at rest,
+    a guarded touch's end at rest): 1e3 times the stiffest of w_g and the jerk terms, at
+    most 1e12, so that a pin holds to ~1e-3 of what the other terms pull."""
+    return float(min(1.0e12, 1.0e3 * max(w_g, w_d + w_s)))
+
+
+def effective_precision(precision: np.ndarray, w: float, frame: int) -> float:
+    """Precision (rad^-2) of one joint channel at ``frame`` under the Eq. 27 system
+    without goals: ``1 / [(diag(precision) + w L)^-1]_tt`` (``precision`` (l,) =
+    ``sum_i gamma_t(i) / sigma_ij^2``, ``w`` the jerk weights on L). With ``w = 0`` it is
+    the node precision ``sum_i gamma_t(i) / sigma_ij^2`` itself; the jerk coupling raises it.
+    A goal weight w_g then moves that entry ``w_g / (w_g + K)`` of the way to its goal
+    (the goal's pull, linearised at fixed gamma)."""
+    n = len(precision)
+    ab = w * jerk_band_lower(n)
+    ab = ab.copy()
+    ab[0] += precision
+    e = np.zeros(n)
+    e[frame] = 1.0
+    x = linalg.solveh_banded(ab, e, lower=True, check_finite=False)
+    return float(1.0 / x[frame])
+
+
+def natural_weights(
+    hmm: LeftToRightHMM,
+    gamma: np.ndarray,
+    mask: np.ndarray,
+    w_d: float,
+    frame_rate: float,
+    pull: float = 0.999,
+    spread_s: float = 0.2,
+) -> tuple[float, float]:
+    """Goal and deformation weights (w_g, w_s), rad^-2, from the primitive's precision.
+
+    The deformation z - z_ref of the goal-free motion z_ref solves, linearised at fixed
+    gamma, ``(P + (w_d + w_s) L + w_g Delta_g) delta = w_g Delta_g (z_g - z_ref)``
+    (Eq. 27 with the deformation term), P = ``sum_i V_i``: it is the conditional mean of a
+    Gaussian prior of precision ``P + (w_d + w_s) L`` given the goal, and it decays away
+    from the goal frame over ~``(w_s / p)^(1/6)`` frames (the kernel of ``p + w_s D^6``).
+    So ``w_s = p~ (spread_s * frame_rate)^6`` with p~ the median precision of the goal
+    joints along the motion (where the primitive's variance is large, p small, the goal
+    moves the motion more), and w_g puts the pull at the goal frame at ``pull``:
+    ``w_g / (w_g + K) = pull`` for the largest effective precision K of a goal entry
+    (:func:`effective_precision`; the issue's ``w_g / (w_g + sum gamma / sigma^2)`` when
+    the jerk terms vanish). Both are capped at 1e12 (server_config.MAX_WEIGHT).
+
+    Parameters
+    ----------
+    gamma : ndarray (l, m)
+        Node posteriors of the goal-free motion.
+    mask : ndarray of bool (l, d)
+        Delta_g, the goal entries.
+    """
+    if hmm.covariance_type == "diag":
+        P = gamma @ (1.0 / hmm.covars_)
+    else:
+        P = gamma @ np.array([np.diag(np.linalg.inv(c)) for c in hmm.covars_])
+    cols = np.flatnonzero(mask.any(axis=0))
+    if not len(cols):
+        return 0.0, 0.0
+    cap = 1.0e12
+    p_med = float(np.median(P[:, cols]))
+    w_s = min(cap, p_med * (spread_s * frame_rate) ** 6)
+    K = max(
+        effective_precision(P[:, j], w_d + w_s, int(t))
+        for j in cols
+        for t in np.flatnonzero(mask[:, j])
+    )
+    return min(cap, pull / (1.0 - pull) * K), w_s
+
+
+def synthesize_weighted(
+    hmm: LeftToRightHMM,
+    n_frames: int,
+    goals: list[PostureGoal] | None,
+    weights: Weights,
+    frame_rate: float,
+    anchor_start: bool = True,
+    **kwargs,
+) -> SynthesisResult:
+    """:func:`synthesize` with the weights of a :class:`Weights` preset.
+
+    ``precision``: the goal-free motion is synthesized first (with ``w_d``) as the
+    reference; with ``anchor_start`` its first three frames become goals on every joint
+    (no goal of the request there), so a goal reshapes the motion's later part from the
+    primitive's own start, as in the paper's Fig. 4; then w_g, w_s from
+    :func:`natural_weights`. ``kwargs`` go to :func:`synthesize` (init, max_iterations,
+    rtol, random_state).
+    """
+    goals = list(goals or [])
+    if weights.preset == "paper":
+        return synthesize(hmm, n_frames, goals, w_g=PAPER_W_G, w_d=PAPER_W_D, **kwargs)
+    if weights.preset == "fixed" or not goals:
+        w_g = weights.w_g
+        return synthesize(hmm, n_frames, goals, w_g=w_g, w_d=weights.w_d, **kwargs)
+    free = synthesize(hmm, n_frames, [], w_g=weights.w_g, w_d=weights.w_d, **kwargs)
+    if not np.all(np.isfinite(free.z)):
+        return free
+    mask, _ = goal_arrays(goals, n_frames, hmm.n_features)
+    w_g, w_s = natural_weights(
+        hmm, free.gamma, mask, weights.w_d, frame_rate, weights.pull, weights.spread_s
+    )
+    if anchor_start:
+        taken = {g.frame % n_frames for g in goals}
+        every = tuple(range(hmm.n_features))
+        pin = pin_weight(w_g, weights.w_d, w_s)
+        goals += [
+            PostureGoal(f, every, tuple(float(x) for x in free.z[f]), pin)
+            for f in (0, 1, 2)
+            if f not in taken
+        ]
+    init = kwargs.get("init", "mean")
+    if isinstance(init, str) and init == "mean":  # start from the goal-free motion
+        kwargs = {**kwargs, "init": free.z}
+    return synthesize(
+        hmm, n_frames, goals, w_g=w_g, w_d=weights.w_d, w_s=w_s, reference=free.z, **kwargs
     )
 
 

@@ -187,3 +187,62 @@ def test_touch_goal_reached_left_arm_and_others_in_distribution(touch, high_goal
     assert np.max(np.abs(res.z[:, lsp] - free.z[:, lsp])) < 0.1
     # Smooth: no kink (third differences of every joint, rad per frame^3, small).
     assert np.max(np.abs(np.diff(res.z, n=3, axis=0))) < 5e-3
+
+
+# ---------------------------------------------------------------------- natural weights
+@pytest.mark.parametrize("height", ["low", "high"])
+def test_precision_weights_bend_the_later_motion_smoothly(touch, height):
+    """Issue 11: with the ``precision`` preset a final-frame goal reshapes the motion well
+    before its last frames (the fixed 1e7 / 1e6 turns it in the last ~0.05 s), the peak
+    joint speed / jerk of the goal-conditioned motion stay <= 1.5x / 2x the goal-free
+    one's, and the goal is met to (1 - pull) of its distance plus the linearisation."""
+    from motion_primitive_pkg.figures import HIGH_Z, LOW_Z, TARGET_X
+    from motion_primitive_pkg.goals import ReachIK
+
+    hmm, names = touch
+    ik = ReachIK()
+    final = hmm.means_[-1]
+    z_t = {"low": LOW_Z, "high": HIGH_Z}[height]
+    sol = ik.solve(np.array([TARGET_X, ik.frame_position(final)[1], z_t]), final)
+    idx = tuple(names.index(j) for j in sol.joints)
+    goals = [S.PostureGoal(-1, idx, tuple(sol.positions))]
+    n = int(round(hmm.expected_duration_frames()))
+    bent = {}
+    for preset in ("precision", "fixed"):
+        w = S.Weights(preset=preset)
+        free = S.synthesize_weighted(hmm, n, [], w, 100.0)
+        res = S.synthesize_weighted(hmm, n, goals, w, 100.0)
+        dev = np.abs(res.z - free.z)[:, list(idx)].max(axis=1)  # rad, per frame
+        bent[preset] = dev[n - 1 - 20] / dev[-1]  # 0.2 s before the goal frame
+        if preset == "precision":
+            assert res.w_s > 0.0 and res.w_g < 1e12
+            assert np.abs(res.z[:3] - free.z[:3]).max() < 1e-6  # the primitive's own start
+            distance = np.abs(free.z[-1, list(idx)] - sol.positions).max()
+            assert res.goal_error_max <= 2.0 * (1.0 - w.pull) * distance + 1e-4
+
+            def peaks(z):
+                zz = z[:, list(idx)]
+                return np.abs(np.diff(zz, axis=0)).max(), np.abs(np.diff(zz, 3, axis=0)).max()
+
+            (v, j), (v0, j0) = peaks(res.z), peaks(free.z)
+            assert v / v0 <= 1.5 and j / j0 <= 2.0, (v / v0, j / j0)
+            psi = np.array(res.psi_iterates)  # the raw iteration with the deformation term
+            assert np.all(np.diff(psi) >= -1e-12 * np.abs(psi[1:])), np.diff(psi)
+    assert bent["precision"] > 0.2 > bent["fixed"], bent
+
+
+def test_effective_precision_is_the_goal_pull():
+    """w_g / (w_g + K) is the fraction of the way a goal moves its entry (fixed gamma)."""
+    rng = np.random.default_rng(3)
+    n, w = 40, 1e4
+    p = rng.uniform(10.0, 1e3, n)
+    K = S.effective_precision(p, w, n - 1)
+    w_g = 3.0 * K
+    # one channel: (diag(p) + w L + w_g e e^T) z = w_g e z_g with mu = 0, z_g = 1
+    A = np.diag(p) + w * S.jerk_matrix(n)
+    A[-1, -1] += w_g
+    b = np.zeros(n)
+    b[-1] = w_g
+    assert np.linalg.solve(A, b)[-1] == pytest.approx(w_g / (w_g + K), rel=1e-9)
+    assert K > p[-1]  # the jerk coupling stiffens the entry
+    assert S.effective_precision(p, 0.0, n - 1) == pytest.approx(p[-1], rel=1e-12)
