@@ -1,9 +1,15 @@
 """Benchmark: goal-conditioned synthesis (Eq. 27) of 3 s at 100 frames/s (l = 300) from the
-30-node, 29-joint touch primitive, against the dense solve of the same linear system.
+30-node, 29-joint touch primitive.
 
-Prints a table and writes ``results/bench/synthesis.json`` (``synthesis_ms``, ``dense_ms``,
-``learn_s``, ...). BLAS is pinned to one thread for every solve (banded and dense), so
-the ratio compares algorithms, not thread counts. Run:
+Headline baseline: the per-channel banded solve, the one anybody would write for this
+system (diagonal covariances split Eq. 27 into d independent l x l systems of bandwidth 3:
+one ``scipy.linalg.solveh_banded`` per joint channel, in a loop). Ours stacks the d channel
+systems into one banded matrix and solves them in one LAPACK call. Footnote: the dense
+``dl x dl`` solve of the same system (what the paper's matrix inverse would cost).
+
+Prints a table and writes ``results/bench/synthesis.json`` (``synthesis_ms``,
+``per_channel_ms``, ``dense_ms``, ``learn_s``, ...). BLAS is pinned to one thread for every
+solve, so the ratios compare algorithms, not thread counts. Run:
 ``.venv/bin/python bench/bench_synthesis.py``.
 """
 
@@ -15,6 +21,7 @@ import time
 from pathlib import Path
 
 import numpy as np
+from scipy import linalg
 
 from motion_primitive_pkg import synthesis as S
 from motion_primitive_pkg.demonstrations import demonstration_set
@@ -45,6 +52,13 @@ def main() -> dict:
         res = S.synthesize(hmm, N_FRAMES, goals)
         runs.append(1e3 * (time.perf_counter() - t0))
     synth_ms = statistics.median(runs)
+    # The server's default weights (precision preset: a goal-free pass, then the goal's)
+    prec = []
+    for _ in range(REPEATS // 3):
+        t0 = time.perf_counter()
+        res_p = S.synthesize_weighted(hmm, N_FRAMES, goals, S.Weights(), prim.frame_rate)
+        prec.append(1e3 * (time.perf_counter() - t0))
+    precision_ms = statistics.median(prec)
 
     # One linear system of the last iteration: banded vs dense.
     mask, z_g = S.goal_arrays(goals, N_FRAMES, hmm.n_features)
@@ -55,6 +69,18 @@ def main() -> dict:
             t0 = time.perf_counter()
             zb = S.solve_banded(blocks, rhs, S.DEFAULT_W_D, pin_threads=False)
             banded.append(1e3 * (time.perf_counter() - t0))
+        # the fair baseline: one banded Cholesky per joint channel
+        lower = S.jerk_band_lower(N_FRAMES)
+        per_channel = []
+        for _ in range(50):
+            t0 = time.perf_counter()
+            zc = np.empty_like(rhs)
+            for j in range(rhs.shape[1]):
+                ab = S.DEFAULT_W_D * lower
+                ab = ab.copy()
+                ab[0] += blocks[:, j]
+                zc[:, j] = linalg.solveh_banded(ab, rhs[:, j], lower=True, check_finite=False)
+            per_channel.append(1e3 * (time.perf_counter() - t0))
         fb = []
         for _ in range(20):
             t0 = time.perf_counter()
@@ -66,6 +92,8 @@ def main() -> dict:
             zd = S.solve_dense(blocks, rhs, S.DEFAULT_W_D)
             dense.append(1e3 * (time.perf_counter() - t0))
     banded_ms = statistics.median(banded)
+    per_channel_ms = statistics.median(per_channel)
+    agree_channel = float(np.max(np.abs(zb - zc)))
     dense_ms = min(dense)
     agree = float(np.max(np.abs(zb - zd)))
     # The same synthesis with the dense solve in every iteration (estimated).
@@ -99,8 +127,13 @@ def main() -> dict:
         "goal_error_rad": res.goal_error_max,
         "synthesis_ms": synth_ms,
         "synthesis_ms_p90": float(np.percentile(runs, 90)),
+        "synthesis_precision_weights_ms": precision_ms,
+        "precision_iterations": res_p.iterations,
         "forward_backward_ms": statistics.median(fb),
         "banded_solve_ms": banded_ms,
+        "per_channel_ms": per_channel_ms,
+        "per_channel_ratio": per_channel_ms / banded_ms,
+        "banded_vs_per_channel_max_abs_rad": agree_channel,
         "dense_ms": dense_ms,
         "dense_synthesis_ms_estimated": dense_synth_ms,
         "solve_ratio": dense_ms / banded_ms,
@@ -116,14 +149,22 @@ def main() -> dict:
     }
     rows = [
         ("synthesis, whole (median)", f"{synth_ms:.1f} ms", f"{res.iterations} EM iterations"),
+        (
+            "synthesis, precision weights",
+            f"{precision_ms:.1f} ms",
+            f"goal-free pass + {res_p.iterations} iterations",
+        ),
         ("  forward-backward / iteration", f"{out['forward_backward_ms']:.2f} ms", ""),
         ("  banded solve / iteration", f"{banded_ms:.3f} ms", "d channels, one banded Cholesky"),
-        ("dense solve (same system)", f"{dense_ms:.0f} ms", f"{N_FRAMES * hmm.n_features}^2"),
-        ("solve ratio dense / banded", f"{out['solve_ratio']:.0f}x", f"agree {agree:.1e} rad"),
         (
-            "synthesis ratio (dense est.)",
-            f"{out['synthesis_ratio']:.0f}x",
-            f"{dense_synth_ms / 1e3:.1f} s with dense solves",
+            "baseline: per-channel banded",
+            f"{per_channel_ms:.3f} ms",
+            f"{hmm.n_features} x solveh_banded (l = {N_FRAMES}, bandwidth 3)",
+        ),
+        (
+            "  ratio baseline / ours",
+            f"{out['per_channel_ratio']:.2f}x",
+            f"agree {agree_channel:.1e} rad",
         ),
         (
             "full covariances: synthesis",
@@ -142,6 +183,11 @@ def main() -> dict:
     path = Path("results/bench/synthesis.json")
     path.parent.mkdir(parents=True, exist_ok=True)
     path.write_text(json.dumps(out, indent=2))
+    print(
+        f"  footnote: dense solve of the same {N_FRAMES * hmm.n_features}^2 system "
+        f"{dense_ms:.0f} ms ({out['solve_ratio']:.0f}x ours, agree {agree:.1e} rad); a "
+        f"synthesis with dense solves ~{dense_synth_ms / 1e3:.1f} s"
+    )
     print(f"  -> {path}")
     return out
 
