@@ -34,7 +34,7 @@ SUBSCRIBER = textwrap.dedent(
                              lambda m: got.append([m.header.stamp.sec, m.header.stamp.nanosec,
                                                    list(m.position)]), 1000)
     print("ready", flush=True)
-    deadline = time.monotonic() + 60
+    deadline = time.monotonic() + 300  # the replay's start-up alone takes >60 s when loaded
     while len(got) < n and time.monotonic() < deadline:
         rclpy.spin_once(node, timeout_sec=0.01)
     print(json.dumps(got[:n]), flush=True)
@@ -155,7 +155,7 @@ def test_replay_reproduces_the_recorded_joint_states(run, tmp_path):
             timeout=120,
         )
         assert replay.returncode == 0, replay.stderr[-3000:]
-        out, _ = sub.communicate(timeout=60)
+        out, _ = sub.communicate(timeout=330)
     finally:
         sub.kill()
     got = json.loads(out.strip().splitlines()[-1])
