@@ -38,6 +38,8 @@ setup(
             "sim_bridge = sim_bridge_pkg.sim_bridge_node:main",
             "torque_controller = wbc_controller_pkg.torque_controller_node:main",
             "primitive_server = motion_primitive_pkg.primitive_server_node:main",
+            # sim_bridge + torque_controller in one process (the bring-up's default)
+            "primitive_wbc_loop = primitive_wbc.composed:main",
             # what the ros2 CLI would do on a pip install
             "primitive_wbc_bringup = primitive_wbc.bringup:main",
             "primitive_wbc_goal = primitive_wbc.goal_cli:main",

@@ -13,6 +13,8 @@ sim_bridge:
     standard_topics_every: 10  # /joint_states, /base_state every n-th step (100 Hz)
     clock_every: 10            # /clock every n-th step (100 Hz; /robot_state: every step)
     frame_id: world
+    start_paused: false        # true: no step until /sim_bridge/pause false (the bring-up
+                               # starts a composed loop so, and releases it once all is up)
     scene:
       dt: 0.001                # s, physics step (1 kHz)
       gravity: -9.81           # m/s^2 along world z

@@ -1,7 +1,16 @@
-"""``primitive_wbc_bringup``: the whole graph as separate processes, up and down cleanly.
+"""``primitive_wbc_bringup``: the whole graph, up and down cleanly.
 
-Starts, in order, the recorder, ``sim_bridge``, ``primitive_server`` and ``torque_controller``
-(the console scripts of the venv), each with ``--ros-args --params-file config/<node>.yaml``
+Layouts of the lock-step pair (``--layout``, :func:`default_specs`):
+
+- ``composed`` (default): the recorder, ``primitive_wbc_loop`` (sim_bridge and
+  torque_controller as two nodes of one process, the handoff a direct call:
+  :mod:`primitive_wbc.composed`) and ``primitive_server``. The loop starts with its world
+  paused (``start_paused``) and is released once every process is ready.
+- ``separate``: the recorder, ``sim_bridge``, ``primitive_server`` and
+  ``torque_controller`` as four processes (as ``ros2 run`` starts them; same protocol and
+  topics).
+
+Each process gets ``--ros-args --params-file config/<node>.yaml`` for each node it runs
 (when the file exists) and ``-p use_sim_time:=true`` for primitive_server (the controller
 takes its time from the state it answers, see :mod:`primitive_wbc.topics`),
 all on one isolated DDS environment (:func:`primitive_wbc.ros_env.isolated_ros_env`: own
@@ -17,8 +26,9 @@ topics of nodes started later (:data:`GRAPH_PRESET`). Only sim_bridge's idle
 re-publications of its initial state before the recorder matched it can be missing.
 
 CPU placement (``NodeSpec.cpus``, on by default with 2 or more cores): the lock-step pair,
-sim_bridge and torque_controller, runs on CPU 0 (the two never compute at the same time:
-each waits for the other's message), the recorder and primitive_server on the other CPUs.
+sim_bridge and torque_controller (or the composed process), runs on CPU 0 (the two never
+compute at the same time: each waits for the other), the recorder and primitive_server on
+the other CPUs.
 Their wake-ups (one per received message) then never preempt the loop nor evict its
 caches: measured, the whole graph's real-time factor rose from 0.85 to 0.98. The affinity
 is set on the child's only thread right after it is spawned, so every thread it creates
@@ -105,6 +115,12 @@ class NodeSpec:
         for the recorder).
     cpus
         CPUs the process may run on (None: any).
+    hosts
+        The ROS nodes the process runs (empty: one, named ``name``); :func:`with_params`
+        qualifies a parameter by the node's name when a process hosts several.
+    starts_paused
+        The process starts its lock-step world paused (sim_bridge's ``start_paused``): the
+        graph holds it from then on and releases it like a held world (:meth:`Graph.start`).
     """
 
     name: str
@@ -115,6 +131,30 @@ class NodeSpec:
     recorded: tuple[str, ...] = ()
     stop_timeout: float | None = None
     cpus: tuple[int, ...] | None = None
+    hosts: tuple[str, ...] = ()
+    starts_paused: bool = False
+
+
+#: The bring-up's layouts of the lock-step pair: one process (``primitive_wbc_loop``,
+#: :mod:`primitive_wbc.composed`) or sim_bridge and torque_controller each in their own.
+LAYOUTS = ("composed", "separate")
+#: The composed process's name in a graph.
+LOOP = "loop"
+
+
+def with_params(specs: Sequence[NodeSpec], node: str, **params) -> list[NodeSpec]:
+    """``specs`` with ROS parameters ``params`` (name -> value, as ``-p name:=value``) set
+    on the node ``node``, whichever process hosts it (node-qualified in a composed one)."""
+    from dataclasses import replace
+
+    out = []
+    for s in specs:
+        if node in (s.hosts or (s.name,)):
+            prefix = f"{node}:" if s.hosts else ""
+            extra = [x for k, v in params.items() for x in ("-p", f"{prefix}{k}:={v}")]
+            s = replace(s, command=(*s.command, *extra))
+        out.append(s)
+    return out
 
 
 def executable(name: str) -> str:
@@ -144,8 +184,13 @@ def default_specs(
     config: Path | None = None,
     record: bool = True,
     pin: bool = True,
+    layout: str = "composed",
 ) -> list[NodeSpec]:
     """The graph of issue 5: recorder, sim_bridge, primitive_server, torque_controller.
+
+    ``layout`` ``"composed"`` (default): the recorder, ``primitive_wbc_loop`` (sim_bridge
+    and torque_controller in one process, started paused and released once the graph is
+    up) and primitive_server; ``"separate"``: the four processes of issue 5.
 
     Parameters
     ----------
@@ -158,6 +203,8 @@ def default_specs(
     pin
         Place the processes on CPUs (see the module docstring); needs 2 or more.
     """
+    if layout not in LAYOUTS:
+        raise ValueError(f"layout must be one of {LAYOUTS}, got {layout!r}")
     config = default_config_dir() if config is None else Path(config)
     loop_cpus, other_cpus = _cpu_placement() if pin else (None, None)
     sim_topics = (topics.CLOCK, topics.ROBOT_STATE, topics.JOINT_STATES, topics.BASE_STATE)
@@ -175,6 +222,36 @@ def default_specs(
             )
         )
     rec = record
+    server = NodeSpec(
+        "primitive_server",
+        (executable("primitive_server"), *ros_args("primitive_server", config, True)),
+        services=(topics.SYNTHESIZE, topics.LIST_PRIMITIVES),
+        cpus=other_cpus,
+    )
+    if layout == "composed":
+        loop_topics = (*sim_topics, topics.JOINT_COMMAND)
+        files = []
+        for node in ("sim_bridge", "torque_controller"):
+            if (config / f"{node}.yaml").is_file():
+                files += ["--params-file", str(config / f"{node}.yaml")]
+        command = (
+            executable("primitive_wbc_loop"),
+            "--ros-args",
+            *files,
+            "-p",
+            "sim_bridge:start_paused:=true",
+        )
+        loop = NodeSpec(
+            LOOP,
+            command,
+            publishers=loop_topics,
+            services=(topics.SIM_RESET, topics.SIM_PAUSE),
+            recorded=loop_topics if rec else (),
+            cpus=loop_cpus,
+            hosts=("sim_bridge", "torque_controller"),
+            starts_paused=True,
+        )
+        return [*specs, loop, server]
     specs += [
         NodeSpec(
             "sim_bridge",
@@ -184,12 +261,7 @@ def default_specs(
             recorded=sim_topics if rec else (),
             cpus=loop_cpus,
         ),
-        NodeSpec(
-            "primitive_server",
-            (executable("primitive_server"), *ros_args("primitive_server", config, True)),
-            services=(topics.SYNTHESIZE, topics.LIST_PRIMITIVES),
-            cpus=other_cpus,
-        ),
+        server,
         NodeSpec(
             "torque_controller",
             (executable("torque_controller"), *ros_args("torque_controller", config, False)),
@@ -322,11 +394,14 @@ class Graph:
                 continue
             self._wait(self.procs[-1:], self.ready_timeout)
             _log.info("%s ready", spec.name)
-            if self.hold and topics.SIM_PAUSE in spec.services and i < len(self.specs) - 1:
+            if spec.starts_paused:
+                held = True  # paused from its start
+            elif self.hold and topics.SIM_PAUSE in spec.services and i < len(self.specs) - 1:
                 self._set_pause(True)
                 held = True
         self._held = held
-        if held and self.release and not (stop_requested is not None and stop_requested()):
+        release = self.release or not self.hold
+        if held and release and not (stop_requested is not None and stop_requested()):
             self.release_world()
         return self
 
@@ -483,7 +558,7 @@ def load_specs(path: Path | str) -> list[NodeSpec]:
     doc = json.loads(Path(path).read_text())
     if not isinstance(doc, list):
         raise ValueError(f"{path}: expected a JSON list of node specs")
-    scalar = ("name", "stop_timeout")
+    scalar = ("name", "stop_timeout", "starts_paused")
     return [
         NodeSpec(**{k: v if k in scalar or v is None else tuple(v) for k, v in d.items()})
         for d in doc
@@ -573,6 +648,13 @@ def main(args: list[str] | None = None) -> int:
     parser.add_argument(
         "--no-pin", action="store_true", help="do not place the nodes on CPUs (see above)"
     )
+    parser.add_argument(
+        "--layout",
+        choices=LAYOUTS,
+        default="composed",
+        help="composed (default): sim_bridge and torque_controller in one process "
+        "(primitive_wbc_loop); separate: each in its own",
+    )
     parser.add_argument("--domain-id", type=int, default=None, help="ROS_DOMAIN_ID of the graph")
     parser.add_argument("--log-dir", default=None, help="node logs to files here")
     parser.add_argument("--timeout", type=float, default=60.0, help="s for each node to be ready")
@@ -600,7 +682,11 @@ def main(args: list[str] | None = None) -> int:
         specs = load_specs(opts.specs)
     else:
         specs = default_specs(
-            opts.bag_dir, bag_name, record=not opts.no_record, pin=not opts.no_pin
+            opts.bag_dir,
+            bag_name,
+            record=not opts.no_record,
+            pin=not opts.no_pin,
+            layout=opts.layout,
         )
     graph = Graph(
         specs=specs,

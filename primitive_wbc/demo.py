@@ -4,10 +4,11 @@
 2. Fig. 4 on our data: the right-hand touch primitive with no goal, a low and a high touch
    target; leave-one-out recognition over the library's demonstrations.
 3. For each target (low, high) and controller (``paper``, ``consistent``, ``pd``): bring up
-   sim_bridge, torque_controller, primitive_server and the recorder as separate processes
-   (lock-step at 1 kHz in sim time), ask the server for the touch ("touch the wall here"),
-   let the controller execute it and hold the contact, stop the graph (the bag is closed),
-   and read the bag back with the independent mcap reader.
+   sim_bridge and torque_controller (composed in one process, ``--layout separate``: each in
+   its own), primitive_server and the recorder (lock-step at 1 kHz in sim time), ask the
+   server for the touch ("touch the wall here"), let the controller execute it and hold the
+   contact, stop the graph (the bag is closed), and read the bag back with the independent
+   mcap reader.
 4. The report: ``results/paper_experiment.json``, ``results/paper_experiment.md`` with the
    paper's Table 1 beside ours, Fig. 4 and Fig. 6 (hand force over time) as PNGs.
 """
@@ -20,11 +21,11 @@ import logging
 import math
 import sys
 import time
-from dataclasses import asdict, dataclass, replace
+from dataclasses import asdict, dataclass
 from pathlib import Path
 
 from primitive_wbc import report, topics
-from primitive_wbc.bringup import Graph, default_specs
+from primitive_wbc.bringup import Graph, default_specs, with_params
 from primitive_wbc.params import load_params
 from primitive_wbc.ros_env import use_isolated_ros_env
 
@@ -65,18 +66,17 @@ def wall_targets(press_depth: float = 0.01) -> list[Target]:
     return [Target("low", (x, y, figures.LOW_Z)), Target("high", (x, y, figures.HIGH_Z))]
 
 
-def experiment_specs(bag_dir: Path, bag_name: str, mode: str, extra_mass: float = 0.0):
-    """The graph of one run: :func:`bringup.default_specs` with the controller in ``mode``
-    and, if ``extra_mass`` (kg), the robot's torso that much heavier in the simulation only."""
-    specs = default_specs(bag_dir, bag_name)
-    out = []
-    for s in specs:
-        if s.name == "torque_controller":
-            s = replace(s, command=(*s.command, "-p", f"mode:={mode}"))
-        if s.name == "sim_bridge" and extra_mass:
-            s = replace(s, command=(*s.command, "-p", f"scene.extra_mass.torso_link:={extra_mass}"))
-        out.append(s)
-    return out
+def experiment_specs(
+    bag_dir: Path, bag_name: str, mode: str, extra_mass: float = 0.0, layout: str = "composed"
+):
+    """The graph of one run: :func:`bringup.default_specs` (``layout``) with the controller
+    in ``mode`` and, if ``extra_mass`` (kg), the robot's torso that much heavier in the
+    simulation only."""
+    specs = default_specs(bag_dir, bag_name, layout=layout)
+    specs = with_params(specs, "torque_controller", mode=mode)
+    if extra_mass:
+        specs = with_params(specs, "sim_bridge", **{"scene.extra_mass.torso_link": extra_mass})
+    return specs
 
 
 def run_touch(
@@ -89,6 +89,7 @@ def run_touch(
     duration_s: float = 3.0,
     extra_mass: float = 0.0,
     timeout: float = 120.0,
+    layout: str = "composed",
 ) -> dict:
     """One run of the experiment on the whole graph; returns what the server answered and
     the bag's path."""
@@ -104,7 +105,7 @@ def run_touch(
     from primitive_wbc_interfaces.srv import Synthesize
 
     bag_name = f"{target.name}_{mode}_{time.strftime('%Y%m%d_%H%M%S', time.gmtime())}"
-    specs = experiment_specs(bag_dir, bag_name, mode, extra_mass)
+    specs = experiment_specs(bag_dir, bag_name, mode, extra_mass, layout)
     graph = Graph(specs=specs, bag_dir=bag_dir, bag_name=bag_name, log_dir=log_dir / bag_name)
     wall0 = time.monotonic()
     with graph:
@@ -234,6 +235,12 @@ def main(args=None) -> int:
     p.add_argument("--targets", nargs="+", default=["low", "high"], choices=["low", "high"])
     p.add_argument("--hold", type=float, default=3.0, help="s of contact after the motion")
     p.add_argument("--skip-fig4", action="store_true")
+    p.add_argument(
+        "--layout",
+        choices=("composed", "separate"),
+        default="composed",
+        help="sim_bridge and torque_controller in one process (default) or in two",
+    )
     ns = p.parse_args(args)
     logging.basicConfig(level=logging.INFO, format="[demo] %(message)s", stream=sys.stdout)
     ns.results.mkdir(parents=True, exist_ok=True)
@@ -258,7 +265,9 @@ def main(args=None) -> int:
         results["runs"][name] = {}
         for mode in ns.modes:
             log.info("run %s target %s with the %s controller", name, targets[name].point, mode)
-            run = run_touch(targets[name], mode, ns.bags, ns.results / "logs", hold_s=ns.hold)
+            run = run_touch(
+                targets[name], mode, ns.bags, ns.results / "logs", hold_s=ns.hold, layout=ns.layout
+            )
             trace = report.read_run(run["bag"])
             stats = report.contact_statistics(trace.t, trace.force_wall, desired, window)
             results["runs"][name][mode] = stats | run

@@ -31,15 +31,21 @@ REACH_START_S = 0.5
 
 
 def scripted_graph(
-    bag_dir: Path, name: str, mode: str = "consistent", extra_mass: float = 0.0, **kwargs
+    bag_dir: Path,
+    name: str,
+    mode: str = "consistent",
+    extra_mass: float = 0.0,
+    layout: str = "composed",
+    **kwargs,
 ) -> Graph:
     """The demo's graph of one run without primitive_server, world held after start-up
-    (:func:`run_scripted` releases it)."""
+    (:func:`run_scripted` releases it); ``layout`` of the lock-step pair as
+    :func:`primitive_wbc.bringup.default_specs`."""
     from primitive_wbc.demo import experiment_specs
 
     specs = [
         s
-        for s in experiment_specs(Path(bag_dir), name, mode, extra_mass)
+        for s in experiment_specs(Path(bag_dir), name, mode, extra_mass, layout)
         if s.name != "primitive_server"
     ]
     kwargs.setdefault("ready_timeout", 120)

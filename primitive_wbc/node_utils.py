@@ -68,6 +68,9 @@ def _install_stop_handlers(stop: threading.Event) -> dict:
 def spin_node(make_node: Callable, args=None, executor_factory: Callable | None = None) -> None:
     """Create a node, spin it in a ``spin_once`` loop until SIGINT / SIGTERM, clean up.
 
+    ``make_node`` may also return several nodes of one process: an object with their list
+    in ``nodes`` (and ``run`` / ``close`` as a node's), as :mod:`primitive_wbc.composed`.
+
     ``spin_once`` loops because rclpy 7.1.6's MultiThreadedExecutor runs at ~15 Hz here and
     ``EventsExecutor.spin()`` hangs (FACTS.md). A node with its own loop provides
     ``run(executor)``; its executor's ``spin_once`` raises :class:`ShutdownRequested` once a
@@ -95,7 +98,8 @@ def spin_node(make_node: Callable, args=None, executor_factory: Callable | None 
     try:
         node = make_node()
         executor = (executor_factory or SingleThreadedExecutor)()
-        executor.add_node(node)
+        for n in getattr(node, "nodes", [node]):
+            executor.add_node(n)
         if hasattr(node, "run"):
             node.run(StoppableExecutor(executor, stop))
         else:
@@ -113,7 +117,8 @@ def spin_node(make_node: Callable, args=None, executor_factory: Callable | None 
             if node is not None:
                 if hasattr(node, "close"):
                     node.close()
-                node.destroy_node()
+                for n in getattr(node, "nodes", [node]):
+                    n.destroy_node()
             rclpy.try_shutdown()
         finally:
             for signum, handler in previous.items():

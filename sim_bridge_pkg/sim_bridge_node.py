@@ -80,6 +80,8 @@ _DESCRIPTIONS = {
     "standard_topics_every": "publish /joint_states and /base_state every n-th step",
     "clock_every": "publish /clock every n-th step (its stamps: sim time)",
     "frame_id": "world frame name",
+    "start_paused": "start with stepping paused (/sim_bridge/pause false starts it): the "
+    "bring-up holds a composed loop this way until the graph is up",
 }
 
 
@@ -121,6 +123,9 @@ class SimBridge(Node):
             raise ValueError(f"clock_every must be >= 1, got {self.clock_every}")
         self._last_published_step = -1
         self.frame_id = str(p["frame_id"])
+        start_paused = p["start_paused"]
+        if not isinstance(start_paused, bool):
+            raise ValueError(f"start_paused must be true or false, got {start_paused!r}")
         self.scene = SceneConfig.from_params(p["scene"])
 
         self.world = SimWorld(self.scene)
@@ -142,7 +147,15 @@ class SimBridge(Node):
         self.damping = safe_damping_gains(w.pin_model, [q0, q_reach], w.dt, self.damping_gain)
         self._cached_names: list[str] | None = None
         self._cached_perm: np.ndarray | None = None
-        self.paused = False
+        self.paused = start_paused
+        #: publish_state calls, and those that published a new state (a step or a reset):
+        #: an in-process controller (:mod:`primitive_wbc.composed`) answers each new state
+        self.publish_serial = 0
+        self.state_serial = 0
+        #: serialized commands of an in-process controller, also published on
+        #: /joint_commands: their copies from DDS are not foreign commands (bytes -> count)
+        self._own_commands: dict[bytes, int] = {}
+        self._direct_perm: np.ndarray | None = None
         self.n_commands = 0
         #: commands that stepped nothing (other state, duplicate, invalid) and the invalid ones
         self.n_ignored = 0
@@ -296,6 +309,8 @@ class SimBridge(Node):
         stamps = [f"{p}header.stamp" for p in ("", "joint_state.", "base.", "contacts.")]
         self._raw_state = RawMessage(state, stamps, blocks)
         views = self._raw_state.views
+        #: the last published /robot_state's blocks (numpy views on its serialized bytes)
+        self.state_views = views
         self._loop_stamp = views["loop.command_stamp"]
         self._loop_delay = views["loop.delay_steps"]
         self._loop_ignored = views["loop.ignored_commands"]
@@ -344,8 +359,16 @@ class SimBridge(Node):
             js.views["effort"][:] = views["effort"]
             self._pub_base.publish(odom.data())
             self._pub_joints.publish(js.data())
+        if not idle:
+            self.state_serial += 1
+        self.publish_serial += 1
         self._last_published_step = w.steps
         self._last_publish_wall = time.monotonic()
+
+    def publish_if_idle(self) -> None:
+        """Re-publish the state if nothing went out for ``idle_publish_period`` s (wall)."""
+        if time.monotonic() - self._last_publish_wall > self.idle_publish_period:
+            self.publish_state()
 
     # ---- commands -----------------------------------------------------------------------
 
@@ -378,12 +401,64 @@ class SimBridge(Node):
 
     def joint_commands_callback(self, data: bytes) -> None:
         """A torque command (CDR) answering the state its stamp names (module docstring)."""
+        if self._own_commands:
+            left = self._own_commands.pop(data, 0) - 1
+            if left >= 0:  # the in-process controller's command, applied already
+                if left:
+                    self._own_commands[data] = left
+                return
         self.n_commands += 1
         try:
             sec, nanosec = read_stamp(data)
         except ValueError as e:
             self._ignore(("malformed", f"rejected /joint_commands: not a valid JointState ({e})"))
             return
+        self._accept(sec, nanosec, self._parse_command, data)
+
+    # ---- an in-process controller (primitive_wbc.composed) -------------------------------
+
+    def attach_controller(self, joint_names: list[str]) -> None:
+        """Take commands by :meth:`command_direct` too, ``effort`` in ``joint_names``' order
+        (all joints, each once)."""
+        if sorted(joint_names) != sorted(self._joint_index) or len(joint_names) != self.nj:
+            raise ValueError(
+                f"an in-process controller must name every joint of the world once, got "
+                f"{len(joint_names)} names"
+            )
+        self._direct_perm = np.array([self._joint_index[n] for n in joint_names])
+
+    def own_command_published(self, data: bytes) -> None:
+        """The in-process controller published ``data`` on /joint_commands: its copy from
+        DDS is not counted as a foreign (ignored) command."""
+        if len(self._own_commands) > 4096:  # not subscribed, or copies lost: forget
+            self._own_commands.clear()
+        self._own_commands[data] = self._own_commands.get(data, 0) + 1
+
+    def command_direct(self, sec: int, nanosec: int, effort: np.ndarray) -> None:
+        """A command of the in-process controller: the torques ``effort`` (N m, the order
+        of :meth:`attach_controller`) answering the state stamped ``sec``, ``nanosec``.
+
+        The same pairing rules as a /joint_commands message (module docstring): in
+        lock-step, the first valid answer to the current state steps the world (now,
+        unless paused), anything else is counted and ignored.
+        """
+        if self._direct_perm is None:
+            raise RuntimeError("command_direct before attach_controller")
+        self.n_commands += 1
+        self._accept(sec, nanosec, self._copy_direct, effort)
+
+    def _copy_direct(self, effort: np.ndarray) -> tuple[str, str] | None:
+        if len(effort) != self.nj:
+            return "length", f"rejected command: {len(effort)} efforts, expected {self.nj}"
+        if not np.isfinite(effort).all():
+            bad = np.flatnonzero(~np.isfinite(effort)).tolist()
+            return "non-finite", f"rejected command: non-finite effort at {bad}"
+        self._cmd[self._direct_perm] = effort
+        return None
+
+    def _accept(self, sec: int, nanosec: int, parse, arg) -> None:
+        """Apply a command answering the state (``sec``, ``nanosec``) if it is the one the
+        protocol takes (``parse(arg)`` copies it into ``_cmd`` or returns an error)."""
         answered_ns = sec * 1_000_000_000 + nanosec
         step, rest = divmod(answered_ns, self._dt_ns)
         if self.step_mode == "lockstep":
@@ -394,7 +469,7 @@ class SimBridge(Node):
         elif rest or step > self.world.steps or step <= self._cmd_step:
             self._ignore()  # realtime: answers no state yet, or no newer than the one in force
             return
-        error = self._parse_command(data)
+        error = parse(arg)
         if error is not None:
             self._ignore(error)
             return
@@ -489,6 +564,7 @@ class SimBridge(Node):
         self._timed_out = False
         self._loop_stamp[:] = 0
         self._loop_delay[0] = -1
+        self._last_published_step = -1  # a new state, even if the world was at step 0
         self.publish_state()
         response.success = True
         response.message = "scene reset: initial posture, sim time 0"
@@ -513,8 +589,7 @@ class SimBridge(Node):
         if self.step_mode == "lockstep":
             while rclpy.ok():
                 executor.spin_once(timeout_sec=self.idle_publish_period)
-                if time.monotonic() - self._last_publish_wall > self.idle_publish_period:
-                    self.publish_state()
+                self.publish_if_idle()
             return
         dt = self.world.dt
         next_tick = time.perf_counter()

@@ -154,7 +154,9 @@ def trajectory_from_msg(msg: JointTrajectory, max_points: int | None = None) -> 
 class TorqueControllerNode(Node):
     """ROS 2 wrapper of :class:`WholeBodyController` (see the module docstring)."""
 
-    def __init__(self) -> None:
+    def __init__(self, subscribe_state: bool = True) -> None:
+        """``subscribe_state`` False: no ``/robot_state`` subscription, the states come by
+        :meth:`control_step` from the same process (:mod:`primitive_wbc.composed`)."""
         super().__init__("torque_controller")
         defaults = flatten(load_params("torque_controller"))
         defaults.setdefault("diagnostics_period", 0.05)
@@ -186,6 +188,8 @@ class TorqueControllerNode(Node):
         self.states_not_answered = 0
         self._next_diag = 0.0
         self.n_ticks = 0
+        #: called with every serialized command published (the composed loop's bridge)
+        self.on_publish = None
 
         reliable, latched = STREAM_QOS, LATCHED_QOS
         self.pub_cmd = self.create_publisher(JointState, topics.JOINT_COMMAND, reliable)
@@ -201,9 +205,10 @@ class TorqueControllerNode(Node):
             raw=True,
         )
         self._decisions_logged = 0  # the controller's trajectory decisions logged
-        self.create_subscription(
-            RobotState, topics.ROBOT_STATE, self.robot_state_callback, reliable, raw=True
-        )
+        if subscribe_state:
+            self.create_subscription(
+                RobotState, topics.ROBOT_STATE, self.robot_state_callback, reliable, raw=True
+            )
         self.add_on_set_parameters_callback(self.parameters_callback)
         cmd = JointState()
         cmd.name = list(self.joint_names)
@@ -265,14 +270,86 @@ class TorqueControllerNode(Node):
         try:
             key = read_stamp(data)
             if key == self._last_key:
-                self.states_not_answered += 1
-                if time.monotonic() - self._last_sent_wall > RESEND_AFTER_S:
-                    self._publish()
+                self.state_repeated()
                 return
             views = self._state_reader.read(data)
         except ValueError as e:
             self.get_logger().error(f"/robot_state: {e}", throttle_duration_sec=1.0)
             return
+        strings = self._state_reader.strings  # a new dict whenever the reader re-parsed
+        if strings is not self._layout:
+            self._layout = None
+            n = len(strings["joint_state.name"])
+            error = (
+                "joint_state needs a position and a velocity per name"
+                if len(views["joint_state.position"]) != n
+                or len(views["joint_state.velocity"]) != n
+                else self._set_layout(strings["joint_state.name"], strings["contacts.names"])
+            )
+            if error:
+                self.get_logger().error(f"/robot_state: {error}", throttle_duration_sec=1.0)
+                return
+            self._layout = strings
+        self.control_step(
+            key,
+            views["base.pose"],
+            views["base.twist"],
+            views["joint_state.position"],
+            views["joint_state.velocity"],
+            views["contacts.wrenches"],
+            views["loop.delay_steps"][0],
+            views["loop.ignored_commands"][0],
+            views["loop.rejected_commands"][0],
+        )
+
+    def attach_state_source(self, joints: list[str], links: list[str]) -> None:
+        """Take states by :meth:`control_step` from an in-process source (the composed loop,
+        :mod:`primitive_wbc.composed`) whose joints and contact links are named so.
+
+        Raises
+        ------
+        ValueError
+            The names do not fit the controller (see :meth:`_set_layout`).
+        """
+        error = self._set_layout(list(joints), list(links))
+        if error:
+            raise ValueError(f"in-process state source: {error}")
+
+    def control_step(
+        self,
+        key: tuple[int, int],
+        pose: np.ndarray,
+        twist: np.ndarray,
+        positions: np.ndarray,
+        velocities: np.ndarray,
+        wrenches: np.ndarray,
+        delay: int,
+        ignored: int,
+        rejected: int,
+    ) -> np.ndarray:
+        """One control step on a new state, its command published on /joint_commands.
+
+        Parameters
+        ----------
+        key : (sec, nanosec)
+            The state's stamp (sim time), copied into the command's header.
+        pose : ndarray, shape (7,)
+            Pelvis position (m) and quaternion x, y, z, w in the world.
+        twist : ndarray, shape (6,)
+            Pelvis linear (m/s) and angular (rad/s) velocity, pelvis frame.
+        positions, velocities : ndarray, shape (29,)
+            Joint angles (rad) and rates (rad/s) in the source's joint order.
+        wrenches : ndarray, shape (n_links * 6,) or (n_links, 6)
+            Each source contact link's wrench (N, N m), link frame, about its origin.
+        delay, ignored, rejected : int
+            The source's loop status (``RobotState.loop``).
+
+        Returns
+        -------
+        ndarray, shape (29,)
+            The commanded torques, N m, in this controller's joint order (a view of the
+            serialized command: valid until the next step).
+        """
         if self._last_key is not None and key < self._last_key:
             self.get_logger().warning(
                 f"/robot_state went back in time ({self._last_key[0]}.{self._last_key[1]:09d} "
@@ -280,37 +357,31 @@ class TorqueControllerNode(Node):
             )
             self.ctrl.reset()
             self._next_diag = 0.0
-        strings = self._state_reader.strings  # a new dict whenever the reader re-parsed
-        if strings is not self._layout:
-            self._layout = None
-            error = self._set_layout(strings["joint_state.name"], strings["contacts.names"], views)
-            if error:
-                self.get_logger().error(f"/robot_state: {error}", throttle_duration_sec=1.0)
-                return
-            self._layout = strings
-        self.q[:7] = views["base.pose"]
-        self.v[:6] = views["base.twist"]
-        self.q[7:][self._perm] = views["joint_state.position"]
-        self.v[6:][self._perm] = views["joint_state.velocity"]
-        self._wrench[self._rows_ours] = views["contacts.wrenches"][self._rows_msg]
-        delay = int(views["loop.delay_steps"][0])
+        self.q[:7] = pose
+        self.v[:6] = twist
+        self.q[7:][self._perm] = positions
+        self.v[6:][self._perm] = velocities
+        self._wrench[self._rows_ours] = wrenches.reshape(-1, 6)[self._rows_msg]
+        delay = int(delay)
         self.command_delay_steps = delay
         if delay > self.command_delay_steps_max:
             self.command_delay_steps_max = delay
-        self.ignored_commands = int(views["loop.ignored_commands"][0])
-        self.rejected_commands = int(views["loop.rejected_commands"][0])
+        self.ignored_commands = int(ignored)
+        self.rejected_commands = int(rejected)
         t = key[0] + 1e-9 * key[1]
         tau = self.ctrl.update(t, self.q, self.v, self._wrench, wrench_frame="local")
         if self.ctrl.trajectory_decisions != self._decisions_logged:
             self._log_trajectory_decision()
+        effort = self.cmd.views["effort"]
         self.cmd.set_stamp(*key)
-        self.cmd.views["effort"][:] = tau
+        effort[:] = tau
         self._last_key = key
         self._publish()
         self.n_ticks += 1
         if t >= self._next_diag:
             self._next_diag = t + self.diagnostics_period
             self.publish_diagnostics(key)
+        return effort
 
     def _log_trajectory_decision(self) -> None:
         self._decisions_logged = self.ctrl.trajectory_decisions
@@ -320,7 +391,7 @@ class TorqueControllerNode(Node):
         else:
             self.get_logger().info(f"/reference_trajectory: {status}")
 
-    def _set_layout(self, joints: list[str], links: list[str], views: dict) -> str | None:
+    def _set_layout(self, joints: list[str], links: list[str]) -> str | None:
         """Map a state's joint and contact names to ours; an error message if they don't fit.
 
         Every joint must be named once, with a position and a velocity; contacts are matched
@@ -333,9 +404,6 @@ class TorqueControllerNode(Node):
             return str(e)
         if len(set(perm.tolist())) != len(self.joint_names) or len(perm) != len(joints):
             return "joint_state must name every joint once"
-        n = len(joints)
-        if len(views["joint_state.position"]) != n or len(views["joint_state.velocity"]) != n:
-            return "joint_state needs a position and a velocity per name"
         self._perm = perm
         index = {name: i for i, name in enumerate(links)}
         ours = [c.link for c in self.cfg.contacts]
@@ -348,8 +416,18 @@ class TorqueControllerNode(Node):
         return None
 
     def _publish(self) -> None:
-        self.pub_cmd.publish(self.cmd.data())
+        data = self.cmd.data()
+        self.pub_cmd.publish(data)
         self._last_sent_wall = time.monotonic()
+        if self.on_publish is not None:
+            self.on_publish(data)
+
+    def state_repeated(self) -> None:
+        """The state answered last came again (a re-publication while the world waits):
+        counted; our command sent again if it is more than ``RESEND_AFTER_S`` overdue."""
+        self.states_not_answered += 1
+        if time.monotonic() - self._last_sent_wall > RESEND_AFTER_S:
+            self._publish()
 
     def close(self) -> None:
         """At shutdown: let every reliable subscriber (the recorder) acknowledge the last

@@ -1,0 +1,225 @@
+"""``primitive_wbc_loop``: sim_bridge and torque_controller as two nodes in one process.
+
+The composed 1 kHz loop (issue 12), as ros2_control's controller manager runs a hardware
+interface and its controllers: the two nodes of :mod:`sim_bridge_pkg.sim_bridge_node` and
+:mod:`wbc_controller_pkg.torque_controller_node`, unchanged, on one executor, and the
+lock-step handoff between them a direct call instead of two DDS messages:
+
+1. the bridge publishes a new state (``/robot_state`` with its ``loop`` status, ``/clock``
+   and the standard topics at their rates, exactly as on its own);
+2. the controller's :meth:`~TorqueControllerNode.control_step` takes that state's arrays
+   (the bridge's own ``q``, ``v`` and wrench rows: the message it built is not read back)
+   and publishes ``/joint_commands`` stamped with the state's stamp;
+3. the bridge takes the same torques by :meth:`~SimBridge.command_direct`, under the same
+   pairing rules as a ``/joint_commands`` message (the first valid answer to the current
+   state steps the world; pause holds it), and steps: back to 1.
+
+Between two steps the executor runs once without waiting (services, parameters,
+``/reference_trajectory``, foreign ``/joint_commands``), so every topic, service and
+parameter of the two nodes works as with separate processes, and bags, replay and
+``primitive_wbc_loop_check`` see the same stamps: the command answering a state carries its
+stamp, and the step that applies it reports delay 0. The bridge still subscribes to
+``/joint_commands``: a foreign command is counted and ignored as before, and the DDS copies
+of our own controller's commands are recognised by their bytes and not counted.
+
+A state the bridge re-publishes while it waits (paused, or idle) is answered as the separate
+controller does: counted, and the last command re-sent after 50 ms.
+
+``step_mode: realtime``: the bridge steps every ``dt`` of wall time, and the controller
+answers each new state at once; the command for state k is applied in the step after it,
+scheduled ``dt`` after the step that produced state k. ``--timing PATH`` writes, per step,
+when the step was scheduled, when its state was published and when the command answering
+it was ready (``perf_counter`` s; a ``.npz``), for ``bench/bench_graph.py``.
+
+Parameters: each node's own, node-qualified on the command line when they are not in a
+params file keyed by the node's name (``-p torque_controller:mode:=paper``), e.g.::
+
+    primitive_wbc_loop --ros-args --params-file config/sim_bridge.yaml \\
+        --params-file config/torque_controller.yaml -p torque_controller:mode:=paper
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+from pathlib import Path
+
+import numpy as np
+import rclpy
+
+from sim_bridge_pkg.sim_bridge_node import SimBridge
+from wbc_controller_pkg.torque_controller_node import TorqueControllerNode
+
+#: steps of timing the realtime loop keeps for ``--timing`` (120 s at 1 kHz)
+TIMING_CAPACITY = 120_000
+
+
+class StepTiming:
+    """Preallocated per-step wall times (``perf_counter``, s) of the composed loop.
+
+    Row k: ``scheduled`` (the step's planned start), ``published`` (its state out),
+    ``answered`` (the command answering that state ready).
+    """
+
+    def __init__(self, capacity: int = TIMING_CAPACITY) -> None:
+        self.times = np.full((capacity, 3), np.nan)
+        self.n = 0
+
+    def save(self, path: Path | str) -> None:
+        np.savez(path, times=self.times[: self.n])
+
+
+class ComposedLoop:
+    """The bridge and the controller of one process and the handoff between them.
+
+    Parameters
+    ----------
+    bridge : SimBridge
+    controller : TorqueControllerNode
+    timing : StepTiming, optional
+        Filled by the realtime loop.
+    """
+
+    def __init__(
+        self,
+        bridge: SimBridge,
+        controller: TorqueControllerNode,
+        timing: StepTiming | None = None,
+        timing_path: Path | str | None = None,
+    ) -> None:
+        self.bridge = bridge
+        self.controller = controller
+        self.nodes = [bridge, controller]
+        self.timing = timing
+        self.timing_path = timing_path
+        world = bridge.world
+        controller.attach_state_source(world.joint_names, world.contact_links)
+        bridge.attach_controller(controller.joint_names)
+        controller.on_publish = bridge.own_command_published
+        self._dt_ns = int(round(world.dt * 1e9))
+        self._state_serial = -1  # the bridge's last state answered
+        self._publish_serial = -1
+        views = bridge.state_views  # the state just published, by reference
+        self._pose, self._twist = views["pose"], views["twist"]
+        self._positions, self._velocities = views["position"], views["velocity"]
+        self._wrenches = views["wrenches"]
+        self._delay = views["loop.delay_steps"]
+        self._ignored = views["loop.ignored_commands"]
+        self._rejected = views["loop.rejected_commands"]
+
+    def answer(self) -> bool:
+        """Answer the bridge's newest state if not answered yet; True if there was one.
+
+        A re-publication of the state answered last (the world waits) is handled as the
+        separate controller does (:meth:`TorqueControllerNode.state_repeated`).
+        """
+        b = self.bridge
+        if b.publish_serial == self._publish_serial:
+            return False
+        self._publish_serial = b.publish_serial
+        ctrl = self.controller
+        if b.state_serial == self._state_serial:
+            ctrl.state_repeated()
+            return False
+        self._state_serial = b.state_serial
+        key = divmod(b.world.steps * self._dt_ns, 1_000_000_000)
+        if key == ctrl._last_key:  # a new state with the stamp answered last (reset at 0)
+            ctrl.state_repeated()
+            b.command_direct(*key, ctrl.cmd.views["effort"])
+            return True
+        effort = ctrl.control_step(
+            key,
+            self._pose,
+            self._twist,
+            self._positions,
+            self._velocities,
+            self._wrenches,
+            self._delay[0],
+            self._ignored[0],
+            self._rejected[0],
+        )
+        b.command_direct(*key, effort)
+        return True
+
+    def run(self, executor) -> None:
+        """Spin until shutdown (lock-step or real time, the bridge's ``step_mode``)."""
+        if self.bridge.step_mode == "lockstep":
+            self._run_lockstep(executor)
+        else:
+            self._run_realtime(executor)
+
+    def _run_lockstep(self, executor) -> None:
+        b = self.bridge
+        while rclpy.ok():
+            if self.answer():  # stepped (unless paused): the next state is out
+                executor.spin_once(timeout_sec=0.0)
+                continue
+            executor.spin_once(timeout_sec=b.idle_publish_period)
+            b.publish_if_idle()
+
+    def _run_realtime(self, executor) -> None:
+        b, timing = self.bridge, self.timing
+        dt = b.world.dt
+        next_tick = time.perf_counter()
+        while rclpy.ok():
+            now = time.perf_counter()
+            if now < next_tick:
+                executor.spin_once(timeout_sec=next_tick - now)
+                continue
+            if b.paused:
+                next_tick = now + dt
+                executor.spin_once(timeout_sec=dt)
+                continue
+            executor.spin_once(timeout_sec=0.0)
+            b.tick()
+            published = time.perf_counter()
+            self.answer()
+            if timing is not None and timing.n < len(timing.times):
+                timing.times[timing.n] = (next_tick, published, time.perf_counter())
+                timing.n += 1
+            next_tick += dt
+            if now - next_tick > 0.05:  # more than 50 ms behind: drop the backlog
+                b.get_logger().warning(
+                    "real-time mode cannot keep 1 kHz: skipping ahead", throttle_duration_sec=5.0
+                )
+                next_tick = now
+
+    def close(self) -> None:
+        """Both nodes' stop (the controller's last commands acknowledged first)."""
+        try:
+            self.controller.close()
+        finally:
+            self.bridge.close()
+            if self.timing is not None and self.timing_path is not None:
+                self.timing.save(self.timing_path)
+
+
+def main(args=None) -> None:
+    """Console script ``primitive_wbc_loop``."""
+    from rclpy.experimental import EventsExecutor
+    from rclpy.utilities import remove_ros_args
+
+    from primitive_wbc.node_utils import spin_node
+
+    parser = argparse.ArgumentParser(prog="primitive_wbc_loop", description=__doc__)
+    parser.add_argument(
+        "--timing", type=Path, default=None, help="realtime: per-step wall times to this .npz"
+    )
+    opts = parser.parse_args(remove_ros_args(args)[1:])
+
+    def make() -> ComposedLoop:
+        bridge = SimBridge()
+        try:
+            controller = TorqueControllerNode(subscribe_state=False)
+        except BaseException:
+            bridge.close()
+            bridge.destroy_node()
+            raise
+        timing = StepTiming() if opts.timing else None
+        return ComposedLoop(bridge, controller, timing, opts.timing)
+
+    spin_node(make, args, executor_factory=EventsExecutor)
+
+
+if __name__ == "__main__":
+    main()
