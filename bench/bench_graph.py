@@ -1,37 +1,45 @@
-"""Real-time factor of the whole graph at 1 kHz in lock-step, and the controller's tick p99.
+"""Real-time factor of the whole graph at 1 kHz in lock-step, composed and separate, against
+the closed loop without ROS; the composed loop in real time.
 
-Brings the graph up with :class:`primitive_wbc.bringup.Graph` (recorder, sim_bridge,
-primitive_server, torque_controller as separate processes; lock-step: each command advances
-the world by 1 ms) and, once every node is ready, watches it for ``WINDOW`` s of wall time:
+Brings the graph up with :class:`primitive_wbc.bringup.Graph` (recorder, the lock-step pair,
+primitive_server) in each layout of the pair: ``composed`` (sim_bridge and torque_controller
+as two nodes of one process, the handoff a direct call: :mod:`primitive_wbc.composed`) and
+``separate`` (each its own process, DDS messages), with and without the recorder; once every
+node is ready it watches each for ``--window`` s of wall time:
 
 - ``rtf`` = sim time advanced / wall time, from the ``header.stamp`` of the controller's
-  diagnostics (a low-rate topic, so watching costs the graph nothing) — goal >= 1.0;
+  diagnostics (a low-rate topic, so watching costs the graph nothing);
 - ``tick_us_p99``: the controller's own per-tick p99 (``tick_us_p99`` of its diagnostics,
   the median over the window's reports; and the max);
-- ``cpu_us_per_step``: per node, the CPU time (user + system, from ``/proc/<pid>/stat``) it
-  spent in the window divided by the 1 ms steps simulated: where the 2 cores go, and a
-  figure that holds when other load shares the machine (the RTF does not).
+- ``cpu_us_per_step``: per process, the CPU time (user + system, from ``/proc/<pid>/stat``)
+  it spent in the window divided by the 1 ms steps simulated.
 
-The same is measured without the recorder (``rtf_no_recorder``: the ratio is the recorder's
-cost on these 2 shared cores) and with the recorder but without the bring-up's CPU placement
-(``rtf_unpinned``, see :mod:`primitive_wbc.bringup`), in the same run. Writes
-``results/bench/graph.json`` (and the nodes' logs to ``results/bench/graph_logs/``).
+The baseline, ``in_process_rtf`` and its tick p99, is the same closed loop without ROS
+(:func:`wbc_controller_pkg.scenarios.run_closed_loop`: PyBullet step + consistent tick, the
+seated hold), run before and after the graphs in the same run (the shared machine's load
+drifts: the figures are compared as ratios). Goals: composed rtf >= 0.9 x, separate rtf >=
+0.6 x the in-process RTF, the composed tick p99 <= 1.2 x the in-process one.
 
-Until ``torque_controller`` exists, ``--controller echo`` runs the sim bridge's echo PD
-controller in its place (no diagnostics: RTF from ``/clock``, no tick numbers).
+``realtime``: the composed graph with sim_bridge in ``step_mode: realtime`` for
+``--realtime-s`` s (default 60): deadline misses and the command's age at the step, from the
+loop's own per-step timing (:func:`realtime`).
 
-Run: ``.venv/bin/python bench/bench_graph.py [--window 20] [--controller echo]``.
+Writes ``results/bench/graph.json`` (and the nodes' logs to ``results/bench/graph_logs/``).
+``--controller echo`` runs the sim bridge's echo PD controller in place of torque_controller
+(separate processes; no diagnostics: RTF from ``/clock``, no tick numbers).
+
+Run: ``.venv/bin/python bench/bench_graph.py [--window 20] [--realtime-s 60]``.
 """
 
 from __future__ import annotations
 
 import argparse
 import json
-import os
 import statistics
 import sys
 import tempfile
 import time
+from dataclasses import replace
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -40,9 +48,9 @@ LOGS = ROOT / "results" / "bench" / "graph_logs"  # the nodes' logs of the last 
 
 from bench.bench_recorder import cpu_seconds  # noqa: E402
 from primitive_wbc import topics  # noqa: E402
-from primitive_wbc.bringup import Graph, NodeSpec, default_specs  # noqa: E402
+from primitive_wbc.bringup import LOOP, Graph, NodeSpec, default_specs, with_params  # noqa: E402
 from primitive_wbc.recording import read_summary  # noqa: E402
-from primitive_wbc.ros_env import use_isolated_ros_env  # noqa: E402
+from primitive_wbc.ros_env import claim_domain, use_isolated_ros_env  # noqa: E402
 
 
 def watch(graph: Graph, window: float, use_clock: bool) -> dict:
@@ -112,11 +120,14 @@ def run(
     domain: int,
     skip: list[str],
     pin: bool = True,
+    layout: str = "composed",
 ) -> dict:
-    specs = default_specs(tmp / "bags", f"graph_{int(record)}_{int(pin)}", record=record, pin=pin)
+    name = f"graph_{layout}_{int(record)}_{int(pin)}"
+    specs = default_specs(tmp / "bags", name, record=record, pin=pin, layout=layout)
     specs = [s for s in specs if s.name not in skip]
     if controller == "echo":
-        specs = [s for s in specs if s.name != "torque_controller"]
+        specs = default_specs(tmp / "bags", name, record=record, pin=pin, layout="separate")
+        specs = [s for s in specs if s.name not in skip and s.name != "torque_controller"]
         specs.append(
             NodeSpec(
                 "echo_controller",
@@ -128,9 +139,9 @@ def run(
     graph = Graph(
         specs=specs,
         bag_dir=tmp / "bags",
-        bag_name=f"graph_{int(record)}_{int(pin)}",
+        bag_name=name,
         domain_id=domain,
-        log_dir=LOGS / f"record_{int(record)}_pin_{int(pin)}",
+        log_dir=LOGS / name,
         ready_timeout=120,
     )
     t0 = time.monotonic()
@@ -146,9 +157,105 @@ def run(
     return result
 
 
+def in_process(seconds: float) -> dict:
+    """The closed loop without ROS (PyBullet step + the consistent tick, one process, the
+    seated hold the graph runs): its RTF and the controller's tick percentiles."""
+    import numpy as np
+
+    from wbc_controller_pkg.config import load_controller_config
+    from wbc_controller_pkg.controller import WholeBodyController
+    from wbc_controller_pkg.scenarios import make_world, run_closed_loop
+
+    world = make_world()
+    try:
+        world.reset()
+        log = run_closed_loop(WholeBodyController(load_controller_config()), world, seconds)
+    finally:
+        world.close()
+    tick = log.tick_us[len(log.tick_us) // 10 :]  # the start-up transient left out
+    return {
+        "rtf": seconds / log.wall_s,
+        "sim_s": seconds,
+        "wall_s": log.wall_s,
+        "tick_us_median": float(np.median(tick)),
+        "tick_us_p99": float(np.percentile(tick, 99)),
+    }
+
+
+def realtime(seconds: float, tmp: Path, domain: int) -> dict:
+    """The composed graph (recorder, loop, server) with sim_bridge in ``step_mode: realtime``
+    for ``seconds`` s of wall time; from the loop's per-step timing (``--timing``):
+
+    - ``deadline_miss_pct``: steps whose command (the answer to the state the step before
+      produced) was ready after the step's scheduled start (its 1 ms deadline);
+    - ``command_age_us``: the command's age at the step that applies it, from the publication
+      of the state it answers to the start of that step (nominally 1 ms minus the step's own
+      physics and publication);
+    - ``start_late_us``: how late each step started against its schedule;
+    - ``answer_us``: from a state's publication to its command (the controller's step).
+    """
+    import numpy as np
+
+    timing = tmp / "realtime_timing.npz"
+    specs = default_specs(tmp / "bags", "realtime")
+    specs = with_params(specs, "sim_bridge", step_mode="realtime")
+    specs = [
+        replace(s, command=(s.command[0], "--timing", str(timing), *s.command[1:]))
+        if s.name == LOOP
+        else s
+        for s in specs
+    ]
+    graph = Graph(
+        specs=specs,
+        bag_dir=tmp / "bags",
+        bag_name="realtime",
+        domain_id=domain,
+        log_dir=LOGS / "realtime",
+        ready_timeout=120,
+    )
+    with graph:
+        time.sleep(seconds)
+        graph.check_alive()
+    t = np.load(timing)["times"]
+    scheduled, stepped, published, answered = t.T
+    if len(t) < 100:
+        raise RuntimeError(f"realtime: {len(t)} steps recorded")
+    due = scheduled[1:]  # the command answering state k is due when step k + 1 is
+    late = answered[:-1] > due
+    age = 1e6 * (stepped[1:] - published[:-1])
+    start_late = 1e6 * (stepped - scheduled)
+    answer = 1e6 * (answered - published)
+
+    def pct(x):
+        return {
+            "median": float(np.median(x)),
+            "p99": float(np.percentile(x, 99)),
+            "max": float(np.max(x)),
+        }
+
+    return {
+        "seconds": seconds,
+        "steps": len(t),
+        "rtf": (len(t) - 1) * 1e-3 / (stepped[-1] - stepped[0]),
+        "deadline_miss_pct": 100.0 * float(np.mean(late)),
+        "deadline_misses": int(np.sum(late)),
+        "command_age_us_p99": float(np.percentile(age, 99)),
+        "command_age_us": pct(age),
+        "start_late_us": pct(start_late),
+        "answer_us": pct(answer),
+    }
+
+
+def _goal(value: float, goal: float) -> str:
+    return "met" if value >= goal else "MISSED"
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__)
-    parser.add_argument("--window", type=float, default=20.0, help="wall s to watch")
+    parser.add_argument("--window", type=float, default=20.0, help="wall s to watch each graph")
+    parser.add_argument(
+        "--realtime-s", type=float, default=60.0, help="wall s of the real-time run (0: none)"
+    )
     parser.add_argument("--controller", choices=("torque_controller", "echo"), default=None)
     parser.add_argument("--skip", action="append", default=[], help="leave this node out")
     opts = parser.parse_args()
@@ -157,37 +264,96 @@ def main() -> None:
     if controller is None:
         has_node = (ROOT / "wbc_controller_pkg" / "torque_controller_node.py").is_file()
         controller = "torque_controller" if has_node else "echo"
+    runs: dict[str, dict] = {}
     with tempfile.TemporaryDirectory() as tmp:
-        base = os.getpid() % 50 + 1
-        with_rec = run(controller, True, opts.window, Path(tmp), base, opts.skip)
-        without = run(controller, False, opts.window, Path(tmp), base + 50, opts.skip)
-        unpinned = run(controller, True, opts.window, Path(tmp), base + 25, opts.skip, pin=False)
+        tmp = Path(tmp)
+
+        def graph(label, **kw):  # each graph on a domain of its own, held by this process
+            runs[label] = run(
+                controller, window=opts.window, tmp=tmp, domain=claim_domain(), skip=opts.skip, **kw
+            )
+
+        in_proc = in_process(opts.window / 2)
+        graph("composed", record=True, layout="composed")
+        graph("composed_no_recorder", record=False, layout="composed")
+        graph("separate", record=True, layout="separate")
+        graph("separate_no_recorder", record=False, layout="separate")
+        in_proc_2 = in_process(opts.window / 2)
+        rt = realtime(opts.realtime_s, tmp, claim_domain()) if opts.realtime_s > 0 else None
+    # the in-process baseline: before and after the graphs (the load drifts), pooled
+    in_rtf = 2.0 / (1.0 / in_proc["rtf"] + 1.0 / in_proc_2["rtf"])
+    in_p99 = max(in_proc["tick_us_p99"], in_proc_2["tick_us_p99"])
+    comp, sep = runs["composed"], runs["separate"]
     doc = {
         "controller": controller,
         "skipped": opts.skip,
         "window_s": opts.window,
-        "rtf": with_rec["rtf"],
-        "tick_us_p99": with_rec.get("tick_us_p99"),
-        "rtf_no_recorder": without["rtf"],
-        "recorder_rtf_ratio": with_rec["rtf"] / without["rtf"],
-        "rtf_unpinned": unpinned["rtf"],
-        "with_recorder": with_rec,
-        "without_recorder": without,
-        "with_recorder_unpinned": unpinned,
+        "in_process_rtf": in_rtf,
+        "in_process": {"first": in_proc, "last": in_proc_2, "tick_us_p99": in_p99},
+        "composed": {
+            "rtf": comp["rtf"],
+            "rtf_no_recorder": runs["composed_no_recorder"]["rtf"],
+            "tick_us_p99": comp.get("tick_us_p99"),
+            "tick_us_median": comp.get("tick_us_median"),
+            "with_recorder": comp,
+            "without_recorder": runs["composed_no_recorder"],
+        },
+        "separate": {
+            "rtf": sep["rtf"],
+            "rtf_no_recorder": runs["separate_no_recorder"]["rtf"],
+            "tick_us_p99": sep.get("tick_us_p99"),
+            "with_recorder": sep,
+            "without_recorder": runs["separate_no_recorder"],
+        },
+        "ratios": {
+            "composed_rtf_vs_in_process": comp["rtf"] / in_rtf,
+            "separate_rtf_vs_in_process": sep["rtf"] / in_rtf,
+        },
+        "goals": {"composed_rtf": 0.9, "separate_rtf": 0.6, "composed_tick_p99": 1.2},
+        # the earlier keys (the default layout's figures)
+        "rtf": comp["rtf"],
+        "rtf_no_recorder": runs["composed_no_recorder"]["rtf"],
+        "tick_us_p99": comp.get("tick_us_p99"),
     }
-    print(f"whole graph in lock-step at 1 kHz, controller = {controller}, {opts.window:.0f} s")
-    print(f"{'':>18} {'rtf':>6} {'tick p99 us':>12} {'start s':>8}")
-    rows = (("with recorder", with_rec), ("without recorder", without), ("unpinned", unpinned))
-    for label, r in rows:
+    if comp.get("tick_us_p99") is not None:
+        doc["ratios"]["composed_tick_p99_vs_in_process"] = comp["tick_us_p99"] / in_p99
+    if rt is not None:
+        doc["realtime"] = rt
+    print(
+        f"graph in lock-step at 1 kHz, controller = {controller}, {opts.window:.0f} s each; "
+        "the in-process loop before and after"
+    )
+    print(f"{'':>22} {'rtf':>6} {'x in-proc':>10} {'tick p99 us':>12} {'start s':>8}")
+    print(f"{'in process (no ROS)':>22} {in_rtf:6.2f} {1.0:10.2f} {in_p99:12.0f} {'-':>8}")
+    for label, r in runs.items():
         tick = r.get("tick_us_p99")
         tick_s = f"{tick:12.0f}" if tick is not None else f"{'-':>12}"
-        print(f"{label:>18} {r['rtf']:6.2f} {tick_s} {r['startup_s']:8.1f}")
-    print(f"recorder cost: rtf x {doc['recorder_rtf_ratio']:.2f}")
+        print(
+            f"{label:>22} {r['rtf']:6.2f} {r['rtf'] / in_rtf:10.2f} {tick_s} {r['startup_s']:8.1f}"
+        )
+    r = doc["ratios"]
+    print("goals:")
+    c = r["composed_rtf_vs_in_process"]
+    print(f"  composed.rtf >= 0.9 x in_process_rtf: {c:.2f} x, {_goal(c, 0.9)}")
+    c = r["separate_rtf_vs_in_process"]
+    print(f"  separate.rtf >= 0.6 x in_process_rtf: {c:.2f} x, {_goal(c, 0.6)}")
+    if "composed_tick_p99_vs_in_process" in r:
+        c = r["composed_tick_p99_vs_in_process"]
+        print(f"  composed tick p99 <= 1.2 x in-process: {c:.2f} x, {_goal(1.2, c)}")
+    if rt is not None:
+        print(
+            f"real time, composed, {rt['seconds']:.0f} s ({rt['steps']} steps, rtf "
+            f"{rt['rtf']:.3f}): deadline missed {rt['deadline_miss_pct']:.2f} % "
+            f"({rt['deadline_misses']}), command age at the step p99 "
+            f"{rt['command_age_us_p99']:.0f} us (median {rt['command_age_us']['median']:.0f}), "
+            f"answer p99 {rt['answer_us']['p99']:.0f} us, step start late p99 "
+            f"{rt['start_late_us']['p99']:.0f} us"
+        )
     print("CPU per 1 ms step, us (user + system):")
-    for label, r in rows:
+    for label, r in runs.items():
         per = "  ".join(f"{n} {us:.0f}" for n, us in r["cpu_us_per_step"].items())
         total = sum(r["cpu_us_per_step"].values())
-        print(f"{label:>18}  {per}  | total {total:.0f}")
+        print(f"{label:>22}  {per}  | total {total:.0f}")
     out = ROOT / "results" / "bench" / "graph.json"
     out.parent.mkdir(parents=True, exist_ok=True)
     out.write_text(json.dumps(doc, indent=2))

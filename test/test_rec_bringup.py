@@ -15,6 +15,7 @@ import sys
 import textwrap
 import threading
 import time
+from pathlib import Path
 
 import pytest
 
@@ -139,8 +140,30 @@ def test_not_ready_names_what_is_missing(tmp_path):
     assert codes["idle"] is not None  # stopped, not left running
 
 
-def test_default_specs_use_console_scripts_and_configs(tmp_path):
+def test_default_specs_compose_the_lockstep_pair(tmp_path):
+    """The default layout: sim_bridge and torque_controller in one process, both nodes'
+    params files, node-qualified overrides, started paused; separate: four processes."""
+    from primitive_wbc.bringup import LOOP, with_params
+
     specs = default_specs(tmp_path, "run1")
+    assert [s.name for s in specs] == [RECORDER, LOOP, "primitive_server"]
+    loop = with_params(specs, "torque_controller", mode="paper")[1]
+    assert loop.command[0].endswith("/primitive_wbc_loop")
+    files = [loop.command[i + 1] for i, x in enumerate(loop.command) if x == "--params-file"]
+    assert [Path(f).name for f in files] == ["sim_bridge.yaml", "torque_controller.yaml"]
+    assert "sim_bridge:start_paused:=true" in loop.command and loop.starts_paused
+    assert "torque_controller:mode:=paper" in loop.command
+    assert "/joint_commands" in loop.recorded and "/robot_state" in loop.recorded
+    separate = with_params(default_specs(tmp_path, "run1", layout="separate"), "sim_bridge", x=1)
+    by_name = {s.name: s for s in separate}
+    assert "x:=1" in by_name["sim_bridge"].command
+    assert "x:=1" not in by_name["torque_controller"].command
+    with pytest.raises(ValueError, match="layout"):
+        default_specs(tmp_path, "run1", layout="one")
+
+
+def test_default_specs_use_console_scripts_and_configs(tmp_path):
+    specs = default_specs(tmp_path, "run1", layout="separate")
     assert [s.name for s in specs] == [
         RECORDER,
         "sim_bridge",
@@ -157,7 +180,7 @@ def test_default_specs_use_console_scripts_and_configs(tmp_path):
     if len(cpus) >= 2:
         assert by_name["sim_bridge"].cpus == by_name["torque_controller"].cpus == (cpus[0],)
         assert by_name[RECORDER].cpus == by_name["primitive_server"].cpus == tuple(cpus[1:])
-    unpinned = default_specs(tmp_path, "run1", pin=False)
+    unpinned = default_specs(tmp_path, "run1", pin=False, layout="separate")
     assert all(s.cpus is None for s in unpinned)
     assert "use_sim_time:=true" not in by_name["sim_bridge"].command  # it publishes /clock
     # the controller's time is the stamp of the state it answers (primitive_wbc.topics)

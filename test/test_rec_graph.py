@@ -23,7 +23,8 @@ pytest.importorskip("sim_bridge_pkg.sim_bridge_node")
 
 
 def test_lockstep_graph_recording(tmp_path):
-    specs = [s for s in default_specs(tmp_path, "lockstep") if s.name in (RECORDER, "sim_bridge")]
+    specs = default_specs(tmp_path, "lockstep", layout="separate")
+    specs = [s for s in specs if s.name in (RECORDER, "sim_bridge")]
     sim_topics = specs[1].publishers
     specs.append(
         NodeSpec(

@@ -1,6 +1,7 @@
-"""Issue 3's closed loop across processes: sim_bridge and torque_controller as separate
-processes (lock-step, real rclpy, the bring-up's Graph), every run recorded and read back
-from its bag with the independent ``mcap`` reader.
+"""Issue 3's closed loop on the graph: sim_bridge and torque_controller in the bring-up's
+default layout (composed: two nodes of one process, :mod:`primitive_wbc.composed`) or as
+separate processes (lock-step, real rclpy, the bring-up's Graph), every run recorded and read
+back from its bag with the independent ``mcap`` reader.
 
 - The seated G1 holds its posture for 10 s of sim time in each mode.
 - The scripted reach of :func:`wbc_controller_pkg.scenarios.wall_reach` (published on
@@ -10,7 +11,7 @@ from its bag with the independent ``mcap`` reader.
 - Every run's bag shows, read independently (:mod:`primitive_wbc.loop_check`), that each
   step applied the controller's answer to the state before it: delay 0 everywhere.
 - Same inputs, same run: the scripted reach quiet and with every CPU busy gives
-  bit-identical ``/robot_state`` series.
+  bit-identical ``/robot_state`` series; so does it composed and in separate processes.
 
 Under load (the check the README's testing section describes): run this module while two
 ``python -c 'while True: pass'`` processes keep both cores busy; it must pass the same.
@@ -33,9 +34,9 @@ REACH_S = 7.5  # s of sim time, the scripted reach and press (as scenarios.run_w
 SAME_RUN_S = 2.0  # s of sim time, the same-inputs-same-run check (the reach is under way)
 
 
-def _graph(tmp_path, name: str, mode: str, extra_mass: float = 0.0):
+def _graph(tmp_path, name: str, mode: str, extra_mass: float = 0.0, layout: str = "composed"):
     return scripted_graph(
-        tmp_path / "bags", name, mode, extra_mass, log_dir=tmp_path / f"logs_{name}"
+        tmp_path / "bags", name, mode, extra_mass, layout, log_dir=tmp_path / f"logs_{name}"
     )
 
 
@@ -136,5 +137,24 @@ def test_same_inputs_same_run_quiet_and_under_load(tmp_path):
         _assert_lockstep(graph.bag_path)
         series[name] = state_series(graph.bag_path)
     same = compare_states(series["quiet"], series["loaded"])
+    assert same["states_compared"] >= SAME_RUN_S * 1000, same
+    assert same["identical"], same
+
+
+def test_composed_and_separate_layouts_same_run(tmp_path):
+    """The scripted reach with sim_bridge and torque_controller in one process (the direct
+    handoff) and in two (DDS messages): the same stamped lock-step, so the bags show delay 0
+    on every step and bit-identical /robot_state series."""
+    series = {}
+    for layout in ("composed", "separate"):
+        graph = _graph(tmp_path, layout, "consistent", layout=layout)
+        with graph:
+            names = [p.spec.name for p in graph.procs]
+            _run(graph, SAME_RUN_S, _reach_trajectory())
+        expected = ["loop"] if layout == "composed" else ["sim_bridge", "torque_controller"]
+        assert names == ["recorder", *expected]
+        _assert_lockstep(graph.bag_path)
+        series[layout] = state_series(graph.bag_path)
+    same = compare_states(series["composed"], series["separate"])
     assert same["states_compared"] >= SAME_RUN_S * 1000, same
     assert same["identical"], same

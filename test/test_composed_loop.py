@@ -1,0 +1,150 @@
+"""Node test of ``primitive_wbc_loop`` (sim_bridge and torque_controller in one process, the
+lock-step handoff a direct call, :mod:`primitive_wbc.composed`) on a real rclpy graph.
+
+Seen from outside, the process is the two nodes: ``/robot_state`` steps by 1 ms with delay 0,
+each ``/joint_commands`` carries the stamp of the state it answers, a foreign command for the
+current state is counted and ignored (our controller answered first), pause, reset and the
+controller's run-time parameters work, and SIGINT stops it cleanly.
+"""
+
+from __future__ import annotations
+
+import subprocess
+import time
+
+import pytest
+import rclpy
+from rcl_interfaces.msg import Parameter, ParameterType, ParameterValue
+from rcl_interfaces.srv import SetParameters
+from rclpy.node import Node
+from sensor_msgs.msg import JointState
+from std_srvs.srv import SetBool, Trigger
+
+from primitive_wbc import robot, topics
+from primitive_wbc.bringup import executable
+from primitive_wbc.node_utils import STREAM_QOS
+from primitive_wbc.params import config_dir
+from primitive_wbc.ros_env import isolated_ros_env, stop_process
+from primitive_wbc_interfaces.msg import RobotState
+
+pytest.importorskip("pybullet")
+
+MS = 1_000_000  # ns
+
+
+def _ns(stamp) -> int:
+    return stamp.sec * 1_000_000_000 + stamp.nanosec
+
+
+class Client(Node):
+    def __init__(self) -> None:
+        super().__init__("composed_client")
+        self.states: list[RobotState] = []
+        self.commands: list[int] = []  # stamps (ns)
+        self.create_subscription(RobotState, topics.ROBOT_STATE, self.states.append, STREAM_QOS)
+        self.create_subscription(
+            JointState,
+            topics.JOINT_COMMAND,
+            lambda m: self.commands.append(_ns(m.header.stamp)),
+            STREAM_QOS,
+        )
+        self.pub = self.create_publisher(JointState, topics.JOINT_COMMAND, STREAM_QOS)
+
+    def spin_until(self, cond, timeout: float) -> bool:
+        deadline = time.monotonic() + timeout
+        while time.monotonic() < deadline:
+            rclpy.spin_once(self, timeout_sec=0.02)
+            if cond():
+                return True
+        return False
+
+    def call(self, srv_type, name: str, request, timeout: float = 20.0):
+        client = self.create_client(srv_type, name)
+        assert client.wait_for_service(timeout_sec=timeout), name
+        future = client.call_async(request)
+        assert self.spin_until(future.done, timeout), name
+        return future.result()
+
+
+@pytest.fixture
+def loop(tmp_path):
+    config = config_dir()
+    command = [
+        executable("primitive_wbc_loop"),
+        "--ros-args",
+        "--params-file",
+        str(config / "sim_bridge.yaml"),
+        "--params-file",
+        str(config / "torque_controller.yaml"),
+        "-p",
+        "sim_bridge:start_paused:=true",
+    ]
+    log = open(tmp_path / "loop.log", "w")  # noqa: SIM115 (closed below)
+    proc = subprocess.Popen(command, env=isolated_ros_env(), stdout=log, stderr=subprocess.STDOUT)
+    rclpy.init()
+    node = Client()
+    try:
+        yield proc, node, tmp_path / "loop.log"
+    finally:
+        node.destroy_node()
+        rclpy.try_shutdown()
+        if proc.poll() is None:
+            stop_process(proc)
+        log.close()
+
+
+def test_composed_loop_is_the_two_nodes_seen_from_outside(loop):
+    proc, node, log = loop
+    assert node.spin_until(lambda: node.states, 60.0), log.read_text()[-3000:]
+    # paused from the start: only the initial state, re-published while it waits
+    assert {_ns(s.header.stamp) for s in node.states} == {0}
+    # a foreign command answering the current state: our controller answered it already
+    names = robot.joint_names(robot.load_pinocchio_model())
+    for _ in range(3):
+        node.pub.publish(JointState(name=list(names), effort=[0.0] * len(names)))
+    assert node.spin_until(lambda: node.states[-1].loop.ignored_commands >= 3, 10.0)
+    assert node.states[-1].loop.ignored_commands == 3
+    assert {_ns(s.header.stamp) for s in node.states} == {0}  # it stepped nothing
+
+    assert node.call(SetBool, topics.SIM_PAUSE, SetBool.Request(data=False)).success
+    assert node.spin_until(lambda: _ns(node.states[-1].header.stamp) >= 300 * MS, 60.0)
+    moving = [s for s in node.states if _ns(s.header.stamp) > 0]
+    stamps = [_ns(s.header.stamp) for s in moving]
+    assert stamps == list(range(MS, stamps[-1] + 1, MS))  # every 1 ms step, once
+    for s in moving:  # the step applied the answer to the state before it
+        assert s.loop.delay_steps == 0
+        assert _ns(s.loop.command_stamp) == _ns(s.header.stamp) - MS
+    assert node.spin_until(lambda: max(node.commands) >= stamps[-1] - 10 * MS, 10.0)
+    assert set(range(0, stamps[-1] - 10 * MS, MS)) <= set(node.commands)
+
+    # the controller's run-time parameters: mode yes, a start-up parameter no
+    def param(name, kind, **value):
+        p = Parameter(name=name, value=ParameterValue(type=kind, **value))
+        return SetParameters.Request(parameters=[p])
+
+    srv = "/torque_controller/set_parameters"
+    ok = node.call(
+        SetParameters, srv, param("mode", ParameterType.PARAMETER_STRING, string_value="pd")
+    )
+    assert ok.results[0].successful
+    no = node.call(
+        SetParameters, srv, param("dt", ParameterType.PARAMETER_DOUBLE, double_value=0.002)
+    )
+    assert not no.results[0].successful
+
+    # reset: sim time 0 again, and stepping on from there
+    before = _ns(node.states[-1].header.stamp)
+    assert node.call(Trigger, topics.SIM_RESET, Trigger.Request()).success
+    n = len(node.states)
+    assert node.spin_until(
+        lambda: (
+            any(_ns(s.header.stamp) >= 50 * MS for s in node.states[n:])
+            and _ns(node.states[-1].header.stamp) < before
+        ),
+        30.0,
+    )
+    after = [_ns(s.header.stamp) for s in node.states[n:]]
+    assert min(after) < before
+    assert node.states[-1].loop.delay_steps == 0
+    assert stop_process(proc) == 0, log.read_text()[-3000:]
+    assert "Traceback" not in log.read_text()
