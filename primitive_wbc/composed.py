@@ -18,9 +18,14 @@ Between two steps the executor runs once without waiting (services, parameters,
 ``/reference_trajectory``, foreign ``/joint_commands``), so every topic, service and
 parameter of the two nodes works as with separate processes, and bags, replay and
 ``primitive_wbc_loop_check`` see the same stamps: the command answering a state carries its
-stamp, and the step that applies it reports delay 0. The bridge still subscribes to
-``/joint_commands``: a foreign command is counted and ignored as before, and the DDS copies
-of our own controller's commands are recognised by their bytes and not counted.
+stamp, and the step that applies it reports delay 0.
+
+Foreign commands: by default the bridge does not subscribe to ``/joint_commands`` (its
+commands are the in-process controller's; a peer publishing there can never step the world,
+nor is it counted). ``--foreign-commands`` subscribes as the separate bridge does: a foreign
+command is counted in ``loop.ignored_commands`` and ignored (the in-process controller always
+answers first), and the DDS copies of our own commands are recognised by their bytes and not
+counted. It costs a wake-up and a callback per step (measured: ~15 % more CPU per step).
 
 A state the bridge re-publishes while it waits (paused, or idle) is answered as the separate
 controller does: counted, and the last command re-sent after 50 ms.
@@ -205,10 +210,15 @@ def main(args=None) -> None:
     parser.add_argument(
         "--timing", type=Path, default=None, help="realtime: per-step wall times to this .npz"
     )
+    parser.add_argument(
+        "--foreign-commands",
+        action="store_true",
+        help="subscribe to /joint_commands: count (and ignore) other publishers' commands",
+    )
     opts = parser.parse_args(remove_ros_args(args)[1:])
 
     def make() -> ComposedLoop:
-        bridge = SimBridge()
+        bridge = SimBridge(subscribe_commands=opts.foreign_commands)
         try:
             controller = TorqueControllerNode(subscribe_state=False)
         except BaseException:

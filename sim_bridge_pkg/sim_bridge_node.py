@@ -93,7 +93,10 @@ def _f64(n: int) -> array.array:
 class SimBridge(Node):
     """The sim bridge node (see module docstring)."""
 
-    def __init__(self, **kwargs):
+    def __init__(self, subscribe_commands: bool = True, **kwargs):
+        """``subscribe_commands`` False: no ``/joint_commands`` subscription; the commands
+        come by :meth:`command_direct` from a controller in the same process
+        (:mod:`primitive_wbc.composed`)."""
         super().__init__(NODE_NAME, automatically_declare_parameters_from_overrides=True, **kwargs)
         defaults = wbc_params.flatten(wbc_params.load_params(NODE_NAME))
         for name, value in defaults.items():
@@ -183,9 +186,10 @@ class SimBridge(Node):
         self._pub_state = self.create_publisher(RobotState, topics.ROBOT_STATE, reliable)
         self._pub_description = self.create_publisher(String, topics.ROBOT_DESCRIPTION, latched)
         self._command_reader = CdrReader(cdr.JOINT_STATE)
-        self.create_subscription(
-            JointState, topics.JOINT_COMMAND, self.joint_commands_callback, reliable, raw=True
-        )
+        if subscribe_commands:
+            self.create_subscription(
+                JointState, topics.JOINT_COMMAND, self.joint_commands_callback, reliable, raw=True
+            )
         self.create_service(Trigger, topics.SIM_RESET, self.reset_callback)
         self.create_service(SetBool, topics.SIM_PAUSE, self.pause_callback)
         self._build_messages()
@@ -429,7 +433,7 @@ class SimBridge(Node):
 
     def own_command_published(self, data: bytes) -> None:
         """The in-process controller published ``data`` on /joint_commands: its copy from
-        DDS is not counted as a foreign (ignored) command."""
+        DDS (if subscribed) is not counted as a foreign (ignored) command."""
         if len(self._own_commands) > 4096:  # not subscribed, or copies lost: forget
             self._own_commands.clear()
         self._own_commands[data] = self._own_commands.get(data, 0) + 1

@@ -3,8 +3,9 @@ lock-step handoff a direct call, :mod:`primitive_wbc.composed`) on a real rclpy 
 
 Seen from outside, the process is the two nodes: ``/robot_state`` steps by 1 ms with delay 0,
 each ``/joint_commands`` carries the stamp of the state it answers, a foreign command for the
-current state is counted and ignored (our controller answered first), pause, reset and the
-controller's run-time parameters work, and SIGINT stops it cleanly.
+current state steps nothing (with ``--foreign-commands`` it is counted and ignored: our
+controller answered first), pause, reset and the controller's run-time parameters work, and
+SIGINT stops it cleanly.
 """
 
 from __future__ import annotations
@@ -66,11 +67,12 @@ class Client(Node):
         return future.result()
 
 
-@pytest.fixture
-def loop(tmp_path):
+@pytest.fixture(params=[False, True], ids=["default", "foreign_commands"])
+def loop(tmp_path, request):
     config = config_dir()
     command = [
         executable("primitive_wbc_loop"),
+        *(["--foreign-commands"] if request.param else []),
         "--ros-args",
         "--params-file",
         str(config / "sim_bridge.yaml"),
@@ -84,7 +86,7 @@ def loop(tmp_path):
     rclpy.init()
     node = Client()
     try:
-        yield proc, node, tmp_path / "loop.log"
+        yield proc, node, tmp_path / "loop.log", request.param
     finally:
         node.destroy_node()
         rclpy.try_shutdown()
@@ -94,7 +96,7 @@ def loop(tmp_path):
 
 
 def test_composed_loop_is_the_two_nodes_seen_from_outside(loop):
-    proc, node, log = loop
+    proc, node, log, foreign = loop
     assert node.spin_until(lambda: node.states, 60.0), log.read_text()[-3000:]
     # paused from the start: only the initial state, re-published while it waits
     assert {_ns(s.header.stamp) for s in node.states} == {0}
@@ -102,8 +104,11 @@ def test_composed_loop_is_the_two_nodes_seen_from_outside(loop):
     names = robot.joint_names(robot.load_pinocchio_model())
     for _ in range(3):
         node.pub.publish(JointState(name=list(names), effort=[0.0] * len(names)))
-    assert node.spin_until(lambda: node.states[-1].loop.ignored_commands >= 3, 10.0)
-    assert node.states[-1].loop.ignored_commands == 3
+    counted = 3 if foreign else 0
+    n = len(node.states)
+    assert node.spin_until(lambda: len(node.states) > n + 2, 10.0)  # re-published, 0.1 s each
+    assert node.spin_until(lambda: node.states[-1].loop.ignored_commands >= counted, 10.0)
+    assert node.states[-1].loop.ignored_commands == counted
     assert {_ns(s.header.stamp) for s in node.states} == {0}  # it stepped nothing
 
     assert node.call(SetBool, topics.SIM_PAUSE, SetBool.Request(data=False)).success
@@ -133,18 +138,15 @@ def test_composed_loop_is_the_two_nodes_seen_from_outside(loop):
     assert not no.results[0].successful
 
     # reset: sim time 0 again, and stepping on from there
-    before = _ns(node.states[-1].header.stamp)
-    assert node.call(Trigger, topics.SIM_RESET, Trigger.Request()).success
     n = len(node.states)
-    assert node.spin_until(
-        lambda: (
-            any(_ns(s.header.stamp) >= 50 * MS for s in node.states[n:])
-            and _ns(node.states[-1].header.stamp) < before
-        ),
-        30.0,
-    )
-    after = [_ns(s.header.stamp) for s in node.states[n:]]
-    assert min(after) < before
-    assert node.states[-1].loop.delay_steps == 0
+    assert node.call(Trigger, topics.SIM_RESET, Trigger.Request()).success
+
+    def after_reset() -> list[int]:  # the stamps from the reset's state 0 on
+        stamps = [_ns(s.header.stamp) for s in node.states[n:]]
+        return stamps[stamps.index(0) :] if 0 in stamps else []
+
+    assert node.spin_until(lambda: len(after_reset()) > 50, 30.0), after_reset()[:5]
+    assert after_reset()[:51] == [k * MS for k in range(51)]  # from sim time 0, every step
+    assert all(s.loop.delay_steps == 0 for s in node.states[-10:])
     assert stop_process(proc) == 0, log.read_text()[-3000:]
     assert "Traceback" not in log.read_text()
