@@ -33,8 +33,8 @@ controller does: counted, and the last command re-sent after 50 ms.
 ``step_mode: realtime``: the bridge steps every ``dt`` of wall time, and the controller
 answers each new state at once; the command for state k is applied in the step after it,
 scheduled ``dt`` after the step that produced state k. ``--timing PATH`` writes, per step,
-when the step was scheduled, when its state was published and when the command answering
-it was ready (``perf_counter`` s; a ``.npz``), for ``bench/bench_graph.py``.
+when the step was scheduled and started, when its state was published and when the command
+answering it was ready (``perf_counter`` s; a ``.npz``), for ``bench/bench_graph.py``.
 
 Parameters: each node's own, node-qualified on the command line when they are not in a
 params file keyed by the node's name (``-p torque_controller:mode:=paper``), e.g.::
@@ -62,12 +62,12 @@ TIMING_CAPACITY = 120_000
 class StepTiming:
     """Preallocated per-step wall times (``perf_counter``, s) of the composed loop.
 
-    Row k: ``scheduled`` (the step's planned start), ``published`` (its state out),
-    ``answered`` (the command answering that state ready).
+    Row k: ``scheduled`` (the step's planned start), ``stepped`` (its actual start),
+    ``published`` (its state out), ``answered`` (the command answering that state ready).
     """
 
     def __init__(self, capacity: int = TIMING_CAPACITY) -> None:
-        self.times = np.full((capacity, 3), np.nan)
+        self.times = np.full((capacity, 4), np.nan)
         self.n = 0
 
     def save(self, path: Path | str) -> None:
@@ -167,20 +167,23 @@ class ComposedLoop:
         dt = b.world.dt
         next_tick = time.perf_counter()
         while rclpy.ok():
+            self.answer()  # the first state, and re-publications while paused
             now = time.perf_counter()
             if now < next_tick:
                 executor.spin_once(timeout_sec=next_tick - now)
                 continue
-            if b.paused:
+            if b.paused:  # the state re-published as in lock-step (the recorder hears it)
                 next_tick = now + dt
                 executor.spin_once(timeout_sec=dt)
+                b.publish_if_idle()
                 continue
             executor.spin_once(timeout_sec=0.0)
+            stepped = time.perf_counter()
             b.tick()
             published = time.perf_counter()
             self.answer()
             if timing is not None and timing.n < len(timing.times):
-                timing.times[timing.n] = (next_tick, published, time.perf_counter())
+                timing.times[timing.n] = (next_tick, stepped, published, time.perf_counter())
                 timing.n += 1
             next_tick += dt
             if now - next_tick > 0.05:  # more than 50 ms behind: drop the backlog

@@ -67,12 +67,11 @@ class Client(Node):
         return future.result()
 
 
-@pytest.fixture(params=[False, True], ids=["default", "foreign_commands"])
-def loop(tmp_path, request):
+def _start(tmp_path, *extra: str) -> tuple[subprocess.Popen, object]:
     config = config_dir()
     command = [
         executable("primitive_wbc_loop"),
-        *(["--foreign-commands"] if request.param else []),
+        *[x for x in extra if x.startswith("--")],
         "--ros-args",
         "--params-file",
         str(config / "sim_bridge.yaml"),
@@ -80,9 +79,16 @@ def loop(tmp_path, request):
         str(config / "torque_controller.yaml"),
         "-p",
         "sim_bridge:start_paused:=true",
+        *[x for x in extra if not x.startswith("--")],
     ]
-    log = open(tmp_path / "loop.log", "w")  # noqa: SIM115 (closed below)
+    log = open(tmp_path / "loop.log", "w")  # noqa: SIM115 (closed by the caller)
     proc = subprocess.Popen(command, env=isolated_ros_env(), stdout=log, stderr=subprocess.STDOUT)
+    return proc, log
+
+
+@pytest.fixture(params=[False, True], ids=["default", "foreign_commands"])
+def loop(tmp_path, request):
+    proc, log = _start(tmp_path, *(["--foreign-commands"] if request.param else []))
     rclpy.init()
     node = Client()
     try:
@@ -150,3 +156,32 @@ def test_composed_loop_is_the_two_nodes_seen_from_outside(loop):
     assert all(s.loop.delay_steps == 0 for s in node.states[-10:])
     assert stop_process(proc) == 0, log.read_text()[-3000:]
     assert "Traceback" not in log.read_text()
+
+
+def test_composed_loop_in_real_time(tmp_path):
+    """step_mode realtime: the world steps on the wall clock (never faster than real time),
+    and each step applies the in-process controller's answer to the state before it."""
+    proc, log = _start(tmp_path, "-p", "sim_bridge:step_mode:=realtime")
+    rclpy.init()
+    node = Client()
+    try:
+        # paused: the state is re-published (and answered) while it waits
+        assert node.spin_until(lambda: len(node.states) >= 2, 60.0), log.read_text()[-3000:]
+        assert node.spin_until(lambda: node.commands, 10.0)
+        assert node.call(SetBool, topics.SIM_PAUSE, SetBool.Request(data=False)).success
+        t0 = time.monotonic()
+        assert node.spin_until(lambda: _ns(node.states[-1].header.stamp) >= 500 * MS, 60.0)
+        wall = time.monotonic() - t0
+        moving = [s for s in node.states if _ns(s.header.stamp) > 0]
+        stamps = [_ns(s.header.stamp) for s in moving]
+        assert stamps == list(range(MS, stamps[-1] + 1, MS))
+        assert wall >= 0.95 * stamps[-1] * 1e-9  # s: not faster than real time
+        assert all(s.loop.delay_steps == 0 for s in moving)
+        assert all(_ns(s.loop.command_stamp) == _ns(s.header.stamp) - MS for s in moving)
+        assert stop_process(proc) == 0, log.read_text()[-3000:]
+    finally:
+        node.destroy_node()
+        rclpy.try_shutdown()
+        if proc.poll() is None:
+            stop_process(proc)
+        log.close()
