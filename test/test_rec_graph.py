@@ -81,7 +81,17 @@ def test_lockstep_graph_recording(tmp_path):
     n_commands = counts[topics.JOINT_COMMAND]
     steps = len(steps_seen)
     assert steps > 300  # the ping-pong ran
-    # Every command that stepped the world is in the bag. The bring-up holds the world
-    # paused until the controller's commands reach the recorder: those (~10 per s, answers to
-    # sim_bridge's idle re-publications) did not step it, hence the small excess.
-    assert steps <= n_commands <= steps + 50, (steps, n_commands)
+    # Every command that stepped the world is in the bag: one answering each state, the
+    # state's stamp on it. The bring-up holds the world paused until the controller's
+    # commands reach the recorder; the answers to sim_bridge's idle re-publications meanwhile
+    # (~10 per s of wall time, as many as the pause lasted: a loaded machine starts slowly)
+    # repeat a stamp already answered and stepped nothing.
+    command_stamps = [
+        m.ros_msg.header.stamp.sec * 10**9 + m.ros_msg.header.stamp.nanosec
+        for m in read_ros2_messages(str(mcap_path), topics=[topics.JOINT_COMMAND])
+    ]
+    assert len(command_stamps) == n_commands
+    answered = set(command_stamps)
+    # states 0 .. steps-1 ms stepped the world; the last state may be unanswered at the stop
+    assert {k * 1_000_000 for k in range(steps)} <= answered, sorted(answered)[:10]
+    assert answered <= {k * 1_000_000 for k in range(steps + 1)}, sorted(answered)[-10:]
