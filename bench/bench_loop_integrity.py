@@ -1,7 +1,9 @@
 """Loop integrity of the lock-step graph under load and stray traffic (issue 9).
 
 A 20 s lock-step run of sim_bridge + torque_controller + the recorder (the scripted reach to
-the wall and its 10 N press, :mod:`primitive_wbc.graph_runs`), three times:
+the wall and its 10 N press, :mod:`primitive_wbc.graph_runs`), in the default composed
+layout with the loop also subscribed to ``/joint_commands`` (``--foreign-commands``: a peer's
+commands reach the bridge), three times:
 
 - ``quiet``: the machine as it is;
 - ``loaded``: every CPU kept busy by other processes (a Python busy loop per CPU);
@@ -49,7 +51,11 @@ CONDITIONS = ("quiet", "loaded", "stray")
 
 
 def run_condition(name: str, sim_s: float, work: Path, trajectory) -> tuple[dict, dict]:
-    graph = scripted_graph(work / "bags", name, log_dir=work / f"logs_{name}")
+    # the composed loop (the default) listening on /joint_commands as well, so that the
+    # stray peer's commands reach the bridge and must be counted and ignored
+    graph = scripted_graph(
+        work / "bags", name, log_dir=work / f"logs_{name}", foreign_commands=True
+    )
     stray = []
     with graph:
         if name == "loaded":

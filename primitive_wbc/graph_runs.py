@@ -36,11 +36,17 @@ def scripted_graph(
     mode: str = "consistent",
     extra_mass: float = 0.0,
     layout: str = "composed",
+    foreign_commands: bool = False,
     **kwargs,
 ) -> Graph:
     """The demo's graph of one run without primitive_server, world held after start-up
     (:func:`run_scripted` releases it); ``layout`` of the lock-step pair as
-    :func:`primitive_wbc.bringup.default_specs`."""
+    :func:`primitive_wbc.bringup.default_specs`. ``foreign_commands``: the composed loop
+    also takes ``/joint_commands`` from DDS (``primitive_wbc_loop --foreign-commands``), so
+    a peer's commands reach its bridge, are counted and ignored, as with separate processes."""
+    from dataclasses import replace
+
+    from primitive_wbc.bringup import LOOP
     from primitive_wbc.demo import experiment_specs
 
     specs = [
@@ -48,6 +54,13 @@ def scripted_graph(
         for s in experiment_specs(Path(bag_dir), name, mode, extra_mass, layout)
         if s.name != "primitive_server"
     ]
+    if foreign_commands:
+        specs = [
+            replace(s, command=(s.command[0], "--foreign-commands", *s.command[1:]))
+            if s.name == LOOP
+            else s
+            for s in specs
+        ]
     kwargs.setdefault("ready_timeout", 120)
     return Graph(specs=specs, bag_dir=bag_dir, bag_name=name, release=False, **kwargs)
 
