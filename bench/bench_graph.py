@@ -172,13 +172,22 @@ def in_process(seconds: float) -> dict:
         log = run_closed_loop(WholeBodyController(load_controller_config()), world, seconds)
     finally:
         world.close()
+    from wbc_controller_pkg.controller import TIMING_WINDOW
+
     tick = log.tick_us[len(log.tick_us) // 10 :]  # the start-up transient left out
+    # like for like with the graph's figure (the median over its diagnostics of the
+    # controller's p99 over its last TIMING_WINDOW ticks): the same windowed p99, median
+    windows = [
+        float(np.percentile(tick[k : k + TIMING_WINDOW], 99))
+        for k in range(0, len(tick) - TIMING_WINDOW + 1, TIMING_WINDOW)
+    ]
     return {
         "rtf": seconds / log.wall_s,
         "sim_s": seconds,
         "wall_s": log.wall_s,
         "tick_us_median": float(np.median(tick)),
-        "tick_us_p99": float(np.percentile(tick, 99)),
+        "tick_us_p99_all": float(np.percentile(tick, 99)),
+        "tick_us_p99": float(np.median(windows)) if windows else float(np.percentile(tick, 99)),
     }
 
 
