@@ -47,6 +47,27 @@ def _mcap_file(bag: Path | str) -> Path:
     return files[0]
 
 
+def decoded_messages(path: Path | str, wanted: list[str], log_time_order: bool = True):
+    """(topic, decoded message or None) of the ``wanted`` topics of an MCAP file, decoded by
+    the ``mcap`` ROS 2 decoder one by one: a recorded message that is no valid message of its
+    type (a peer's garbage, recorded as received) gives None instead of ending the read."""
+    from mcap.reader import make_reader
+    from mcap_ros2.decoder import DecoderFactory
+
+    factory, decoders = DecoderFactory(), {}
+    with open(path, "rb") as f:
+        for schema, channel, message in make_reader(f).iter_messages(
+            topics=wanted, log_time_order=log_time_order
+        ):
+            if channel.id not in decoders:
+                decoders[channel.id] = factory.decoder_for(channel.message_encoding, schema)
+            try:
+                msg = decoders[channel.id](message.data)
+            except Exception:  # noqa: BLE001 (any decoding error: the message is garbage)
+                msg = None
+            yield channel.topic, msg
+
+
 @dataclass
 class LoopReport:
     """The pairing of one recorded run (see the module docstring)."""
@@ -65,6 +86,7 @@ class LoopReport:
     commands_not_applied: int  # recorded commands whose stamp no step applied, or copies
     ignored_commands: int  # the bridge's count at the last state
     rejected_commands: int
+    undecodable_messages: int = 0  # recorded states / commands that are no valid message
 
     @property
     def ok(self) -> bool:
@@ -89,18 +111,18 @@ def check_bag(bag: Path | str, dt: float = 1e-3, atol: float = 1e-9) -> LoopRepo
     ValueError
         The bag has no ``/robot_state``.
     """
-    from mcap_ros2.reader import read_ros2_messages
-
     path = _mcap_file(bag)
     dt_ns = int(round(dt * _NS))
     limits = None
     states: dict[int, tuple] = {}  # stamp -> (command stamp, bridge delay, effort by name)
     commands: dict[int, list[dict[str, float]]] = {}  # stamp -> efforts by name
     n_commands = 0
-    ignored = rejected = 0
-    for m in read_ros2_messages(str(path), topics=[topics.ROBOT_STATE, topics.JOINT_COMMAND]):
-        msg = m.ros_msg
-        if m.channel.topic == topics.JOINT_COMMAND:
+    ignored = rejected = undecodable = 0
+    for topic, msg in decoded_messages(path, [topics.ROBOT_STATE, topics.JOINT_COMMAND]):
+        if msg is None:
+            undecodable += 1
+            continue
+        if topic == topics.JOINT_COMMAND:
             n_commands += 1
             commands.setdefault(_ns(msg.header.stamp), []).append(
                 dict(zip(msg.name, msg.effort, strict=False))
@@ -158,6 +180,7 @@ def check_bag(bag: Path | str, dt: float = 1e-3, atol: float = 1e-9) -> LoopRepo
         commands_not_applied=not_applied,
         ignored_commands=ignored,
         rejected_commands=rejected,
+        undecodable_messages=undecodable,
     )
 
 
@@ -173,11 +196,10 @@ def state_series(bag: Path | str) -> dict[int, np.ndarray]:
     """stamp (ns) -> the physical content of that ``/robot_state``: joint positions,
     velocities and efforts by the message's order, base pose and twist, every contact
     wrench, as one float64 vector (the first message of each stamp)."""
-    from mcap_ros2.reader import read_ros2_messages
-
     out: dict[int, np.ndarray] = {}
-    for m in read_ros2_messages(str(_mcap_file(bag)), topics=[topics.ROBOT_STATE]):
-        msg = m.ros_msg
+    for _, msg in decoded_messages(_mcap_file(bag), [topics.ROBOT_STATE]):
+        if msg is None:
+            continue
         stamp = _ns(msg.header.stamp)
         if stamp in out:
             continue
@@ -232,6 +254,14 @@ def main(argv: list[str] | None = None) -> int:
             print(f"primitive_wbc_loop_check: {e}", file=sys.stderr)
             status = 2
             continue
+        except Exception as e:  # noqa: BLE001 (a damaged file: one line, see bag_info)
+            print(
+                f"primitive_wbc_loop_check: {bag}: unreadable ({type(e).__name__}: {e}); "
+                "primitive_wbc_bag_info shows where it is damaged",
+                file=sys.stderr,
+            )
+            status = 2
+            continue
         if ns.json:
             print(json.dumps(asdict(r) | {"ok": r.ok}))
         else:
@@ -242,8 +272,8 @@ def main(argv: list[str] | None = None) -> int:
                 f"{r.torque_mismatches}, unmatched stamps {r.unmatched_stamps}, bridge "
                 f"disagrees {r.bridge_disagrees}, missing steps {r.missing_steps}; commands "
                 f"recorded {r.commands_recorded}, not applied {r.commands_not_applied} "
-                f"(bridge: {r.ignored_commands} ignored, {r.rejected_commands} invalid): "
-                + ("OK" if r.ok else "FAILED")
+                f"(bridge: {r.ignored_commands} ignored, {r.rejected_commands} invalid), "
+                f"undecodable messages {r.undecodable_messages}: " + ("OK" if r.ok else "FAILED")
             )
         status = max(status, 0 if r.ok else 1)
     return status
