@@ -4,7 +4,8 @@ Runs every case: the session (bad trajectories, /robot_state garbage, a stray pe
 run-time parameters, absurd requests, kill -9 and restart of primitive_server, torque_controller
 and sim_bridge during the run, Ctrl-C of every node at the end), the start-up cases (bad
 parameters, damaged library and bag files, each node or CLI alone) and the recorder's SIGINT,
-SIGTERM and kill -9 (what the bag lacks then, read back with the mcap reader).
+SIGTERM and kill -9 (what the bag lacks then, read back with the mcap reader), and the seated
+robot on sim_bridge's safe torque alone (real time, no commands).
 
 Prints a table, writes ``results/faults.md`` and ``results/bench/faults.json`` (``cases``,
 ``node_deaths``, ``unsafe``, ``max_recovery_ms_sim``, ``messages_lost_before_stop``,
@@ -46,6 +47,8 @@ def main() -> None:
             if case.quick or not ns.quick:
                 print(f"== {case.name}", flush=True)
                 results.append(faults.run_process_case(case, work))
+        print(f"== {faults.NO_CONTROLLER.name}", flush=True)
+        results.append(faults.run_without_controller(work))
         for case in faults.recorder_cases():
             if case.quick or not ns.quick:
                 print(f"== {case.name}", flush=True)

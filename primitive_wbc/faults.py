@@ -1205,6 +1205,58 @@ def run_recorder_case(case: Case, work: Path, sim_s: float = 1.5) -> Result:
     return res
 
 
+# ---- no controller: the bridge's safe torque alone ----------------------------------------
+
+#: the case of :func:`run_without_controller` (it needs the bridge's safe hold)
+NO_CONTROLLER = Case(
+    "bridge_without_commands",
+    "no /joint_commands (the controller dead or not started): sim_bridge in step_mode "
+    "realtime for 3 s of sim time, its safe torque alone",
+    "realtime",
+    signal.SIGKILL,
+    missing="the bridge's safe joint-PD hold when commands stop (wt-b): today its safe torque "
+    "is joint damping only, the seated robot slumps",
+)
+
+
+def run_without_controller(work: Path, sim_s: float = 3.0) -> Result:
+    """sim_bridge in real time with the recorder and no controller: the seated robot must
+    stay seated on the bridge's safe torque for ``sim_s`` s of sim time.
+
+    (A controller killed during a real-time run is the same fault from the moment its last
+    command times out; on these 2 shared cores the real-time graph itself runs at a real-time
+    factor of ~0.2 with commands up to 20 steps late, and the robot tipped 59 deg before the
+    kill, so the bridge's safe torque is measured alone.)"""
+    from primitive_wbc.graph_runs import run_scripted, scripted_graph
+
+    case = NO_CONTROLLER
+    work = Path(work)
+    log_dir = work / f"logs_{case.name}"
+    graph = scripted_graph(work / "bags", case.name, log_dir=log_dir)
+    graph.specs = [
+        replace(s, command=(*s.command, "-p", "step_mode:=realtime"))
+        for s in graph.specs
+        if s.name != "torque_controller"
+    ]
+    res = Result(name=case.name, fault=case.fault, missing=case.missing)
+    with graph:
+        run_scripted(graph, sim_s)
+        deaths = exited(graph)
+        graph.stop()
+    windows = read_windows(graph.bag_path)
+    m = measure(windows[""], None, set())
+    m["recovery_ms_sim"] = 0.0  # nothing to recover to without a controller
+    for key, value in m.items():
+        setattr(res, key, value)
+    res.node_deaths = len(deaths)
+    res.happened = (
+        f"over {sim_s:g} s without commands: tilt {m.get('max_tilt_deg', 0.0):.1f} deg, "
+        f"joint rate {m.get('max_joint_rate', 0.0):.2f} rad/s"
+    )
+    res.tracebacks = sum(count_tracebacks(t) for t in log_texts(log_dir).values())
+    return res
+
+
 # ---- summary -----------------------------------------------------------------------------
 
 
