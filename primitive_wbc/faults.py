@@ -13,6 +13,8 @@ the nodes' own code):
   damaged library, damaged bag) and check that it refuses with one clear line.
 - ``recorder`` cases stop the recorder of a running graph by SIGINT, SIGTERM or SIGKILL and
   count, from the bag, the messages published before the signal that it does not hold.
+- ``realtime``: the seated robot on sim_bridge's safe torque alone, no commands
+  (:func:`run_without_controller`).
 
 Per case, measured:
 
@@ -1183,7 +1185,8 @@ def run_recorder_case(case: Case, work: Path, sim_s: float = 1.5) -> Result:
         res.lost_on_kill = lost
         s2, _ = _recorded(second) if second else (set(), set())
         res.extra["second_bag_states"] = len(s2)
-        res.happened += f"; first bag lacks {lost} of the messages before the kill"
+        total = len(expected) + len(expected_cmds)
+        res.happened += f"; first bag lacks {lost} of the {total} messages before the kill"
         res.happened += f"; the restarted recorder recorded {len(s2)} states"
         res.refused = None
         res.node_deaths = len([n for n in deaths if n != "recorder"]) + (0 if s2 else 1)
