@@ -227,8 +227,17 @@ def read_windows(bag: Path | str) -> dict[str, Window]:
     return out
 
 
-def measure(window: Window, prev_diag: tuple | None, commands: set, dt_ns: int = 1_000_000):
+def measure(
+    window: Window,
+    prev_diag: tuple | None,
+    commands: set,
+    dt_ns: int = 1_000_000,
+    t_fault_ns: int | None = None,
+):
     """Safety, recovery and loss of one case's window (module docstring).
+
+    ``t_fault_ns``: sim time of the fault (default: the window's first state; the marker
+    goes out just before the fault, so that is a little early).
 
     ``prev_diag``: the last diagnostic before the window (for the fallback count);
     ``commands``: every recorded command stamp of the bag (a command may be written just
@@ -274,6 +283,8 @@ def measure(window: Window, prev_diag: tuple | None, commands: set, dt_ns: int =
     elif first_good_after is None:
         res["recovery_ms_sim"] = None
     else:
+        if t_fault_ns is not None:
+            t_fault = t_fault_ns
         res["recovery_ms_sim"] = max(first_good_after[0] - t_fault, 0) / 1e6
     return res
 
@@ -390,7 +401,7 @@ class Injector:
 
     def marker(self, text: str) -> None:
         self.marker_pub.publish(self._String(data=text))
-        self.spin_for(0.05)
+        self.spin_for(0.02)
 
     def recorder_counts(self) -> dict:
         from std_srvs.srv import Trigger
@@ -808,8 +819,10 @@ def run_session(cases: list[Case], work: Path, name: str = "faults_session") -> 
             inj.wait_advance(0.8, 120.0)  # into the reach
             for case in cases:
                 inj.marker(case.name)
+                t_inject = inj.now  # s, the latest /clock (100 Hz): at most ~10 ms early
                 try:
                     obs[case.name] = case.inject(inj, graph)
+                    obs[case.name].setdefault("t_fault_ns", int(round(t_inject * 1e9)))
                 except Exception as e:  # an injection that fails is a finding, not a crash
                     obs[case.name] = {"refused": None, "happened": f"injection failed: {e!r}"}
                 if not inj.wait_advance(CASE_WINDOW_S, 60.0 + 40.0 * CASE_WINDOW_S):
@@ -832,7 +845,8 @@ def run_session(cases: list[Case], work: Path, name: str = "faults_session") -> 
         if key != case.name and windows.get(case.name) and windows[case.name].diags:
             prev = windows[case.name].diags[-1]  # the window opens after the restart
         w = windows.get(key, Window())
-        m = measure(w, prev, commands)
+        t_fault = o.get("t_fault_ns") if key == case.name else None  # a restart: its window
+        m = measure(w, prev, commands, t_fault_ns=t_fault)
         if w.diags:
             prev = w.diags[-1]
         results.append(

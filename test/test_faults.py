@@ -85,6 +85,8 @@ def test_measures_can_fail():
     w.diags = [(2 * s, 10, 1, 0, 0.01), (52 * s, 60, 2, 0, 0.01), (102 * s, 110, 2, 0, 0.01)]
     rec = faults.measure(w, (0, 5, 0, 0, 0.01), {k * s for k in range(5)})["recovery_ms_sim"]
     assert rec == pytest.approx(101.0)
+    rec = faults.measure(w, (0, 5, 0, 0, 0.01), set(), t_fault_ns=51 * s)["recovery_ms_sim"]
+    assert rec == pytest.approx(51.0)  # from the injection's sim time when it is known
     w.diags = [(2 * s, 10, 1, 0, 0.01), (52 * s, 60, 2, 0, 0.01)]
     assert faults.measure(w, (0, 5, 0, 0, 0.01), set())["recovery_ms_sim"] is None
     assert faults.tilt_deg(0.0, 0.0, 0.0, 1.0) == 0.0
