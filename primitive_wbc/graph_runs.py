@@ -178,9 +178,22 @@ def busy_load(n: int | None = None):
 def stray_publisher(graph: Graph, count: int = 1000, rate_hz: float = 500.0) -> subprocess.Popen:
     """Start a peer on ``graph``'s domain that publishes ``count`` valid-looking
     ``/joint_commands`` (every joint by name, small finite efforts) at ``rate_hz``, stamped as
-    a naive peer would: zero (``ros2 topic pub``'s default) or its wall clock, alternately."""
+    a naive peer would: zero (``ros2 topic pub``'s default) or its wall clock, alternately.
+
+    It starts once every subscriber of the graph's ``/joint_commands`` has matched it (the
+    bridge, if it takes DDS commands: separate, or composed with ``--foreign-commands``; the
+    recorder, if recording): under load discovery takes seconds, and the commands sent
+    before a subscription matched never reach it."""
+    from primitive_wbc.bringup import LOOP, RECORDER
+
+    names = {s.name: s for s in graph.specs}
+    bridge = "sim_bridge" in names or (
+        LOOP in names and "--foreign-commands" in names[LOOP].command
+    )
+    subscribers = max(1, (RECORDER in names) + bridge)
     return subprocess.Popen(
-        [sys.executable, "-m", "primitive_wbc.graph_runs", "--stray", str(count), str(rate_hz)],
+        [sys.executable, "-m", "primitive_wbc.graph_runs", "--stray", str(count), str(rate_hz)]
+        + [str(subscribers)],
         env=graph.env,
         stdout=subprocess.DEVNULL,
         stderr=subprocess.PIPE,
@@ -188,7 +201,7 @@ def stray_publisher(graph: Graph, count: int = 1000, rate_hz: float = 500.0) -> 
     )
 
 
-def _stray_main(count: int, rate_hz: float) -> int:
+def _stray_main(count: int, rate_hz: float, subscribers: int = 1) -> int:
     import numpy as np
     import rclpy
     from sensor_msgs.msg import JointState
@@ -199,8 +212,8 @@ def _stray_main(count: int, rate_hz: float) -> int:
     rclpy.init()
     node = rclpy.create_node("stray_publisher")
     pub = node.create_publisher(JointState, topics.JOINT_COMMAND, STREAM_QOS)
-    deadline = time.monotonic() + 30.0
-    while pub.get_subscription_count() == 0 and time.monotonic() < deadline:
+    deadline = time.monotonic() + 60.0
+    while pub.get_subscription_count() < subscribers and time.monotonic() < deadline:
         time.sleep(0.05)
     names = robot.joint_names(robot.load_pinocchio_model())
     rng = np.random.default_rng(0)
@@ -223,6 +236,9 @@ def _stray_main(count: int, rate_hz: float) -> int:
 
 if __name__ == "__main__":
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    parser.add_argument("--stray", nargs=2, metavar=("COUNT", "RATE_HZ"), required=True)
+    parser.add_argument("--stray", nargs="+", metavar="COUNT RATE_HZ [SUBSCRIBERS]", required=True)
     opts = parser.parse_args()
-    sys.exit(_stray_main(int(opts.stray[0]), float(opts.stray[1])))
+    if not 2 <= len(opts.stray) <= 3:
+        parser.error("--stray takes COUNT RATE_HZ [SUBSCRIBERS]")
+    count, rate = int(opts.stray[0]), float(opts.stray[1])
+    sys.exit(_stray_main(count, rate, *(int(x) for x in opts.stray[2:])))
