@@ -130,7 +130,9 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--sim", type=float, default=20.0, help="s of sim time per condition")
     ap.add_argument("--seated", type=float, default=30.0, help="s seated before the touch")
-    ap.add_argument("--skip-touch", action="store_true")
+    ap.add_argument(
+        "--skip-touch", action="store_true", help="only the three conditions (updates the JSON)"
+    )
     ap.add_argument(
         "--touch-only", action="store_true", help="only the README touches (updates the JSON)"
     )
@@ -139,8 +141,10 @@ def main() -> None:
     doc: dict = {"sim_s": ns.sim, "conditions": {}, "readme_touch": {}}
     try:
         out = ROOT / "results" / "bench" / "loop_integrity.json"
-        if ns.touch_only and out.exists():
-            doc["conditions"] = json.loads(out.read_text())["conditions"]
+        if (ns.touch_only or ns.skip_touch) and out.exists():  # keep the part not re-run
+            doc[("conditions", "readme_touch")[ns.skip_touch]] = json.loads(out.read_text())[
+                ("conditions", "readme_touch")[ns.skip_touch]
+            ]
         trajectory = reach_trajectory()
         series = {}
         for name in () if ns.touch_only else CONDITIONS:
