@@ -6,12 +6,23 @@
 from __future__ import annotations
 
 import signal
+import sys
 import threading
 from collections.abc import Callable
+from typing import Any
 
 import rclpy
+from rcl_interfaces.msg import (
+    FloatingPointRange,
+    IntegerRange,
+    ParameterDescriptor,
+    ParameterType,
+    SetParametersResult,
+)
 from rclpy.executors import ExternalShutdownException
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
+
+from primitive_wbc.params import Param, ParameterError, Schema
 
 #: 1 kHz streams: reliable, 1000 deep, so a recorder or a slow subscriber may lag 1 s (of
 #: steps) without losing a message (reliable KEEP_LAST drops the oldest sample when full).
@@ -22,6 +33,71 @@ LATCHED_QOS = QoSProfile(
     reliability=ReliabilityPolicy.RELIABLE,
     durability=DurabilityPolicy.TRANSIENT_LOCAL,
 )
+
+
+_PARAMETER_TYPES = {
+    "bool": ParameterType.PARAMETER_BOOL,
+    "integer": ParameterType.PARAMETER_INTEGER,
+    "double": ParameterType.PARAMETER_DOUBLE,
+    "string": ParameterType.PARAMETER_STRING,
+    "double_array": ParameterType.PARAMETER_DOUBLE_ARRAY,
+    "string_array": ParameterType.PARAMETER_STRING_ARRAY,
+}
+
+
+def parameter_descriptor(spec: Param, name: str | None = None) -> ParameterDescriptor:
+    """The ``ParameterDescriptor`` of a schema entry: type, description, range, read-only.
+
+    A number's range goes into ``floating_point_range`` / ``integer_range`` (inclusive, as
+    ROS 2 has it; an exclusive lower bound is enforced by :func:`declare_schema`'s
+    callback and stated in ``additional_constraints``).
+    """
+    d = ParameterDescriptor(
+        name=name or spec.name,
+        type=_PARAMETER_TYPES[spec.type],
+        description=spec.description,
+        additional_constraints=spec.constraints(),
+        read_only=spec.read_only,
+    )
+    if spec.type == "double" and (spec.lo is not None or spec.hi is not None):
+        lo = -sys.float_info.max if spec.lo is None else float(spec.lo)
+        hi = sys.float_info.max if spec.hi is None else float(spec.hi)
+        d.floating_point_range = [FloatingPointRange(from_value=lo, to_value=hi, step=0.0)]
+    elif spec.type == "integer" and (spec.lo is not None or spec.hi is not None):
+        lo = -(2**63) if spec.lo is None else int(spec.lo) + (1 if spec.lo_open else 0)
+        hi = 2**63 - 1 if spec.hi is None else int(spec.hi)
+        d.integer_range = [IntegerRange(from_value=lo, to_value=hi, step=1)]
+    return d
+
+
+def declare_schema(node, schema: Schema) -> dict[str, Any]:
+    """Declare every parameter of ``schema`` on ``node``; return the flat start-up values.
+
+    The values are the schema's defaults, replaced by the node's overrides (``--params-file``,
+    ``-p``, ``parameter_overrides=``), each checked first: an unknown name or a refused value
+    raises :class:`ParameterError` naming it (the node's ``main`` exits with that line, see
+    :func:`spin_node`). Then every parameter is declared with its descriptor, and a callback
+    refuses run-time changes the schema refuses (read-only, type, range, choices, finite);
+    the node's own callbacks apply the accepted ones.
+    """
+    overrides = {n: p.value for n, p in node._parameter_overrides.items()}
+    flat = schema.resolve(overrides)
+    for name, value in flat.items():
+        spec = schema.find(name)
+        node.declare_parameter(name, value, parameter_descriptor(spec, name), ignore_override=True)
+
+    def schema_callback(params) -> SetParametersResult:
+        for p in params:
+            if p.name == "use_sim_time":
+                continue
+            reason = schema.check_set(p.name, p.value)
+            if reason is not None:
+                node.get_logger().warning(f"refused: {reason}")
+                return SetParametersResult(successful=False, reason=reason)
+        return SetParametersResult(successful=True)
+
+    node.add_on_set_parameters_callback(schema_callback)
+    return flat
 
 
 class ShutdownRequested(KeyboardInterrupt):
@@ -65,6 +141,11 @@ def _install_stop_handlers(stop: threading.Event) -> dict:
     return {s: signal.signal(s, handler) for s in (signal.SIGINT, signal.SIGTERM)}
 
 
+def node_name(make_node: Callable) -> str:
+    """A readable name for the node ``make_node`` builds (for error lines)."""
+    return getattr(make_node, "NODE_NAME", getattr(make_node, "__name__", "node"))
+
+
 def spin_node(make_node: Callable, args=None, executor_factory: Callable | None = None) -> None:
     """Create a node, spin it in a ``spin_once`` loop until SIGINT / SIGTERM, clean up.
 
@@ -103,6 +184,9 @@ def spin_node(make_node: Callable, args=None, executor_factory: Callable | None 
                 executor.spin_once(timeout_sec=0.1)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
+    except ParameterError as err:  # a bad start-up value: one line naming it, exit status 2
+        print(f"{node_name(make_node)}: {err}", file=sys.stderr, flush=True)
+        raise SystemExit(2) from None
     except RuntimeError:
         # EventsExecutor.spin_once can raise a RuntimeError when the context is shut down
         # from elsewhere mid-spin; a shutdown is a clean exit, anything else is a real error

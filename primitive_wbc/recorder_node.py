@@ -39,11 +39,9 @@ install without rosbag2:
   the bag (a valid MCAP with its summary, plus
   ``metadata.yaml``) and prints the counts per topic.
 
-Parameters: ``bag_dir`` (default ``bags``), ``bag_name`` (default ``run_<UTC date_time>``),
-``include``, ``exclude``, ``depth``, ``discovery_period``, ``compression``, ``drain_quiet``,
-``drain_max``,
-``executor`` (``events``: rclpy's EventsExecutor, ~2x cheaper per message here; ``single``),
-``stamp_topics``, ``stamp_max_ahead``.
+Parameters: :data:`primitive_wbc.recorder_config.SCHEMA` (defaults, units, ranges; all
+start-up only), e.g. ``bag_dir``, ``bag_name``, ``include``, ``exclude``, ``executor``
+(``events``: rclpy's EventsExecutor, ~2x cheaper per message here; ``single``).
 """
 
 from __future__ import annotations
@@ -51,14 +49,13 @@ from __future__ import annotations
 import faulthandler
 import importlib
 import json
-import math
 import re
 import signal
+import sys
 import time
 from pathlib import Path
 
 import rclpy
-from rcl_interfaces.msg import ParameterDescriptor
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.experimental import EventsExecutor
 from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
@@ -69,43 +66,15 @@ from std_srvs.srv import Trigger
 
 from primitive_wbc import topics
 from primitive_wbc.msg_defs import complete_definition
+from primitive_wbc.node_utils import declare_schema
+from primitive_wbc.params import ParameterError
+from primitive_wbc.recorder_config import SCHEMA
 from primitive_wbc.recording import BagSummary, BagWriter, SimClock, clock_stamp_ns, qos_profile
 
 _INFINITE_NS = 9223372036854775807
 
 #: std_srvs/Trigger; the answer's message is JSON {topic: messages recorded so far}.
 COUNTS_SERVICE = "/recorder/counts"
-
-#: name -> (default, description); config/recorder.yaml holds the same defaults.
-PARAMETERS = {
-    "bag_dir": ("bags", "directory of the bags; the bag is <bag_dir>/<bag_name>/"),
-    "bag_name": ("", "bag name; empty = run_<UTC date_time>"),
-    "include": ("", "regex (re.search) of topics to record; empty = every topic"),
-    "exclude": ("", "regex of topics not to record; empty = none"),
-    "depth": (10000, "reader queue per topic, messages (keep last)"),
-    "discovery_period": (0.1, "s between topic discoveries"),
-    "compression": ("zstd", "MCAP chunk compression: zstd, lz4 or none"),
-    "preset": (
-        "",
-        "topics to subscribe to before their publishers exist: "
-        "topic=pkg/msg/Type[@transient_local], comma-separated (reliable; adapted to the "
-        "publishers once they appear)",
-    ),
-    "drain_quiet": (0.3, "s without messages before the bag is closed after SIGINT"),
-    "drain_max": (5.0, "s at most of draining after SIGINT (publishers still running)"),
-    "executor": ("events", "events (rclpy EventsExecutor) or single (SingleThreadedExecutor)"),
-    "stamp_topics": (
-        "/robot_state",
-        "topics (comma-separated) whose header stamp is the sim time they were published at: "
-        "it advances the sim time of the stamps as /clock does",
-    ),
-    "stamp_max_ahead": (
-        1.0,
-        "s (> 0) a stamp_topics header stamp may be ahead of the latest /clock to count as "
-        "sim time; a later (or an earlier than the topic's last) one is recorded at the "
-        "current sim time and counted",
-    ),
-}
 
 
 def message_class(type_name: str) -> type:
@@ -148,23 +117,20 @@ class RecorderNode(Node):
 
     def __init__(self) -> None:
         super().__init__("recorder")
-        for name, (default, text) in PARAMETERS.items():
-            self.declare_parameter(name, default, ParameterDescriptor(description=text))
-        p = {n: self.get_parameter(n).value for n in PARAMETERS}
+        p = declare_schema(self, SCHEMA)  # ParameterError names a bad value
         name = p["bag_name"] or time.strftime("run_%Y%m%d_%H%M%S", time.gmtime())
-        self.include = re.compile(p["include"]) if p["include"] else None
-        self.exclude = re.compile(p["exclude"]) if p["exclude"] else None
         self.depth = int(p["depth"])
         self.drain_quiet = float(p["drain_quiet"])
         self.drain_max = float(p["drain_max"])
         self.executor_kind = p["executor"]
-        if self.executor_kind not in ("events", "single"):
-            raise ValueError(f"executor must be 'events' or 'single', got {self.executor_kind!r}")
-        if self.depth < 1:
-            raise ValueError(f"depth must be >= 1, got {self.depth}")
+        for key in ("include", "exclude"):
+            try:
+                re.compile(p[key])
+            except re.error as e:
+                raise ParameterError(f"parameter {key} = {p[key]!r}: not a regex ({e})") from None
         max_ahead = float(p["stamp_max_ahead"])
-        if not math.isfinite(max_ahead) or max_ahead <= 0.0:
-            raise ValueError(f"stamp_max_ahead must be a finite number > 0 s, got {max_ahead}")
+        self.include = re.compile(p["include"]) if p["include"] else None
+        self.exclude = re.compile(p["exclude"]) if p["exclude"] else None
         self.bag = BagWriter(Path(p["bag_dir"]) / name, compression=p["compression"])
         self.sim = SimClock(round(max_ahead * 1e9))
         self.stamp_topics = {t.strip() for t in p["stamp_topics"].split(",") if t.strip()}
@@ -411,6 +377,10 @@ def main(args: list[str] | None = None) -> None:
                 break
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
+    except ParameterError as err:  # a bad start-up value: one line naming it, exit status 2
+        print(f"recorder: {err}", file=sys.stderr, flush=True)
+        rclpy.try_shutdown()
+        raise SystemExit(2) from None
     finally:
         if node is not None:
             summary = node.close()
