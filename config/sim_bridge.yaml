@@ -7,8 +7,24 @@ sim_bridge:
     # (its header stamp = the state's); realtime: 1 kHz wall clock
     step_mode: lockstep
     command_timeout: 0.02      # s, realtime: a command older than this (since the state it
-                               # answers) is not applied: damping torque (lockstep waits)
-    damping_gain: 2.0          # N m s/rad, the safe torque is -damping_gain * joint rate
+                               # answers) is not applied: the safe hold torque instead
+    # s of wall time, lockstep: after a controller has answered once, no valid answer to the
+    # current state for this long = the controller is gone: the world then steps in real
+    # time with the safe hold torque (safe and visible) until a valid answer comes, and
+    # lock-step resumes with it. Before the first answer (and after a reset) it waits. A
+    # live controller that is merely slow answers within milliseconds, even on a loaded
+    # machine: 3 s never fires on it (test_wbc_graph: bit-identical runs under load).
+    lockstep_timeout: 3.0
+    # Safe hold (what ros2_control's hold-position does): when commands stop, joint PD to the
+    # posture measured at that moment, plus gravity compensation from the simulated robot's
+    # Pinocchio model, clipped to the URDF effort limits. Gains per joint: Kp = min(kp_max,
+    # kp_cap m / dt^2), Kd = min(2 sqrt(Kp m), kd_cap m / dt), m = 1/(M^-1)_jj the effective
+    # inertia (smaller of the seated and reach postures): stable at dt (FACTS.md).
+    hold:
+      kp_max: 300.0            # N m/rad
+      kp_cap: 0.1
+      kd_cap: 0.5
+      gravity_compensation: true
     idle_publish_period: 0.1   # s (wall), lockstep: re-publish the state while waiting
     standard_topics_every: 10  # /joint_states, /base_state every n-th step (100 Hz)
     clock_every: 10            # /clock every n-th step (100 Hz; /robot_state: every step)
@@ -17,7 +33,7 @@ sim_bridge:
       dt: 0.001                # s, physics step (1 kHz)
       gravity: -9.81           # m/s^2 along world z
       solver_iterations: 50
-      clip_torque: true        # clip commands to the URDF effort limits
+      clip_torque: true        # clip commands to the URDF effort limits (must be true)
       gui: false
       ground:
         friction: 1.0

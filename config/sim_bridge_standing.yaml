@@ -5,7 +5,12 @@ sim_bridge:
   ros__parameters:
     step_mode: lockstep
     command_timeout: 0.02      # s, realtime: oldest command applied (see sim_bridge.yaml)
-    damping_gain: 2.0
+    lockstep_timeout: 3.0      # s (wall), see sim_bridge.yaml
+    hold:                      # the safe hold, see sim_bridge.yaml
+      kp_max: 300.0
+      kp_cap: 0.1
+      kd_cap: 0.5
+      gravity_compensation: true
     idle_publish_period: 0.1
     standard_topics_every: 10  # /joint_states, /base_state every n-th step (100 Hz)
     clock_every: 10            # /clock every n-th step (100 Hz; /robot_state: every step)

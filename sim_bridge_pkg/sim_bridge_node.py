@@ -20,9 +20,18 @@ bridge keeps the pairing, not a message count:
 
 - ``lockstep``: the world steps exactly once per state, with the first valid command that
   answers the current state; until one arrives it waits (no command, no step: there is no
-  timeout in sim time). A command for any other state (late, a duplicate of one already
-  applied, from a stray publisher: a zero or foreign stamp) or an invalid one is counted,
-  ignored and never steps the world. While no command comes, the current state is
+  timeout in sim time). Once a controller has answered (since the start or the last
+  reset), ``lockstep_timeout`` s of wall time without a valid answer mean it is gone: the
+  world then steps in real time with the safe hold below, so a sim without its controller
+  stays safe and visible, until a valid command for a state up to the current one comes: a
+  controller is back (a restarted one answers the states it receives, and may lag the
+  free-running hold by many), the hold ends and the world waits for the answer to its
+  current state, as lock-step does. The timeout is
+  seconds: a live controller that is merely slow (a loaded machine) answers in
+  milliseconds, and a run with a live controller stays a function of its inputs. A
+  command for any other state (late, a duplicate of one already applied, from a stray
+  publisher: a zero or foreign stamp) or an invalid one is counted, ignored and never steps
+  the world. While no command comes, the current state is
   re-published every ``idle_publish_period`` s of wall time (a controller that starts late,
   or lost a command, answers it). Pause holds a valid answer until resume; reset starts
   again at state 0, and commands for the states before it are then stale.
@@ -38,10 +47,15 @@ every step can be reconstructed from these stamps and checked against ``/joint_c
 
 Safety: a command with unknown or duplicate joint names, a wrong length or a non-finite
 value is rejected with a logged error (throttled) and never applied. In real-time mode,
-while no command young enough is in force (also before the first), the torque is the safe
-damping ``tau = -d * joint rate`` (``d = damping_gain``, capped per joint at half the stable
-explicit gain ``m_eff / dt``: G1's wrists and ankles are light), logged once until commands
+while no command young enough is in force (also before the first), and in lock-step after
+``lockstep_timeout``, the torque is the safe hold (:class:`sim_bridge_pkg.simulator.SafeHold`,
+what ros2_control's hold-position does): joint PD to the posture measured when the commands
+stopped, plus gravity compensation of the joints that carry no support, clipped to the URDF
+effort limits, gains capped by joint inertia (stable at ``dt``); logged once until commands
 resume.
+
+Parameters: :data:`sim_bridge_pkg.bridge_config.SCHEMA` (``config/sim_bridge.yaml``); the
+timeouts and publication rates apply at run time, the scene is read-only.
 """
 
 from __future__ import annotations
@@ -54,7 +68,6 @@ import numpy as np
 import rclpy
 from geometry_msgs.msg import Wrench
 from nav_msgs.msg import Odometry
-from rcl_interfaces.msg import ParameterDescriptor
 from rclpy.node import Node
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
@@ -62,25 +75,11 @@ from std_msgs.msg import String
 from std_srvs.srv import SetBool, Trigger
 
 from primitive_wbc import cdr, robot, topics
-from primitive_wbc import params as wbc_params
 from primitive_wbc.cdr import CdrReader, RawMessage, read_stamp
-from primitive_wbc.node_utils import LATCHED_QOS, STREAM_QOS, spin_node
+from primitive_wbc.node_utils import LATCHED_QOS, STREAM_QOS, declare_schema, spin_node
 from primitive_wbc_interfaces.msg import ContactWrenches, RobotState
-from sim_bridge_pkg.simulator import SceneConfig, SimWorld, safe_damping_gains
-
-NODE_NAME = "sim_bridge"
-
-_DESCRIPTIONS = {
-    "step_mode": "lockstep (one 1 ms step per state, with the command answering it) or "
-    "realtime (1 kHz wall clock)",
-    "command_timeout": "s, realtime: largest age of a command (since the state it answers) "
-    "that is still applied; older: the safe damping torque",
-    "damping_gain": "N m s/rad, safe torque = -d * joint rate, d <= damping_gain per joint",
-    "idle_publish_period": "s of wall time between re-publications while waiting (lockstep)",
-    "standard_topics_every": "publish /joint_states and /base_state every n-th step",
-    "clock_every": "publish /clock every n-th step (its stamps: sim time)",
-    "frame_id": "world frame name",
-}
+from sim_bridge_pkg.bridge_config import NODE_NAME, SCHEMA
+from sim_bridge_pkg.simulator import SafeHold, SceneConfig, SimWorld
 
 
 def _f64(n: int) -> array.array:
@@ -91,37 +90,22 @@ def _f64(n: int) -> array.array:
 class SimBridge(Node):
     """The sim bridge node (see module docstring)."""
 
+    NODE_NAME = NODE_NAME
+
     def __init__(self, **kwargs):
-        super().__init__(NODE_NAME, automatically_declare_parameters_from_overrides=True, **kwargs)
-        defaults = wbc_params.flatten(wbc_params.load_params(NODE_NAME))
-        for name, value in defaults.items():
-            if not self.has_parameter(name):
-                desc = _DESCRIPTIONS.get(name, "scene parameter, see config/sim_bridge.yaml")
-                self.declare_parameter(name, value, ParameterDescriptor(description=desc))
-        names = self.list_parameters([], 0).names
-        flat = {
-            n: self.get_parameter(n).value
-            for n in names
-            if n != "use_sim_time" and self.get_parameter(n).value is not None
-        }
-        p = wbc_params.unflatten(flat)
-        self.step_mode = str(p["step_mode"])
-        if self.step_mode not in ("lockstep", "realtime"):
-            raise ValueError(f"step_mode must be lockstep or realtime, got {self.step_mode!r}")
-        self.command_timeout = float(p["command_timeout"])
-        if not self.command_timeout > 0.0:
-            raise ValueError(f"command_timeout must be > 0 s, got {self.command_timeout}")
-        self.damping_gain = float(p["damping_gain"])
-        self.idle_publish_period = float(p["idle_publish_period"])
-        self.standard_every = int(p["standard_topics_every"])
-        if self.standard_every < 1:
-            raise ValueError(f"standard_topics_every must be >= 1, got {self.standard_every}")
-        self.clock_every = int(p["clock_every"])
-        if self.clock_every < 1:
-            raise ValueError(f"clock_every must be >= 1, got {self.clock_every}")
+        super().__init__(NODE_NAME, **kwargs)
+        #: start-up values: the schema's defaults and the overrides, checked (ParameterError
+        #: names a bad one); the run-time ones are applied by parameters_callback
+        p = declare_schema(self, SCHEMA)
+        self.step_mode = p["step_mode"]
+        self.command_timeout = p["command_timeout"]
+        self.lockstep_timeout = p["lockstep_timeout"]
+        self.idle_publish_period = p["idle_publish_period"]
+        self.standard_every = p["standard_topics_every"]
+        self.clock_every = p["clock_every"]
         self._last_published_step = -1
-        self.frame_id = str(p["frame_id"])
-        self.scene = SceneConfig.from_params(p["scene"])
+        self.frame_id = p["frame_id"]
+        self.scene = SceneConfig.from_flat(p)
 
         self.world = SimWorld(self.scene)
         w = self.world
@@ -133,13 +117,22 @@ class SimBridge(Node):
         self._q = np.zeros(w.nq)
         self._v = np.zeros(w.nv)
         self._cmd = np.zeros(self.nj)  # the valid command in force, N m
-        self._damping = np.zeros(self.nj)
         q0 = w.initial_q()
         q_reach = q0.copy()
         for name, value in robot.REACH_POSTURE.items():
             q_reach[7 + self._joint_index[name]] = value
-        #: per joint, N m s/rad: damping_gain, capped for stability on light joints
-        self.damping = safe_damping_gains(w.pin_model, [q0, q_reach], w.dt, self.damping_gain)
+        supports = [link for link in self.scene.contact_links if link != robot.HAND_CONTACT_LINK]
+        #: the safe torque when commands stop: PD to the posture of that moment (+ gravity)
+        self.hold = SafeHold(
+            w.pin_model,
+            [q0, q_reach],
+            w.dt,
+            w.effort_limit,
+            p["hold.kp_max"],
+            p["hold.kp_cap"],
+            p["hold.kd_cap"],
+            supports if p["hold.gravity_compensation"] else None,
+        )
         self._cached_names: list[str] | None = None
         self._cached_perm: np.ndarray | None = None
         self.paused = False
@@ -148,7 +141,13 @@ class SimBridge(Node):
         self.n_ignored = 0
         self.n_rejected = 0
         self.n_timeouts = 0
+        #: the safe hold is in force (no valid command young enough / lock-step timed out)
         self._timed_out = False
+        #: lockstep: a controller has answered since the start (or the last reset): only then
+        #: does ``lockstep_timeout`` apply (before it, the world waits for the first answer)
+        self._armed = False
+        #: wall time (monotonic) the current state was first published
+        self._state_wall = time.monotonic()
         #: the state a valid command in ``_cmd`` answers (its step index), -1: none yet
         self._cmd_step = -1
         #: lockstep: a valid answer to the current state is in ``_cmd`` (stepped unless paused)
@@ -176,6 +175,7 @@ class SimBridge(Node):
         self.create_service(Trigger, topics.SIM_RESET, self.reset_callback)
         self.create_service(SetBool, topics.SIM_PAUSE, self.pause_callback)
         self._build_messages()
+        self.add_post_set_parameters_callback(self.parameters_callback)
 
         self._pub_description.publish(String(data=w.urdf_path.read_text()))
         self.get_logger().info(
@@ -386,6 +386,9 @@ class SimBridge(Node):
             return
         answered_ns = sec * 1_000_000_000 + nanosec
         step, rest = divmod(answered_ns, self._dt_ns)
+        if self.step_mode == "lockstep" and self._timed_out:
+            self._resume_callback(data, step, rest)
+            return
         if self.step_mode == "lockstep":
             # the first valid answer to the current state, nothing else
             if self._answered or rest or step != self.world.steps:
@@ -399,13 +402,36 @@ class SimBridge(Node):
             self._ignore(error)
             return
         self._cmd_step = step
-        if self._timed_out:
-            self._timed_out = False
-            self.get_logger().info("valid /joint_commands again: torque control resumed")
         if self.step_mode == "lockstep":
             self._answered = True
             if not self.paused:
                 self.tick()
+
+    def _resume_callback(self, data: bytes, step: int, rest: int) -> None:
+        """Lock-step, holding (the controller was gone): a valid command for a state up to
+        the current one means a controller is back. The hold ends and the world waits for
+        the answer to its current state (a restarted controller may lag the free-running
+        hold by many states: it catches up, then answers), applied at once if this is it."""
+        if rest or step > self.world.steps or step <= self._cmd_step:
+            self._ignore()  # answers no state yet, or none newer than the last applied
+            return
+        error = self._parse_command(data)
+        if error is not None:
+            self._ignore(error)
+            return
+        self._timed_out = False
+        self._state_wall = time.monotonic()  # the lock-step timeout counts from here
+        self.get_logger().info(
+            f"valid /joint_commands again (for t = {step * self.world.dt:.3f} s): lock-step "
+            f"resumed at t = {self.world.time:.3f} s"
+        )
+        if step != self.world.steps:
+            self.n_ignored += 1  # an old state's answer: not applied, the world waits
+            return
+        self._cmd_step = step
+        self._answered = True
+        if not self.paused:
+            self.tick()
 
     def _ignore(self, error: tuple[str, str] | None = None) -> None:
         """Count a command that steps nothing; log it if it was invalid (``error``)."""
@@ -427,28 +453,41 @@ class SimBridge(Node):
 
     def tick(self) -> None:
         """One physics step with the command in force (realtime: if young enough, else the
-        safe damping), then publish the new state with its loop status."""
+        safe hold), then publish the new state with its loop status."""
         t0 = time.perf_counter()
         if self._stats_steps == 0:  # a timing window starts at its first step
             self._stats_wall = t0
         w = self.world
         delay = w.steps - self._cmd_step
-        if self._cmd_step >= 0 and delay <= self._max_age_steps:
+        if self.step_mode == "lockstep":
+            use_command = self._answered
+        else:
+            use_command = self._cmd_step >= 0 and delay <= self._max_age_steps
+        if use_command:
+            if self._timed_out:  # realtime: a command young enough ends the hold
+                self._timed_out = False
+                self.get_logger().info("valid /joint_commands again: torque control resumed")
             w.step(self._cmd)
+            self._armed = True
             self._loop_stamp[:] = divmod(self._cmd_step * self._dt_ns, 1_000_000_000)
             if delay > self.max_delay_steps:
                 self.max_delay_steps = delay
-        else:  # realtime only: lock-step steps with a fresh answer
+        else:  # realtime: no command young enough; lockstep: lockstep_timeout
             if not self._timed_out:
                 self._timed_out = True
                 self.n_timeouts += 1
-                self.get_logger().warning(
-                    f"no valid /joint_commands younger than {self.command_timeout} s: "
-                    f"safe damping torque (-d x joint rate, d <= {self.damping_gain} N m s/rad)"
+                self.hold.capture(self._q)
+                why = (
+                    f"younger than {self.command_timeout} s"
+                    if self.step_mode == "realtime"
+                    else f"for {self.lockstep_timeout} s of wall time (controller gone?): "
+                    "stepping in real time"
                 )
-            np.multiply(self._v[6:], self.damping, out=self._damping)
-            np.negative(self._damping, out=self._damping)
-            w.step(self._damping)
+                self.get_logger().warning(
+                    f"no valid /joint_commands {why}: safe hold of the posture at "
+                    f"t = {w.time:.3f} s (joint PD + gravity, within the URDF effort limits)"
+                )
+            w.step(self.hold.torque(self._q, self._v))
             self._loop_stamp[:] = 0
             delay = -1
         self._loop_delay[0] = delay
@@ -456,6 +495,7 @@ class SimBridge(Node):
         t1 = time.perf_counter()
         self.publish_state()
         t2 = time.perf_counter()
+        self._state_wall = time.monotonic()
         self._stats_physics += t1 - t0
         self._stats_busy += t2 - t0
         self._stats_steps += 1
@@ -487,9 +527,11 @@ class SimBridge(Node):
         self._cmd_step = -1
         self._answered = False
         self._timed_out = False
+        self._armed = False
         self._loop_stamp[:] = 0
         self._loop_delay[0] = -1
         self.publish_state()
+        self._state_wall = time.monotonic()
         response.success = True
         response.message = "scene reset: initial posture, sim time 0"
         self.get_logger().info(response.message)
@@ -512,9 +554,20 @@ class SimBridge(Node):
         """Spin until shutdown: lock-step waits for commands, real-time steps at 1 kHz."""
         if self.step_mode == "lockstep":
             while rclpy.ok():
-                executor.spin_once(timeout_sec=self.idle_publish_period)
-                if time.monotonic() - self._last_publish_wall > self.idle_publish_period:
+                if self._timed_out and not self.paused:
+                    self._run_holding(executor)
+                    continue
+                executor.spin_once(timeout_sec=min(self.idle_publish_period, 0.1))
+                now = time.monotonic()
+                if now - self._last_publish_wall > self.idle_publish_period:
                     self.publish_state()
+                if (
+                    self._armed
+                    and not self._answered
+                    and not self.paused
+                    and now - self._state_wall > self.lockstep_timeout
+                ):
+                    self.tick()  # the controller is gone: the safe hold, in real time
             return
         dt = self.world.dt
         next_tick = time.perf_counter()
@@ -537,6 +590,43 @@ class SimBridge(Node):
                     "real-time mode cannot keep 1 kHz: skipping ahead", throttle_duration_sec=5.0
                 )
                 next_tick = now
+
+    def _run_holding(self, executor) -> None:
+        """Lockstep with the controller gone: one step of the safe hold per ``dt`` of wall
+        time, until a valid answer to the current state comes (its callback steps with it
+        and ends the hold: lock-step resumes), a pause or a reset."""
+        dt = self.world.dt
+        next_tick = time.perf_counter() + dt
+        while rclpy.ok() and self._timed_out and not self.paused:
+            now = time.perf_counter()
+            if now < next_tick:
+                executor.spin_once(timeout_sec=next_tick - now)
+                continue
+            self.tick()
+            next_tick += dt
+            if now - next_tick > 0.05:
+                next_tick = now
+
+    # ---- parameters ---------------------------------------------------------------------
+
+    def parameters_callback(self, params) -> None:
+        """Apply accepted run-time changes (the schema refused the rest, see
+        :data:`sim_bridge_pkg.bridge_config.SCHEMA`): timeouts and publication rates."""
+        for p in params:
+            if p.name == "command_timeout":
+                self.command_timeout = p.value
+                self._max_age_steps = max(int(round(p.value / self.world.dt)), 1)
+            elif p.name == "lockstep_timeout":
+                self.lockstep_timeout = p.value
+            elif p.name == "idle_publish_period":
+                self.idle_publish_period = p.value
+            elif p.name == "standard_topics_every":
+                self.standard_every = p.value
+            elif p.name == "clock_every":
+                self.clock_every = p.value
+            else:
+                continue
+            self.get_logger().info(f"parameter {p.name} = {p.value!r} applied")
 
     def close(self) -> None:
         """Let reliable subscribers (the recorder) acknowledge the last states (at most

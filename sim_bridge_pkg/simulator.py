@@ -56,7 +56,7 @@ from __future__ import annotations
 
 import logging
 import math
-from dataclasses import dataclass, field, fields
+from dataclasses import dataclass, fields
 from pathlib import Path
 from typing import Any
 
@@ -65,6 +65,7 @@ import pybullet as pb
 
 from primitive_wbc import params as wbc_params
 from primitive_wbc import robot
+from sim_bridge_pkg.bridge_config import SCHEMA
 
 log = logging.getLogger(__name__)
 
@@ -77,19 +78,6 @@ MASSLESS_INERTIA = 1e-12
 # --------------------------------------------------------------------------------------
 # Configuration
 # --------------------------------------------------------------------------------------
-
-
-def scalar_fields(cls, p: dict[str, Any] | None) -> dict[str, Any]:
-    """The bool/int/float/str fields of dataclass ``cls`` from the mapping ``p``, converted to
-    the type of their default; fields absent from ``p`` keep their defaults."""
-    p = dict(p or {})
-    defaults = cls()
-    out = {}
-    for f in fields(cls):
-        default = getattr(defaults, f.name)
-        if f.name in p and isinstance(default, bool | int | float | str):
-            out[f.name] = type(default)(p[f.name])
-    return out
 
 
 @dataclass(frozen=True)
@@ -108,14 +96,15 @@ class SurfaceConfig:
         Contact damping, N s/m (used only with a positive stiffness).
     """
 
-    friction: float = 1.0
-    restitution: float = 0.0
-    contact_stiffness: float = 0.0
-    contact_damping: float = 0.0
+    friction: float
+    restitution: float
+    contact_stiffness: float
+    contact_damping: float
 
     @classmethod
-    def from_params(cls, p: dict[str, Any] | None) -> SurfaceConfig:
-        return cls(**scalar_fields(cls, p))
+    def from_flat(cls, flat: dict[str, Any], prefix: str) -> SurfaceConfig:
+        """From the resolved flat parameters (:data:`bridge_config.SCHEMA`) under ``prefix``."""
+        return cls(**{f.name: flat[f"{prefix}.{f.name}"] for f in fields(cls)})
 
 
 @dataclass(frozen=True)
@@ -141,18 +130,18 @@ class SeatConfig:
         Friction and contact stiffness of the seat.
     """
 
-    enabled: bool = True
-    top: float = 0.3155
-    x_min: float = -0.25
-    x_max: float = 0.26
-    width: float = 0.45
-    y: float = 0.0
-    gap: float = 0.0
-    surface: SurfaceConfig = field(default_factory=SurfaceConfig)
+    enabled: bool
+    top: float
+    x_min: float
+    x_max: float
+    width: float
+    y: float
+    gap: float
+    surface: SurfaceConfig
 
     @classmethod
-    def from_params(cls, p: dict[str, Any] | None) -> SeatConfig:
-        return cls(**scalar_fields(cls, p), surface=SurfaceConfig.from_params(p))
+    def from_flat(cls, flat: dict[str, Any], prefix: str = "scene.seat") -> SeatConfig:
+        return _box_from_flat(cls, flat, prefix)
 
 
 @dataclass(frozen=True)
@@ -173,17 +162,23 @@ class WallConfig:
         Friction and contact stiffness of the wall.
     """
 
-    enabled: bool = True
-    x: float = 0.63
-    thickness: float = 0.1
-    width: float = 1.5
-    height: float = 1.5
-    y: float = 0.0
-    surface: SurfaceConfig = field(default_factory=SurfaceConfig)
+    enabled: bool
+    x: float
+    thickness: float
+    width: float
+    height: float
+    y: float
+    surface: SurfaceConfig
 
     @classmethod
-    def from_params(cls, p: dict[str, Any] | None) -> WallConfig:
-        return cls(**scalar_fields(cls, p), surface=SurfaceConfig.from_params(p))
+    def from_flat(cls, flat: dict[str, Any], prefix: str = "scene.wall") -> WallConfig:
+        return _box_from_flat(cls, flat, prefix)
+
+
+def _box_from_flat(cls, flat: dict[str, Any], prefix: str):
+    """A seat or wall config from the flat parameters under ``prefix`` (its surface too)."""
+    values = {f.name: flat[f"{prefix}.{f.name}"] for f in fields(cls) if f.name != "surface"}
+    return cls(**values, surface=SurfaceConfig.from_flat(flat, prefix))
 
 
 @dataclass(frozen=True)
@@ -230,53 +225,56 @@ class SceneConfig:
         Open PyBullet's GUI (default DIRECT).
     """
 
-    dt: float = 0.001
-    gravity: float = -9.81
-    solver_iterations: int = 50
-    ground: SurfaceConfig = field(default_factory=SurfaceConfig)
-    seat: SeatConfig = field(default_factory=SeatConfig)
-    wall: WallConfig = field(default_factory=WallConfig)
-    base_position: tuple[float, float, float] = (0.0, 0.0, 0.4708)
-    base_rpy: tuple[float, float, float] = (0.0, 0.0, 0.0)
-    posture: dict[str, float] = field(default_factory=lambda: dict(robot.SEATED_POSTURE))
-    contact_links: tuple[str, ...] = (
-        "left_ankle_roll_link",
-        "right_ankle_roll_link",
-        "left_hip_yaw_link",
-        "right_hip_yaw_link",
-        "pelvis_contour_link",
-        robot.HAND_CONTACT_LINK,
-    )
-    robot_surface: SurfaceConfig = field(default_factory=SurfaceConfig)
-    collision_links: tuple[str, ...] = ("all",)
-    hull_tolerance: float = 0.001
-    extra_mass: dict[str, float] = field(default_factory=dict)
-    clip_torque: bool = True
-    gui: bool = False
+    dt: float
+    gravity: float
+    solver_iterations: int
+    ground: SurfaceConfig
+    seat: SeatConfig
+    wall: WallConfig
+    base_position: tuple[float, float, float]
+    base_rpy: tuple[float, float, float]
+    posture: dict[str, float]
+    contact_links: tuple[str, ...]
+    robot_surface: SurfaceConfig
+    collision_links: tuple[str, ...]
+    hull_tolerance: float
+    extra_mass: dict[str, float]
+    clip_torque: bool
+    gui: bool
 
     @classmethod
-    def from_params(cls, p: dict[str, Any]) -> SceneConfig:
-        """Build from the nested ``scene`` mapping of ``config/sim_bridge.yaml``."""
-        p = dict(p or {})
-        d = cls()
-        rob = dict(p.get("robot", {}) or {})
+    def from_params(cls, p: dict[str, Any] | None = None) -> SceneConfig:
+        """Build from the nested ``scene`` mapping of a ``sim_bridge`` parameter file; what it
+        leaves out takes the schema's default (:data:`bridge_config.SCHEMA`, the one source
+        of defaults). :class:`primitive_wbc.params.ParameterError` names a bad value."""
+        flat = SCHEMA.resolve(wbc_params.flatten(dict(p or {}), "scene."))
+        return cls.from_flat(flat)
+
+    @classmethod
+    def from_flat(cls, flat: dict[str, Any]) -> SceneConfig:
+        """Build from the resolved flat parameters of the node (:meth:`Schema.resolve`)."""
+
+        def entries(prefix: str) -> dict[str, float]:
+            n = len(prefix)
+            return {k[n:]: float(v) for k, v in flat.items() if k.startswith(prefix)}
+
         return cls(
-            dt=float(p.get("dt", d.dt)),
-            gravity=float(p.get("gravity", d.gravity)),
-            solver_iterations=int(p.get("solver_iterations", d.solver_iterations)),
-            ground=SurfaceConfig.from_params(p.get("ground")),
-            seat=SeatConfig.from_params(p.get("seat")),
-            wall=WallConfig.from_params(p.get("wall")),
-            base_position=tuple(float(x) for x in rob.get("base_position", d.base_position)),
-            base_rpy=tuple(float(x) for x in rob.get("base_rpy", d.base_rpy)),
-            posture={str(k): float(v) for k, v in (rob.get("posture") or {}).items()},
-            contact_links=tuple(str(x) for x in p.get("contact_links", d.contact_links)),
-            robot_surface=SurfaceConfig.from_params(rob.get("surface")),
-            collision_links=tuple(str(x) for x in rob.get("collision_links", ("all",))),
-            hull_tolerance=float(rob.get("hull_tolerance", d.hull_tolerance)),
-            extra_mass={str(k): float(v) for k, v in (p.get("extra_mass") or {}).items()},
-            clip_torque=bool(p.get("clip_torque", d.clip_torque)),
-            gui=bool(p.get("gui", d.gui)),
+            dt=flat["scene.dt"],
+            gravity=flat["scene.gravity"],
+            solver_iterations=flat["scene.solver_iterations"],
+            ground=SurfaceConfig.from_flat(flat, "scene.ground"),
+            seat=SeatConfig.from_flat(flat),
+            wall=WallConfig.from_flat(flat),
+            base_position=tuple(flat["scene.robot.base_position"]),
+            base_rpy=tuple(flat["scene.robot.base_rpy"]),
+            posture=entries("scene.robot.posture."),
+            contact_links=tuple(flat["scene.contact_links"]),
+            robot_surface=SurfaceConfig.from_flat(flat, "scene.robot.surface"),
+            collision_links=tuple(flat["scene.robot.collision_links"]),
+            hull_tolerance=flat["scene.robot.hull_tolerance"],
+            extra_mass=entries("scene.extra_mass."),
+            clip_torque=flat["scene.clip_torque"],
+            gui=flat["scene.gui"],
         )
 
 
@@ -1047,3 +1045,100 @@ class GravityPD:
     def __call__(self, state: RobotState) -> np.ndarray:
         """Torque (29,), N m, for ``state``."""
         return self.gravity(state.q) + self.kp * (self.q_des - state.q[7:]) - self.kd * state.v[6:]
+
+
+def unsupported_joints(model, support_links: list[str]) -> np.ndarray:
+    """Joints (29,) with no support link among their distal links (True).
+
+    A joint carrying a link that rests on the environment (a foot, a thigh on the seat) has
+    its gravity load reacted by the contacts; a free-floating ``g(q)`` on such a joint (the
+    legs of a seated robot: computed as if they hung from the pelvis) pushes the supports
+    away and tilts the base (measured: 5.9 deg in 5 s held, against 1.5 deg without).
+    """
+    supported: set[int] = set()
+    for link in support_links:
+        j = model.frames[model.getFrameId(link)].parentJoint
+        while j > 1:  # joint 1 is the free flyer
+            supported.add(j)
+            j = model.parents[j]
+    return np.array([j not in supported for j in range(2, model.njoints)])
+
+
+class SafeHold:
+    """The bridge's safe torque when commands stop: hold the posture of that moment.
+
+    What ros2_control's hold-position does, for a torque-controlled robot: joint PD to the
+    joint angles ``q_hold`` captured when the commands stopped, plus gravity compensation
+    from the simulated robot's Pinocchio model on the joints that carry no support (the
+    waist, arms and head of the seated robot: :func:`unsupported_joints`), clipped to the
+    URDF effort limits::
+
+        tau = S g(q)[6:] + Kp (q_hold - q_j) - Kd v_j,   |tau| <= effort limit
+
+    with ``g(q) = rnea(q, 0, 0)`` at the measured free-flyer configuration (the base's tilt
+    included) and ``S`` the unsupported joints' selection. The gains are capped by joint
+    inertia (:func:`inertia_capped_gains`), so the explicit PD is stable at ``dt`` on G1's
+    light wrists and ankles (FACTS.md). Buffers are allocated once.
+
+    Parameters
+    ----------
+    model : pinocchio.Model
+        Free-flyer model of the simulated robot (nv = 35).
+    postures : list of np.ndarray, shape (36,)
+        Configurations the gains must be stable at (seated and reach).
+    dt : float
+        Step, s.
+    effort_limit : np.ndarray, shape (29,)
+        N m.
+    kp_max, kp_cap, kd_cap : float
+        Stiffness N m/rad and the inertia caps (see ``config/sim_bridge.yaml`` ``hold``).
+    support_links : list of str
+        Links resting on the environment; empty or None: no gravity compensation.
+    """
+
+    def __init__(
+        self,
+        model,
+        postures: list[np.ndarray],
+        dt: float,
+        effort_limit: np.ndarray,
+        kp_max: float,
+        kp_cap: float,
+        kd_cap: float,
+        support_links: list[str] | None = None,
+    ) -> None:
+        self.model = model
+        self.data = model.createData()
+        self.kp, self.kd = inertia_capped_gains(model, postures, dt, kp_max, kp_cap, kd_cap)
+        self.effort_limit = np.asarray(effort_limit, dtype=float)
+        nj = model.nv - 6
+        #: 1.0 on the joints whose gravity load is compensated, else 0.0
+        self.compensated = np.zeros(nj)
+        if support_links is not None:
+            self.compensated[:] = unsupported_joints(model, list(support_links))
+        self.q_hold = np.zeros(nj)
+        self.tau = np.zeros(nj)
+        self._tmp = np.zeros(nj)
+
+    def capture(self, q: np.ndarray) -> None:
+        """Hold the joint angles of configuration ``q`` (36,) from now on."""
+        self.q_hold[:] = q[7:]
+
+    def torque(self, q: np.ndarray, v: np.ndarray) -> np.ndarray:
+        """The hold torque (29,), N m, at state ``q`` (36,), ``v`` (35,) (a reused buffer)."""
+        import pinocchio as pin
+
+        tau, tmp = self.tau, self._tmp
+        np.subtract(self.q_hold, q[7:], out=tau)
+        tau *= self.kp
+        np.multiply(self.kd, v[6:], out=tmp)
+        tau -= tmp
+        if self.compensated.any():
+            np.multiply(
+                self.compensated,
+                pin.computeGeneralizedGravity(self.model, self.data, q)[6:],
+                out=tmp,
+            )
+            tau += tmp
+        np.clip(tau, -self.effort_limit, self.effort_limit, out=tau)
+        return tau

@@ -38,7 +38,7 @@ from sim_bridge_pkg.simulator import load_scene_config
 
 TIMEOUT = 0.2  # s, the real-time bridge's largest command age (200 steps: the test's
 # Python client answers a 1 kHz stream late on a loaded machine, by a measured delay)
-DAMPING = 2.0  # N m s/rad (config default)
+NO_TIMEOUT = 3600.0  # s, the module's lock-step bridge: a test client pauses between tests
 SCENE = load_scene_config()
 JOINTS = robot.joint_names(robot.load_pinocchio_model())
 
@@ -180,7 +180,15 @@ def bridge(tmp_path_factory):
     rclpy.init(context=context, domain_id=domain)
     log = tmp_path_factory.mktemp("bridge") / "sim_bridge.log"
     client = Client("sim_bridge_test_client", context=context)  # first: if it fails, no orphan
-    proc = start_bridge(log, "step_mode:=lockstep", f"command_timeout:={TIMEOUT}", domain_id=domain)
+    # the test answers by hand and pauses for seconds between tests: no lock-step timeout
+    # (test_lockstep_timeout_holds_in_real_time_then_lockstep_resumes sets one)
+    proc = start_bridge(
+        log,
+        "step_mode:=lockstep",
+        f"command_timeout:={TIMEOUT}",
+        f"lockstep_timeout:={NO_TIMEOUT}",
+        domain_id=domain,
+    )
     try:
         ok = client.spin_until(lambda: len(client.joint_states) > 0, timeout=60.0)
         assert ok, f"bridge never published: {log.read_text()[-2000:]}"
@@ -193,20 +201,44 @@ def bridge(tmp_path_factory):
         assert rc == 0, f"bridge exit code {rc}: {log.read_text()[-2000:]}"
 
 
-def damping_torque(prev: JointState) -> np.ndarray:
-    """The bridge's safe torque for the step after ``prev``: -d * joint rate (N m)."""
-    from sim_bridge_pkg import simulator as sm
+class ExpectedHold:
+    """The bridge's safe hold, recomputed here from the published states (N m): joint PD to
+    the posture of the state before the first hold step, plus g(q) (Pinocchio's rnea at
+    the published q, zero velocity and acceleration) on the joints with no support link
+    among their distal links, clipped to the URDF effort limits."""
 
-    model = robot.load_pinocchio_model()
-    q0 = np.zeros(model.nq)
-    q0[:3], q0[6], q0[7:] = SCENE.base_position, 1.0, robot.posture_vector(JOINTS, SCENE.posture)
-    q1 = q0.copy()
-    for name, value in robot.REACH_POSTURE.items():
-        q1[7 + JOINTS.index(name)] = value
-    d = sm.safe_damping_gains(model, [q0, q1], SCENE.dt, DAMPING)
-    assert d.max() == DAMPING and d.min() < 0.5 * DAMPING  # capped on light joints
-    effort = robot.joint_limits(model)[2]  # the bridge clips to the URDF effort limits
-    return np.clip(-d * np.asarray(prev.velocity), -effort, effort)
+    def __init__(self):
+        import pinocchio as pin
+
+        from sim_bridge_pkg import simulator as sm
+
+        self.pin = pin
+        self.model = robot.load_pinocchio_model()
+        self.data = self.model.createData()
+        q0 = np.zeros(self.model.nq)
+        q0[:3], q0[6] = SCENE.base_position, 1.0
+        q0[7:] = robot.posture_vector(JOINTS, SCENE.posture)
+        q1 = q0.copy()
+        for name, value in robot.REACH_POSTURE.items():
+            q1[7 + JOINTS.index(name)] = value
+        hold = load_params("sim_bridge")["hold"]
+        self.kp, self.kd = sm.inertia_capped_gains(
+            self.model, [q0, q1], SCENE.dt, hold["kp_max"], hold["kp_cap"], hold["kd_cap"]
+        )
+        assert self.kp.max() == hold["kp_max"] and self.kp.min() < 0.1 * hold["kp_max"]
+        # joints with a support (feet, thighs, pelvis) below them: the legs; the rest is free
+        legs = [n for n in JOINTS if n.split("_")[1] in ("hip", "knee", "ankle")]
+        self.free = np.array([n not in legs for n in JOINTS], dtype=float)
+        self.effort = robot.joint_limits(self.model)[2]
+
+    def __call__(self, js: JointState, base: Odometry, q_hold: np.ndarray) -> np.ndarray:
+        p, o = base.pose.pose.position, base.pose.pose.orientation
+        q = np.concatenate([[p.x, p.y, p.z, o.x, o.y, o.z, o.w], js.position])
+        zero = np.zeros(self.model.nv)
+        g = self.pin.rnea(self.model, self.data, q, zero, zero)[6:]
+        tau = self.free * g + self.kp * (q_hold - np.asarray(js.position))
+        tau -= self.kd * np.asarray(js.velocity)
+        return np.clip(tau, -self.effort, self.effort)
 
 
 def hold_torque(js: JointState) -> np.ndarray:
@@ -443,7 +475,7 @@ def test_lockstep_waits_for_a_valid_answer(bridge):
     js = client.step(good)
     np.testing.assert_allclose(js.effort, good, atol=1e-12)
     assert client.loop[-1].delay_steps == 0
-    assert "safe damping torque" not in log.read_text()
+    assert "safe hold" not in log.read_text()
 
 
 def test_pause_and_reset_services(bridge):
@@ -485,7 +517,8 @@ def test_pause_and_reset_services(bridge):
 def test_realtime_mode_rate_and_command_age(graph, tmp_path):
     """Free-running bridge: /clock advances at 1 kHz at most real time. Each step applies
     the newest command answering a state at most command_timeout old, and says which (its
-    stamp) and how late (delay in steps); without one, the damping torque (delay -1)."""
+    stamp) and how late (delay in steps); without one, the safe hold of the posture of that
+    moment (delay -1)."""
     log = tmp_path / "sim_bridge_rt.log"
     context, domain = graph  # its own domain: the module's lock-step bridge is still running
     client = Client("sim_bridge_rt_client", context=context)
@@ -493,7 +526,7 @@ def test_realtime_mode_rate_and_command_age(graph, tmp_path):
     try:
         assert client.spin_until(lambda: len(client.clock) > 0, timeout=60.0), log.read_text()
         t0_wall, t0_sim = time.monotonic(), client.clock[-1]
-        client.settle(1.0)  # no command yet: damping
+        client.settle(1.0)  # no command yet: the safe hold
         sent: dict[int, np.ndarray] = {}  # answered stamp -> effort
         deadline = time.monotonic() + 1.0
         answered = -1
@@ -506,7 +539,7 @@ def test_realtime_mode_rate_and_command_age(graph, tmp_path):
                 sent[stamp] = effort
                 answered = stamp
         client.command(np.zeros(29), stamp_ns=client.latest_stamp() + 10**9)  # a future state
-        client.settle(1.0)  # and then nothing: damping again after command_timeout
+        client.settle(1.0)  # and then nothing: the hold again after command_timeout
         wall = time.monotonic() - t0_wall
         sim = (client.clock[-1] - t0_sim) * 1e-9
         rtf = sim / wall
@@ -521,13 +554,25 @@ def test_realtime_mode_rate_and_command_age(graph, tmp_path):
         }
         max_age = int(round(TIMEOUT / SCENE.dt))
         applied = damped = 0
-        for s_ns, (m, lp) in by_stamp.items():
+        expected_hold = ExpectedHold()
+        q_hold = None
+        for s_ns, (m, lp) in sorted(by_stamp.items()):
             prev = by_stamp.get(s_ns - 1_000_000)
             if prev is None:
+                q_hold = None
                 continue
-            if lp.delay_steps < 0:  # the safe torque: -d * velocity after step k-1
+            if lp.delay_steps >= 0:
+                q_hold = None  # a command: the next hold holds the posture of its start
+            if lp.delay_steps < 0:  # the safe hold, from the state after step k-1
                 assert stamp_ns(lp.command_stamp) == 0
-                np.testing.assert_allclose(m.effort, damping_torque(prev[0]), atol=1e-9)
+                if prev[1].delay_steps >= 0 or s_ns == 1_000_000:  # a hold starts here:
+                    q_hold = np.asarray(prev[0].position)  # the posture of that moment
+                if q_hold is None:  # (the start of this hold was not received)
+                    continue
+                base = client.base_by_stamp[s_ns - 1_000_000]
+                np.testing.assert_allclose(
+                    m.effort, expected_hold(prev[0], base, q_hold), rtol=1e-6, atol=1e-6
+                )
                 damped += 1
                 continue
             cmd = stamp_ns(lp.command_stamp)
@@ -538,7 +583,7 @@ def test_realtime_mode_rate_and_command_age(graph, tmp_path):
         assert applied > 50 and damped > 50, (applied, damped)
         assert by_stamp[stamps[-1]][1].delay_steps == -1  # the last: none young enough
         assert by_stamp[stamps[-1]][1].ignored_commands >= 1  # the future one
-        assert "safe damping torque" in log.read_text()
+        assert "safe hold of the posture" in log.read_text()
     finally:
         client.destroy_node()
         assert stop_bridge(proc) == 0
@@ -567,3 +612,107 @@ def test_params_file_standing_scene(graph, tmp_path):
     finally:
         client.destroy_node()
         assert stop_bridge(proc) == 0
+
+
+def set_bridge_parameter(client: Client, name: str, value):
+    """``ros2 param set /sim_bridge <name> <value>``: the SetParameters result."""
+    from rcl_interfaces.msg import Parameter, ParameterValue
+    from rcl_interfaces.srv import SetParameters
+    from rclpy.parameter import Parameter as RclpyParameter
+
+    cli = client.create_client(SetParameters, "/sim_bridge/set_parameters")
+    try:
+        msg = RclpyParameter(name, value=value).to_parameter_msg()
+        req = SetParameters.Request(parameters=[Parameter(name=name, value=msg.value)])
+        assert isinstance(req.parameters[0].value, ParameterValue)
+        return client.call(cli, req).results[0]
+    finally:
+        client.destroy_client(cli)
+
+
+@pytest.mark.parametrize(
+    "name, value, reason",
+    [
+        ("scene.gravity", -1.62, "read-only"),  # the world is built once
+        ("step_mode", "realtime", "read-only"),
+        ("scene.clip_torque", False, "read-only"),
+        ("command_timeout", -1.0, "out of range|must be > 0"),  # run-time, never negative
+        ("lockstep_timeout", 0.0, "must be > 0"),
+    ],
+)
+def test_read_only_and_unsafe_values_are_refused_at_run_time(bridge, name, value, reason):
+    import re
+
+    client, _, _ = bridge
+    result = set_bridge_parameter(client, name, value)
+    assert not result.successful and re.search(reason, result.reason), result.reason
+
+
+def test_standard_topics_rate_applies_at_run_time(bridge):
+    """``standard_topics_every`` set at run time: /joint_states every 4th step, then every
+    10th again (lock-step, the test steps the world)."""
+    client, _, _ = bridge
+    client.call(client.reset_cli, Trigger.Request())  # lock-step from state 0 (not holding)
+
+    def standard_steps(n: int, every: int) -> tuple[set[int], set[int]]:
+        assert set_bridge_parameter(client, "standard_topics_every", every).successful
+        client.settle(0.2)
+        first = client.latest_stamp() // 1_000_000 + 1
+        n_std, n_all = len(client.standard_js), len(client.joint_states)
+        for _ in range(n):
+            client.step(hold_torque(client.joint_states[-1]))
+        client.settle(0.3)
+        got = {stamp_ns(m.header.stamp) // 1_000_000 for m in client.standard_js[n_std:]}
+        # the states the test answered (the last one is waiting: re-published when idle)
+        steps = set(range(first, first + n - 1))
+        # a state re-published while the bridge waited goes out on every topic: not a step
+        counts: dict[int, int] = {}
+        for m in client.joint_states[n_all:]:
+            k = stamp_ns(m.header.stamp) // 1_000_000
+            counts[k] = counts.get(k, 0) + 1
+        return {k for k in got & steps if counts.get(k, 0) == 1}, steps
+
+    try:
+        got, steps = standard_steps(40, 4)
+        assert got == {k for k in steps if k % 4 == 0}, sorted(got)
+    finally:
+        got, steps = standard_steps(40, 10)
+    assert got == {k for k in steps if k % 10 == 0}, sorted(got)
+
+
+def test_lockstep_timeout_holds_in_real_time_then_lockstep_resumes(bridge):
+    """Lock-step, a controller answered and then stopped: after ``lockstep_timeout`` s (wall,
+    set at run time to 0.5 s) the world steps by itself with the safe hold (delay -1), and
+    the first valid answer to the current state brings lock-step back (the world waits)."""
+    client, _, log = bridge
+    client.call(client.reset_cli, Trigger.Request())
+    assert set_bridge_parameter(client, "lockstep_timeout", 0.5).successful
+    try:
+        for _ in range(5):  # a controller answers: the timeout is armed
+            client.step(hold_torque(client.joint_states[-1]))
+        armed_at = client.latest_stamp()
+        n0 = len(client.loop)
+        client.settle(2.0)  # ... and is gone
+        held = [lp for lp in client.loop[n0:] if lp.delay_steps < 0]
+        assert client.latest_stamp() - armed_at > 100 * 1_000_000, "the world did not step"
+        assert len(held) > 100 and all(stamp_ns(lp.command_stamp) == 0 for lp in held)
+        assert "safe hold of the posture" in log.read_text()
+        # the hold goes on (no new timeout can fire now) until a command young enough
+        assert set_bridge_parameter(client, "lockstep_timeout", NO_TIMEOUT).successful
+        deadline = time.monotonic() + 20.0
+        while time.monotonic() < deadline and "lock-step resumed" not in log.read_text():
+            client.command(hold_torque(client.joint_states[-1]))  # lags: an old state's
+            client.spin_until(lambda: False, timeout=0.01)
+        assert "lock-step resumed" in log.read_text()
+        # lock-step again: the world waits for the answer to its state, then steps with it
+        deadline = time.monotonic() + 60.0
+        waiting = -1
+        while client.latest_stamp() != waiting:  # the test client drains the hold's states
+            assert time.monotonic() < deadline, "the world did not stop"
+            waiting = client.latest_stamp()
+            client.settle(0.5)
+        client.step(hold_torque(client.joint_states[-1]))
+        assert client.latest_stamp() == waiting + 1_000_000 and client.loop[-1].delay_steps == 0
+    finally:
+        assert set_bridge_parameter(client, "lockstep_timeout", NO_TIMEOUT).successful
+        client.call(client.reset_cli, Trigger.Request())

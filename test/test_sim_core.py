@@ -340,3 +340,50 @@ def test_safe_damping_is_stable_on_light_joints():
             peak[capped] = (max(v[:10]), max(v[-10:]))
     assert peak[True][1] < peak[True][0]  # decays
     assert peak[False][1] > 10 * peak[True][1]  # uncapped: the light joints oscillate
+
+
+def _tilt_deg(q: np.ndarray) -> float:
+    return float(np.degrees(np.arccos(np.clip(1.0 - 2.0 * (q[3] ** 2 + q[4] ** 2), -1.0, 1.0))))
+
+
+@pytest.mark.parametrize("case", ["seated", "mid-reach"])
+def test_safe_hold_keeps_the_seated_robot_seated(case):
+    """The bridge's safe torque when commands stop (SafeHold, config/sim_bridge.yaml hold):
+    after a controller held the seated posture (or moved the arm towards the wall for 0.5 s)
+    and stopped, 5 s of the hold alone: the base tilts < 5 deg, no joint is faster than
+    10 rad/s, the joints stay within 0.1 rad of the posture of the stop, the pelvis stays on
+    the seat; every torque within the URDF effort limits. (The former damping-only torque
+    tilted the base by 56 / 170 deg: bench/bench_safe_hold.py.)"""
+    from primitive_wbc.params import load_params
+
+    hold_p = load_params("sim_bridge")["hold"]
+    cfg = sm.load_scene_config()
+    supports = [c for c in cfg.contact_links if c != robot.HAND_CONTACT_LINK]
+    with sm.SimWorld(cfg) as w:
+        q0 = w.initial_q()
+        qr = q0.copy()
+        for name, value in robot.REACH_POSTURE.items():
+            qr[7 + w.joint_names.index(name)] = value
+        ctl = seated_controller(w, robot.REACH_POSTURE if case == "mid-reach" else None)
+        for _ in range(1000 if case == "seated" else 500):
+            w.step(ctl(w.state()))
+        gains = (hold_p["kp_max"], hold_p["kp_cap"], hold_p["kd_cap"])
+        hold = sm.SafeHold(w.pin_model, [q0, qr], w.dt, w.effort_limit, *gains, supports)
+        legs = [k for k, n in enumerate(w.joint_names) if n.split("_")[1] in ("hip", "knee")]
+        assert not hold.compensated[legs].any() and hold.compensated.sum() == 17
+        q, v = np.zeros(w.nq), np.zeros(w.nv)
+        w.read_state(q, v)
+        hold.capture(q)
+        tilt0, z0 = _tilt_deg(q), q[2]
+        tilt, speed = 0.0, 0.0
+        for _ in range(5000):
+            w.read_state(q, v)
+            tau = hold.torque(q, v)
+            assert np.all(np.abs(tau) <= w.effort_limit)
+            w.step(tau)
+            tilt = max(tilt, abs(_tilt_deg(q) - tilt0))
+            speed = max(speed, float(np.abs(v[6:]).max()))
+        w.read_state(q, v)
+        assert tilt < 5.0 and speed < 10.0, (tilt, speed)
+        assert np.abs(q[7:] - hold.q_hold).max() < 0.1
+        assert abs(q[2] - z0) < 0.01  # m: still on the seat
