@@ -3,6 +3,7 @@ controller each run in their own process; this test process listens and sets par
 
 from __future__ import annotations
 
+import re
 import subprocess
 import sys
 import time
@@ -148,18 +149,75 @@ def test_desired_wrench_changes_at_run_time(graph):
         return abs(c.desired.force.z - 50.0) < 1e-9
 
     assert spin_until(ex, updated, 20.0)
-    # a start-up-only parameter is refused
-    bad = SetParameters.Request(
-        parameters=[
-            Parameter(
-                name="gains.joint_kp",
-                value=ParameterValue(type=ParameterType.PARAMETER_DOUBLE, double_value=1.0),
-            )
-        ]
+
+
+def set_double(node, ex, name: str, value: float):
+    """``ros2 param set /torque_controller <name> <value>``: the SetParameters result."""
+    assert node.set_params.wait_for_service(timeout_sec=10.0)
+    v = ParameterValue(type=ParameterType.PARAMETER_DOUBLE, double_value=value)
+    fut = node.set_params.call_async(
+        SetParameters.Request(parameters=[Parameter(name=name, value=v)])
     )
-    fut = node.set_params.call_async(bad)
     assert spin_until(ex, fut.done, 10.0)
-    assert not fut.result().results[0].successful
+    return fut.result().results[0]
+
+
+@pytest.mark.parametrize(
+    "name, value, reason",
+    [
+        ("weights.torque", 1.0, "read-only"),  # the QP is built once
+        ("dt", 0.002, "read-only"),
+        ("gains.joint_kp", -1.0, "out of range"),  # run-time, but not negative
+        ("diagnostics_period", 0.0, "must be > 0"),
+        ("gains.joint_kd", float("nan"), "(out of range|finite)"),
+    ],
+)
+def test_read_only_and_bad_values_are_refused_at_run_time(graph, name, value, reason):
+    node, ex, _, _ = graph
+    result = set_double(node, ex, name, value)
+    assert not result.successful and re.search(reason, result.reason), result.reason
+
+
+def test_diagnostics_period_applies_at_run_time(graph):
+    """``diagnostics_period`` set at run time changes the diagnostics' rate (sim time)."""
+    node, ex, _, _ = graph
+
+    def periods(after: int) -> np.ndarray:
+        t = [d.header.stamp.sec + 1e-9 * d.header.stamp.nanosec for d in node.diags[after:]]
+        return np.diff(t)
+
+    try:
+        assert set_double(node, ex, "diagnostics_period", 0.2).successful
+        n0 = len(node.diags) + 1  # from the first one sent with the new period
+        assert spin_until(ex, lambda: len(periods(n0)) >= 4, WALL_LIMIT)
+        np.testing.assert_allclose(periods(n0), 0.2, atol=1.5e-3)
+    finally:
+        assert set_double(node, ex, "diagnostics_period", 0.05).successful
+    n1 = len(node.diags) + 1
+    assert spin_until(ex, lambda: len(periods(n1)) >= 4, WALL_LIMIT)
+    np.testing.assert_allclose(periods(n1), 0.05, atol=1.5e-3)
+
+
+def test_a_gain_set_at_run_time_changes_the_torque(graph):
+    """``gains.joint_kp`` (Eq. 34) set at run time: the commanded torque jumps at the change
+    by far more than it moves from tick to tick in the steady seated hold, and settles back
+    once the gain is back."""
+    node, ex, _, _ = graph
+
+    def efforts(start: int, stop: int | None = None) -> np.ndarray:
+        return np.array([c.effort for c in node.commands[start:stop]])
+
+    n0 = len(node.commands)
+    assert spin_until(ex, lambda: len(node.commands) > n0 + 200, WALL_LIMIT)
+    steady = np.abs(np.diff(efforts(n0), axis=0)).max()  # N m, tick to tick
+    n1 = len(node.commands)
+    try:
+        assert set_double(node, ex, "gains.joint_kp", 1600.0).successful
+        assert spin_until(ex, lambda: len(node.commands) > n1 + 200, WALL_LIMIT)
+    finally:
+        assert set_double(node, ex, "gains.joint_kp", 400.0).successful
+    jump = np.abs(np.diff(efforts(n1 - 1), axis=0)).max()
+    assert jump > 5.0 * steady and jump > 0.05, (jump, steady)
 
 
 def test_malformed_robot_state_is_dropped_control_goes_on(graph):

@@ -1,16 +1,23 @@
-"""Frozen configuration of the whole-body torque controller, built from
-``config/torque_controller.yaml`` (ROS 2 parameter format, see :mod:`primitive_wbc.params`).
+"""Frozen configuration of the whole-body torque controller and its parameter schema.
+
+:data:`SCHEMA` declares every parameter of ``torque_controller`` once (type, default, unit,
+range, read-only; ``config/torque_controller.yaml`` agrees with it, see
+:mod:`primitive_wbc.params`); :class:`ControllerConfig` is built from it. At run time
+``mode``, ``diagnostics_period``, the Eq. 34 ``gains.*`` and ``contacts.<link>.force`` /
+``.torque`` apply; the rest is read-only (the QP is sized and built once).
 
 Pure Python: no rclpy import.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
 
 import numpy as np
+
+from primitive_wbc.params import Param, ParameterError, Schema, flatten
 
 MODES = ("paper", "consistent", "pd")
 CONTACT_KINDS = ("foot", "point")
@@ -21,6 +28,164 @@ def _vec(value: Any, n: int, name: str) -> tuple[float, ...]:
     if arr.shape != (n,) or not np.all(np.isfinite(arr)):
         raise ValueError(f"{name}: expected {n} finite numbers, got {value!r}")
     return tuple(float(x) for x in arr)
+
+
+def _contact(kind: str, offset, desired: bool, force=(0.0, 0.0, 0.0), normal=(0.0, 0.0, 1.0)):
+    entry = {
+        "kind": kind,
+        "offset": list(offset),
+        "normal": list(normal),
+        "desired": desired,
+        "force": list(force),
+        "torque": [0.0, 0.0, 0.0],
+    }
+    if kind == "foot":  # the sole spans [-0.05, 0.12] x [-0.03, 0.03]: the CoP kept inside
+        entry.update(sole_z=-0.035, sole_x=[-0.02, 0.09], sole_y=[-0.015, 0.015])
+    return entry
+
+
+#: The paper's "both feet and both hips" (the seat meets the pelvis and both thighs, see
+#: config/sim_bridge.yaml) and the hand, which pushes the wall with 10 N along +x.
+CONTACTS = {
+    "left_ankle_roll_link": _contact("foot", (0.0, 0.0, 0.0), True),
+    "right_ankle_roll_link": _contact("foot", (0.0, 0.0, 0.0), True),
+    "left_hip_yaw_link": _contact("point", (-0.096, -0.0105, -0.096), True),
+    "right_hip_yaw_link": _contact("point", (-0.096, 0.0105, -0.096), True),
+    "pelvis_contour_link": _contact("point", (0.003, 0.0, -0.153), False),
+    "right_hand_contact": _contact(
+        "point", (0.0, 0.0, 0.0), True, force=(-10.0, 0.0, 0.0), normal=(-1.0, 0.0, 0.0)
+    ),
+}
+
+_W = dict(lo=0.0, hi=1.0e12)  # a cost weight
+_RT = dict(read_only=False)  # applied at run time
+
+#: Every parameter of torque_controller (config/torque_controller.yaml agrees with it).
+SCHEMA = Schema(
+    "torque_controller",
+    [
+        Param(
+            "mode",
+            "consistent",
+            "paper: Eqs. 29-44 exactly | consistent: + unilateral, friction, CoP, torque "
+            "limits, contact-consistent accelerations, closed force loop | pd: Eq. 45",
+            choices=MODES,
+            **_RT,
+        ),
+        Param("dt", 0.001, "s, control period", lo=0.0, lo_open=True, hi=0.01),
+        Param(
+            "diagnostics_period",
+            0.05,
+            "s of sim time between diagnostics messages",
+            lo=0.0,
+            lo_open=True,
+            hi=3600.0,
+            **_RT,
+        ),
+        Param("gains.joint_kp", 400.0, "1/s^2, Eq. 34 joint stiffness", lo=0.0, hi=1e5, **_RT),
+        Param("gains.joint_kd", 40.0, "1/s, Eq. 34 joint damping", lo=0.0, hi=1e4, **_RT),
+        Param("gains.base_kp", 100.0, "1/s^2, Eq. 34 base stiffness", lo=0.0, hi=1e5, **_RT),
+        Param("gains.base_kd", 20.0, "1/s, Eq. 34 base damping", lo=0.0, hi=1e4, **_RT),
+        Param("pd.kp_max", 300.0, "N m/rad, Eq. 45 stiffness at most", lo=0.0, hi=1e4),
+        Param("pd.kd_max", 10.0, "N m s/rad, Eq. 45 damping at most", lo=0.0, hi=1e3),
+        Param("pd.kp_cap", 0.25, "Eq. 45: Kp <= kp_cap * m / dt^2 (FACTS.md)", lo=0.0, hi=0.25),
+        Param("pd.kd_cap", 0.5, "Eq. 45: Kd <= kd_cap * m / dt", lo=0.0, hi=1.0),
+        Param("pd.gravity_compensation", False, "Eq. 45 + g(q) (Eq. 45 has none)"),
+        Param("weights.desired_force", 10.0, "w_F(d) of Eq. 29, per N^2", **_W),
+        Param("weights.other_force", 1.0, "w_F of Eq. 29, per N^2", **_W),
+        Param("weights.torque", 0.001, "w_tau of Eq. 29, per (N m)^2", **_W),
+        Param("weights.hand_force", 1000.0, "consistent: hand force target weight", **_W),
+        Param("weights.inactive_force", 1.0e6, "paper: pins a contact not touching", **_W),
+        Param(
+            "weights.moment_length",
+            0.05,
+            "m: a 6-D wrench's moment counts as (moment / length)^2 in |F|^2",
+            lo=0.0,
+            lo_open=True,
+            hi=10.0,
+        ),
+        Param("weights.base_slack", 1.0e7, "consistent: per (m/s^2)^2 of base slack", **_W),
+        Param("qp.eps_abs", 1.0e-7, "N, N m: residual of the equalities", lo=0.0, lo_open=True),
+        Param("qp.eps_primal_inf", 1.0e-8, "ProxSuite's infeasibility threshold", lo=0.0),
+        Param("qp.max_iter", 100, "outer and inner iterations at most", lo=1, hi=100000),
+        Param("qp.warm_mu_eq", 1.0e-5, "consistent: warm-start mu_eq", lo=0.0, lo_open=True),
+        Param("qp.warm_mu_in", 1.0e-4, "consistent: warm-start mu_in", lo=0.0, lo_open=True),
+        Param("qp.active_set_step", True, "consistent: re-solve the last active set first"),
+        Param("qp.paper_closed_form", True, "paper: solve Eqs. 29-44 by one KKT solve"),
+        Param("safe.reuse_ticks", 2, "failed ticks that reuse the last solved torque", lo=0),
+        Param(
+            "safe.reanchor_ticks",
+            5,
+            "consecutive failed ticks before the reference is re-anchored",
+            lo=1,
+        ),
+        Param(
+            "safe.brake_acceleration",
+            30.0,
+            "rad/s^2, about the largest deceleration of the braking",
+            lo=0.0,
+            lo_open=True,
+            hi=1e4,
+        ),
+        Param("contacts.names", list(CONTACTS), "contact links, in QP order"),
+        Param("contacts.hand", "right_hand_contact", "the hand contact (one of names)"),
+        Param("contacts.mu", 0.7, "friction coefficient in the QP", lo=0.0, lo_open=True, hi=10.0),
+        Param(
+            "contacts.support_weight_share",
+            0.25,
+            "desired vertical force of each support = share * m g",
+            lo=0.0,
+            hi=1.0,
+        ),
+        Param(
+            "contacts.consistency_kv",
+            20.0,
+            "1/s, contact-point velocity damping (consistent)",
+            lo=0.0,
+            hi=1e4,
+        ),
+        Param("contacts.project_supports", False, "consistent: project a_d on the supports"),
+        Param("contacts.*.kind", "point", "foot (6-D, CoP) or point (3-D)", choices=CONTACT_KINDS),
+        Param("contacts.*.offset", [0.0, 0.0, 0.0], "m, contact point in the link", length=3),
+        Param("contacts.*.normal", [0.0, 0.0, 1.0], "environment's normal force, world", length=3),
+        Param("contacts.*.desired", True, "in F(d) of Eq. 29 (else in F-bar)"),
+        Param("contacts.*.force", [0.0, 0.0, 0.0], "N, desired force, world", length=3, **_RT),
+        Param("contacts.*.torque", [0.0, 0.0, 0.0], "N m, desired torque, world", length=3, **_RT),
+        Param("contacts.*.sole_z", 0.0, "m, foot: sole plane in the link frame"),
+        Param("contacts.*.sole_x", [-0.05, 0.12], "m, foot: CoP range along x", length=2),
+        Param("contacts.*.sole_y", [-0.025, 0.025], "m, foot: CoP range along y", length=2),
+        Param("hand.on_threshold", 0.5, "N, hand contact detected above", lo=0.0, hi=1e4),
+        Param("hand.off_threshold", 0.1, "N, hand contact lost below", lo=0.0, hi=1e4),
+        Param("hand.off_ticks", 30, "ticks below off_threshold before it is dropped", lo=0),
+        Param("hand.ramp_time", 0.4, "s, desired force ramp after contact", lo=0.0, hi=60.0),
+        Param("hand.force_max", 40.0, "N, hand normal force bound in the QP", lo=0.0, lo_open=True),
+        Param("force_loop.enabled", True, "consistent: integral of the hand force error"),
+        Param("force_loop.ki", 30.0, "1/s, integral gain", lo=0.0, hi=1e4),
+        Param("force_loop.limit", 8.0, "N, |xi| per axis (anti-windup)", lo=0.0, hi=1e3),
+        Param(
+            "trajectory.max_points",
+            20000,
+            "most points of a /reference_trajectory (refused from the count)",
+            lo=1,
+            hi=10_000_000,
+        ),
+        Param(
+            "trajectory.limit_tolerance",
+            0.02,
+            "rad a point may lie beyond the URDF joint limits",
+            lo=0.0,
+            hi=1.0,
+        ),
+        Param(
+            "trajectory.max_join_error",
+            0.1,
+            "rad: a trajectory under way is joined only within this of its reference",
+            lo=0.0,
+            hi=6.3,
+        ),
+    ],
+    maps={"contacts": CONTACTS},
+)
 
 
 @dataclass(frozen=True)
@@ -48,14 +213,14 @@ class ContactConfig:
     """
 
     link: str
-    kind: str = "point"
-    offset: tuple[float, float, float] = (0.0, 0.0, 0.0)
-    normal: tuple[float, float, float] = (0.0, 0.0, 1.0)
-    desired: bool = True
-    wrench: tuple[float, ...] = (0.0,) * 6
-    sole_z: float = 0.0
-    sole_x: tuple[float, float] = (-0.05, 0.12)
-    sole_y: tuple[float, float] = (-0.025, 0.025)
+    kind: str
+    offset: tuple[float, float, float]
+    normal: tuple[float, float, float]
+    desired: bool
+    wrench: tuple[float, ...]
+    sole_z: float
+    sole_x: tuple[float, float]
+    sole_y: tuple[float, float]
 
     @property
     def dim(self) -> int:
@@ -70,51 +235,51 @@ class ControllerConfig:
     See ``config/torque_controller.yaml`` for the meaning and units of each field.
     """
 
-    mode: str = "consistent"
-    dt: float = 0.001
-    joint_kp: float = 400.0
-    joint_kd: float = 40.0
-    base_kp: float = 100.0
-    base_kd: float = 20.0
-    pd_kp_max: float = 300.0
-    pd_kd_max: float = 10.0
-    pd_kp_cap: float = 0.25
-    pd_kd_cap: float = 0.5
-    pd_gravity_compensation: bool = False
-    w_desired_force: float = 10.0
-    w_other_force: float = 1.0
-    w_torque: float = 1e-3
-    w_hand_force: float = 1e3
-    w_inactive_force: float = 1e6
-    w_base_slack: float = 1e7
-    moment_length: float = 0.05
-    qp_eps_abs: float = 1e-7
-    qp_eps_primal_inf: float = 1e-8
-    qp_max_iter: int = 100
-    qp_warm_mu_eq: float = 1e-5
-    qp_warm_mu_in: float = 1e-4
-    qp_active_set_step: bool = True
-    qp_paper_closed_form: bool = True
-    safe_reuse_ticks: int = 2
-    safe_reanchor_ticks: int = 5
-    safe_brake_acceleration: float = 30.0
-    contacts: tuple[ContactConfig, ...] = field(default_factory=tuple)
-    hand: str = "right_hand_contact"
-    mu: float = 0.7
-    support_weight_share: float = 0.25
-    consistency_kv: float = 20.0
-    project_supports: bool = False
-    hand_on_threshold: float = 0.5
-    hand_off_threshold: float = 0.1
-    hand_off_ticks: int = 30
-    hand_ramp_time: float = 0.4
-    hand_force_max: float = 40.0
-    force_loop_enabled: bool = True
-    force_loop_ki: float = 30.0
-    force_loop_limit: float = 8.0
-    trajectory_max_points: int = 20000
-    trajectory_limit_tolerance: float = 0.02
-    trajectory_max_join_error: float = 0.1
+    mode: str
+    dt: float
+    joint_kp: float
+    joint_kd: float
+    base_kp: float
+    base_kd: float
+    pd_kp_max: float
+    pd_kd_max: float
+    pd_kp_cap: float
+    pd_kd_cap: float
+    pd_gravity_compensation: bool
+    w_desired_force: float
+    w_other_force: float
+    w_torque: float
+    w_hand_force: float
+    w_inactive_force: float
+    w_base_slack: float
+    moment_length: float
+    qp_eps_abs: float
+    qp_eps_primal_inf: float
+    qp_max_iter: int
+    qp_warm_mu_eq: float
+    qp_warm_mu_in: float
+    qp_active_set_step: bool
+    qp_paper_closed_form: bool
+    safe_reuse_ticks: int
+    safe_reanchor_ticks: int
+    safe_brake_acceleration: float
+    contacts: tuple[ContactConfig, ...]
+    hand: str
+    mu: float
+    support_weight_share: float
+    consistency_kv: float
+    project_supports: bool
+    hand_on_threshold: float
+    hand_off_threshold: float
+    hand_off_ticks: int
+    hand_ramp_time: float
+    hand_force_max: float
+    force_loop_enabled: bool
+    force_loop_ki: float
+    force_loop_limit: float
+    trajectory_max_points: int
+    trajectory_limit_tolerance: float
+    trajectory_max_join_error: float
 
     def __post_init__(self) -> None:
         if self.mode not in MODES:
@@ -154,85 +319,85 @@ class ControllerConfig:
         return replace(self, mode=mode)
 
     @classmethod
-    def from_params(cls, p: dict[str, Any]) -> ControllerConfig:
-        """Build from the nested ``ros__parameters`` mapping of ``torque_controller``."""
-        g = p.get("gains", {})
-        pd = p.get("pd", {})
-        w = p.get("weights", {})
-        qp = p.get("qp", {})
-        c = p.get("contacts", {})
-        h = p.get("hand", {})
-        fl = p.get("force_loop", {})
-        tr = p.get("trajectory", {})
+    def from_params(cls, p: dict[str, Any] | None = None) -> ControllerConfig:
+        """Build from a nested ``torque_controller`` parameter mapping; what it leaves out
+        takes the schema's default (:data:`SCHEMA`, the one source of defaults).
+        :class:`primitive_wbc.params.ParameterError` names a bad value."""
+        return cls.from_flat(SCHEMA.resolve(flatten(dict(p or {}))))
+
+    @classmethod
+    def from_flat(cls, f: dict[str, Any]) -> ControllerConfig:
+        """Build from the resolved flat parameters (:meth:`Schema.resolve` of :data:`SCHEMA`)."""
         contacts = []
-        for name in c.get("names", []):
-            d = c.get(name, {})
-            normal = np.asarray(_vec(d.get("normal", (0, 0, 1)), 3, f"{name}.normal"))
+        for name in f["contacts.names"]:
+
+            def get(field: str, name=name):
+                key = f"contacts.{name}.{field}"
+                return f[key] if key in f else SCHEMA[f"contacts.*.{field}"].default
+
+            normal = np.asarray(get("normal"), dtype=float)
             if np.linalg.norm(normal) < 1e-9:
-                raise ValueError(f"{name}.normal must be non-zero")
-            normal = normal / np.linalg.norm(normal)
-            wrench = _vec(d.get("force", (0, 0, 0)), 3, f"{name}.force") + _vec(
-                d.get("torque", (0, 0, 0)), 3, f"{name}.torque"
-            )
+                raise ParameterError(f"parameter contacts.{name}.normal must be non-zero")
             contacts.append(
                 ContactConfig(
                     link=name,
-                    kind=str(d.get("kind", "point")),
-                    offset=_vec(d.get("offset", (0, 0, 0)), 3, f"{name}.offset"),
-                    normal=tuple(float(x) for x in normal),
-                    desired=bool(d.get("desired", True)),
-                    wrench=wrench,
-                    sole_z=float(d.get("sole_z", 0.0)),
-                    sole_x=_vec(d.get("sole_x", (-0.05, 0.12)), 2, f"{name}.sole_x"),
-                    sole_y=_vec(d.get("sole_y", (-0.025, 0.025)), 2, f"{name}.sole_y"),
+                    kind=get("kind"),
+                    offset=_vec(get("offset"), 3, f"{name}.offset"),
+                    normal=tuple(float(x) for x in normal / np.linalg.norm(normal)),
+                    desired=get("desired"),
+                    wrench=_vec(get("force"), 3, f"{name}.force")
+                    + _vec(get("torque"), 3, f"{name}.torque"),
+                    sole_z=get("sole_z"),
+                    sole_x=_vec(get("sole_x"), 2, f"{name}.sole_x"),
+                    sole_y=_vec(get("sole_y"), 2, f"{name}.sole_y"),
                 )
             )
         return cls(
-            mode=str(p.get("mode", "consistent")),
-            dt=float(p.get("dt", 0.001)),
-            joint_kp=float(g.get("joint_kp", 400.0)),
-            joint_kd=float(g.get("joint_kd", 40.0)),
-            base_kp=float(g.get("base_kp", 100.0)),
-            base_kd=float(g.get("base_kd", 20.0)),
-            pd_kp_max=float(pd.get("kp_max", 300.0)),
-            pd_kd_max=float(pd.get("kd_max", 10.0)),
-            pd_kp_cap=float(pd.get("kp_cap", 0.25)),
-            pd_kd_cap=float(pd.get("kd_cap", 0.5)),
-            pd_gravity_compensation=bool(pd.get("gravity_compensation", False)),
-            w_desired_force=float(w.get("desired_force", 10.0)),
-            w_other_force=float(w.get("other_force", 1.0)),
-            w_torque=float(w.get("torque", 1e-3)),
-            w_hand_force=float(w.get("hand_force", 1e3)),
-            w_inactive_force=float(w.get("inactive_force", 1e6)),
-            w_base_slack=float(w.get("base_slack", 1e7)),
-            moment_length=float(w.get("moment_length", 0.05)),
-            qp_eps_abs=float(qp.get("eps_abs", 1e-7)),
-            qp_eps_primal_inf=float(qp.get("eps_primal_inf", 1e-8)),
-            qp_max_iter=int(qp.get("max_iter", 100)),
-            qp_warm_mu_eq=float(qp.get("warm_mu_eq", 1e-5)),
-            qp_warm_mu_in=float(qp.get("warm_mu_in", 1e-4)),
-            qp_active_set_step=bool(qp.get("active_set_step", True)),
-            qp_paper_closed_form=bool(qp.get("paper_closed_form", True)),
-            safe_reuse_ticks=int(p.get("safe", {}).get("reuse_ticks", 2)),
-            safe_reanchor_ticks=int(p.get("safe", {}).get("reanchor_ticks", 5)),
-            safe_brake_acceleration=float(p.get("safe", {}).get("brake_acceleration", 30.0)),
+            mode=f["mode"],
+            dt=f["dt"],
+            joint_kp=f["gains.joint_kp"],
+            joint_kd=f["gains.joint_kd"],
+            base_kp=f["gains.base_kp"],
+            base_kd=f["gains.base_kd"],
+            pd_kp_max=f["pd.kp_max"],
+            pd_kd_max=f["pd.kd_max"],
+            pd_kp_cap=f["pd.kp_cap"],
+            pd_kd_cap=f["pd.kd_cap"],
+            pd_gravity_compensation=f["pd.gravity_compensation"],
+            w_desired_force=f["weights.desired_force"],
+            w_other_force=f["weights.other_force"],
+            w_torque=f["weights.torque"],
+            w_hand_force=f["weights.hand_force"],
+            w_inactive_force=f["weights.inactive_force"],
+            w_base_slack=f["weights.base_slack"],
+            moment_length=f["weights.moment_length"],
+            qp_eps_abs=f["qp.eps_abs"],
+            qp_eps_primal_inf=f["qp.eps_primal_inf"],
+            qp_max_iter=f["qp.max_iter"],
+            qp_warm_mu_eq=f["qp.warm_mu_eq"],
+            qp_warm_mu_in=f["qp.warm_mu_in"],
+            qp_active_set_step=f["qp.active_set_step"],
+            qp_paper_closed_form=f["qp.paper_closed_form"],
+            safe_reuse_ticks=f["safe.reuse_ticks"],
+            safe_reanchor_ticks=f["safe.reanchor_ticks"],
+            safe_brake_acceleration=f["safe.brake_acceleration"],
             contacts=tuple(contacts),
-            hand=str(c.get("hand", "")),
-            mu=float(c.get("mu", 0.7)),
-            support_weight_share=float(c.get("support_weight_share", 0.25)),
-            consistency_kv=float(c.get("consistency_kv", 20.0)),
-            project_supports=bool(c.get("project_supports", False)),
-            hand_on_threshold=float(h.get("on_threshold", 0.5)),
-            hand_off_threshold=float(h.get("off_threshold", 0.1)),
-            hand_off_ticks=int(h.get("off_ticks", 30)),
-            hand_ramp_time=float(h.get("ramp_time", 0.4)),
-            hand_force_max=float(h.get("force_max", 40.0)),
-            force_loop_enabled=bool(fl.get("enabled", True)),
-            force_loop_ki=float(fl.get("ki", 30.0)),
-            force_loop_limit=float(fl.get("limit", 8.0)),
-            trajectory_max_points=int(tr.get("max_points", 20000)),
-            trajectory_limit_tolerance=float(tr.get("limit_tolerance", 0.02)),
-            trajectory_max_join_error=float(tr.get("max_join_error", 0.1)),
+            hand=f["contacts.hand"],
+            mu=f["contacts.mu"],
+            support_weight_share=f["contacts.support_weight_share"],
+            consistency_kv=f["contacts.consistency_kv"],
+            project_supports=f["contacts.project_supports"],
+            hand_on_threshold=f["hand.on_threshold"],
+            hand_off_threshold=f["hand.off_threshold"],
+            hand_off_ticks=f["hand.off_ticks"],
+            hand_ramp_time=f["hand.ramp_time"],
+            hand_force_max=f["hand.force_max"],
+            force_loop_enabled=f["force_loop.enabled"],
+            force_loop_ki=f["force_loop.ki"],
+            force_loop_limit=f["force_loop.limit"],
+            trajectory_max_points=f["trajectory.max_points"],
+            trajectory_limit_tolerance=f["trajectory.limit_tolerance"],
+            trajectory_max_join_error=f["trajectory.max_join_error"],
         )
 
 

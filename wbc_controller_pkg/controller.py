@@ -302,6 +302,26 @@ class WholeBodyController:
         self.mode = mode
         self._solved = False  # no torque of the other mode is reused
 
+    def set_gains(
+        self,
+        base_kp: float | None = None,
+        base_kd: float | None = None,
+        joint_kp: float | None = None,
+        joint_kd: float | None = None,
+    ) -> None:
+        """Change the Eq. 34 gains at run time (base 1/s^2, 1/s; joints 1/s^2, 1/s), in place
+        (the next tick's desired accelerations use them); None keeps a gain."""
+        for value, arr, part in (
+            (base_kp, self.kp, slice(0, NB)),
+            (base_kd, self.kd, slice(0, NB)),
+            (joint_kp, self.kp, slice(NB, None)),
+            (joint_kd, self.kd, slice(NB, None)),
+        ):
+            if value is not None:
+                if not (math.isfinite(value) and value >= 0.0):
+                    raise ValueError(f"gains must be finite and >= 0, got {value}")
+                arr[part] = value
+
     def set_desired_wrench(self, link: str, force, torque=(0.0, 0.0, 0.0)) -> None:
         """Change a contact's desired wrench at run time (world axes, N and N m)."""
         i = self.contact_links.index(link)

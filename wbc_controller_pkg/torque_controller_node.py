@@ -30,9 +30,10 @@ The 1 kHz path takes the state as CDR bytes (a ``raw=True`` subscription read by
 once and patched in place, on rclpy's EventsExecutor: each typed message or executor wake-up
 would cost the graph's real-time factor tens of microseconds per step.
 
-Parameters: those of ``config/torque_controller.yaml`` (mode, gains, weights, contacts, ...),
-read at start-up; at run time ``mode`` and each contact's desired ``force`` / ``torque``
-(``contacts.<link>.force``, N, world axes) can be changed.
+Parameters: :data:`wbc_controller_pkg.config.SCHEMA` (``config/torque_controller.yaml``);
+at run time ``mode``, ``diagnostics_period``, the Eq. 34 ``gains.*`` and each contact's
+desired ``force`` / ``torque`` (``contacts.<link>.force``, N, world axes) apply; the rest is
+read-only (``ros2 param set`` refuses it).
 """
 
 from __future__ import annotations
@@ -41,7 +42,6 @@ import struct
 import time
 
 import numpy as np
-from rcl_interfaces.msg import SetParametersResult
 from rclpy.node import Node
 from rclpy.serialization import deserialize_message
 from sensor_msgs.msg import JointState
@@ -49,10 +49,9 @@ from trajectory_msgs.msg import JointTrajectory
 
 from primitive_wbc import cdr, topics
 from primitive_wbc.cdr import CdrReader, RawMessage, read_stamp
-from primitive_wbc.node_utils import LATCHED_QOS, STREAM_QOS, spin_node
-from primitive_wbc.params import flatten, load_params, unflatten
+from primitive_wbc.node_utils import LATCHED_QOS, STREAM_QOS, declare_schema, spin_node
 from primitive_wbc_interfaces.msg import ContactDiagnostics, ControllerDiagnostics, RobotState
-from wbc_controller_pkg.config import MODES, ControllerConfig
+from wbc_controller_pkg.config import SCHEMA, ControllerConfig
 from wbc_controller_pkg.controller import WholeBodyController
 from wbc_controller_pkg.reference import QuinticTrajectory
 
@@ -154,16 +153,16 @@ def trajectory_from_msg(msg: JointTrajectory, max_points: int | None = None) -> 
 class TorqueControllerNode(Node):
     """ROS 2 wrapper of :class:`WholeBodyController` (see the module docstring)."""
 
-    def __init__(self) -> None:
-        super().__init__("torque_controller")
-        defaults = flatten(load_params("torque_controller"))
-        defaults.setdefault("diagnostics_period", 0.05)
-        for name, value in defaults.items():
-            self.declare_parameter(name, value)
-        params = unflatten({n: self.get_parameter(n).value for n in defaults})
-        self.cfg = ControllerConfig.from_params(params)
+    NODE_NAME = "torque_controller"
+
+    def __init__(self, **kwargs) -> None:
+        super().__init__(self.NODE_NAME, **kwargs)
+        #: start-up values (schema defaults and overrides, checked: ParameterError names a
+        #: bad one); the run-time ones are applied by parameters_callback
+        params = declare_schema(self, SCHEMA)
+        self.cfg = ControllerConfig.from_flat(params)
         self.ctrl = WholeBodyController(self.cfg)
-        self.diagnostics_period = float(params.get("diagnostics_period", 0.05))
+        self.diagnostics_period = params["diagnostics_period"]
         self.joint_names = list(self.ctrl.joint_names)
         nq, nv = self.ctrl.dyn.nq, self.ctrl.dyn.nv
         self.q = np.zeros(nq)
@@ -204,7 +203,7 @@ class TorqueControllerNode(Node):
         self.create_subscription(
             RobotState, topics.ROBOT_STATE, self.robot_state_callback, reliable, raw=True
         )
-        self.add_on_set_parameters_callback(self.parameters_callback)
+        self.add_post_set_parameters_callback(self.parameters_callback)
         cmd = JointState()
         cmd.name = list(self.joint_names)
         cmd.effort = [0.0] * len(self.joint_names)
@@ -400,34 +399,27 @@ class TorqueControllerNode(Node):
         msg.torque.x, msg.torque.y, msg.torque.z = (float(x) for x in w[3:])
 
     # ---- parameters ---------------------------------------------------------------------
-    def parameters_callback(self, params) -> SetParametersResult:
-        """Run-time changes: ``mode``, ``contacts.<link>.force`` / ``.torque``; nothing else."""
+    def parameters_callback(self, params) -> None:
+        """Apply accepted run-time changes (:data:`wbc_controller_pkg.config.SCHEMA` refused
+        the read-only and invalid ones): ``mode``, ``diagnostics_period``, ``gains.*`` (Eq. 34)
+        and ``contacts.<link>.force`` / ``.torque``."""
         links = {c.link for c in self.cfg.contacts}
-        changes = []
         for p in params:
-            name = p.name
-            if name == "mode":
-                if p.value not in MODES:
-                    return SetParametersResult(successful=False, reason=f"mode in {MODES}")
-                changes.append(lambda v=p.value: self.ctrl.set_mode(v))
-                continue
+            name, value = p.name, p.value
             parts = name.split(".")
-            if len(parts) == 3 and parts[0] == "contacts" and parts[1] in links:
-                if parts[2] in ("force", "torque"):
-                    vec = np.asarray(p.value, dtype=float).reshape(-1)
-                    if vec.shape != (3,) or not np.all(np.isfinite(vec)):
-                        return SetParametersResult(
-                            successful=False, reason=f"{name}: three finite numbers"
-                        )
-                    link, kind = parts[1], parts[2]
-                    changes.append(lambda lk=link, kd=kind, x=vec: self._set(lk, kd, x))
-                    continue
-            if name in ("use_sim_time", "diagnostics_period"):
+            if name == "mode":
+                self.ctrl.set_mode(value)
+            elif name == "diagnostics_period":
+                self.diagnostics_period = float(value)
+                self._next_diag = 0.0  # the next tick publishes, then every new period
+            elif parts[0] == "gains":
+                self.ctrl.set_gains(**{parts[1]: float(value)})
+            elif len(parts) == 3 and parts[0] == "contacts" and parts[1] in links:
+                self._set(parts[1], parts[2], np.asarray(value, dtype=float))
                 continue
-            return SetParametersResult(successful=False, reason=f"{name} is read at start-up only")
-        for apply in changes:
-            apply()
-        return SetParametersResult(successful=True)
+            else:
+                continue
+            self.get_logger().info(f"parameter {name} = {value!r} applied")
 
     def _set(self, link: str, kind: str, x: np.ndarray) -> None:
         w = self.ctrl.desired_wrench(link)
