@@ -1,8 +1,9 @@
 # primitive_server: motion primitives (left-to-right HMMs), recognition and goal-conditioned
 # synthesis (Takano & Nakamura 2017, Eq. 27). ROS 2 parameter file; nested keys are dotted
-# parameter names (synthesis.w_g). Angles rad, lengths m, times s. Numbers are checked at
-# start-up and on `ros2 param set` (finite, in range: motion_primitive_pkg/server_config.py);
-# library, random_seed, ik.base_*, introspection and start_from_current are start-up only.
+# parameter names (synthesis.w_g). Angles rad, lengths m, times s. Types, defaults, ranges
+# and read-only: motion_primitive_pkg/server_config.py SCHEMA (this file agrees with it);
+# numbers are checked at start-up and on `ros2 param set` (finite, in range); library,
+# random_seed, ik.base_*, introspection and start_from_current are start-up only.
 primitive_server:
   ros__parameters:
     library: ""                # primitive library file; "" = the embedded default library
@@ -39,4 +40,8 @@ primitive_server:
     transfer:
       max_speed: 1.5           # rad/s, peak joint speed of the transfer
       min_duration: 0.3        # s
+    # s of sim time: a published /reference_trajectory is stamped with its start, the
+    # server's /clock at publication + this lead (use_sim_time; without a /clock: zero, the
+    # controller's next tick), so a restarted controller never replays one that ended
+    trajectory_lead: 0.1
     introspection: true        # service events (CONTENTS) for the recorder

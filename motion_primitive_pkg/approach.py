@@ -25,16 +25,17 @@ import numpy as np
 
 @dataclass(frozen=True)
 class ApproachConfig:
-    """Guarded approach of a touch goal with a surface normal."""
+    """Guarded approach of a touch goal with a surface normal (the values and their
+    defaults: ``approach.*`` of :data:`motion_primitive_pkg.server_config.SCHEMA`)."""
 
-    distance: float = 0.03  # m, pre-contact stand-off along the normal
-    speed: float = 0.005  # m/s, creep speed
-    ramp_s: float = 0.3  # s, smooth start and stop of the creep
-    settle_s: float = 1.0  # s at rest at the pre-contact posture before the creep
+    distance: float  # m, pre-contact stand-off along the normal
+    speed: float  # m/s, creep speed
+    ramp_s: float  # s, smooth start and stop of the creep
+    settle_s: float  # s at rest at the pre-contact posture before the creep
     #: before the creep the link stays behind the stand-off plane (primitive_server)
-    clearance_tolerance: float = 0.002  # m a frame may be inside it
-    clearance_margin: float = 0.01  # m behind it a pulled-back frame is put
-    clearance_passes: int = 6  # syntheses at most for it
+    clearance_tolerance: float  # m a frame may be inside it
+    clearance_margin: float  # m behind it a pulled-back frame is put
+    clearance_passes: int  # syntheses at most for it
 
     def __post_init__(self) -> None:
         if not (self.distance > 0 and self.speed > 0 and self.ramp_s >= 0 <= self.settle_s):

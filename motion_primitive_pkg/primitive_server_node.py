@@ -6,17 +6,20 @@ Services (names and types from ``primitive_wbc.topics`` and ``primitive_wbc_inte
   Takano & Nakamura 2017, :mod:`motion_primitive_pkg.synthesis`); goals are joint postures
   or task-space points ("touch here", :mod:`motion_primitive_pkg.goals`). With
   ``execute`` the trajectory is also published on ``/reference_trajectory``
-  (trajectory_msgs/JointTrajectory, transient local, ``header.stamp`` zero = "start on
-  reception"; positions rad, velocities rad/s, accelerations rad/s^2).
+  (trajectory_msgs/JointTrajectory, transient local; positions rad, velocities rad/s,
+  accelerations rad/s^2), its ``header.stamp`` the absolute sim time its first point is
+  meant for: the server's ``/clock`` at publication plus ``trajectory_lead`` (zero without a
+  sim clock: "start at the controller's next tick"). A restarted controller, which receives
+  the latched last one, never replays one that has ended.
 - ``/primitive_server/recognize`` (Recognize): primitives ranked by log-likelihood per
   frame (:mod:`motion_primitive_pkg.recognition`).
 - ``/primitive_server/list_primitives`` (ListPrimitives).
 
 Every bad request gets ``success = false`` and a message; the node keeps serving. Service
 introspection (CONTENTS) publishes requests and answers on ``<service>/_service_event``
-for the recorder. Parameters: ``config/primitive_server.yaml``, checked at start-up and on
-every run-time change (:mod:`motion_primitive_pkg.server_config`); a valid change applies to
-the next request.
+for the recorder. Parameters: :data:`motion_primitive_pkg.server_config.SCHEMA`
+(``config/primitive_server.yaml``), checked at start-up and on every run-time change; a
+valid change applies to the next request.
 """
 
 from __future__ import annotations
@@ -30,7 +33,7 @@ from typing import Any
 import numpy as np
 from builtin_interfaces.msg import Duration
 from nav_msgs.msg import Odometry
-from rcl_interfaces.msg import ParameterDescriptor, SetParametersResult
+from rcl_interfaces.msg import SetParametersResult
 from rclpy.node import Node
 from rclpy.qos import QoSProfile
 from rclpy.serialization import deserialize_message
@@ -44,7 +47,7 @@ from motion_primitive_pkg.goals import GoalResolver, GoalSpec, ReachIK, arm_join
 from motion_primitive_pkg.hmm import LeftToRightHMM
 from motion_primitive_pkg.server_config import (
     MAX_ITERATIONS_LIMIT,
-    READ_ONLY,
+    SCHEMA,
     ServerConfig,
     check_parameter,
     request_weight,
@@ -52,7 +55,7 @@ from motion_primitive_pkg.server_config import (
 from motion_primitive_pkg.transfer import transfer_frames
 from primitive_wbc import params as wbc_params
 from primitive_wbc import topics
-from primitive_wbc.node_utils import LATCHED_QOS, spin_node
+from primitive_wbc.node_utils import LATCHED_QOS, declare_schema, spin_node
 from primitive_wbc.robot import (
     SEATED_POSTURE,
     joint_limits,
@@ -63,41 +66,6 @@ from primitive_wbc.robot import (
 from primitive_wbc_interfaces.srv import ListPrimitives, Recognize, Synthesize
 
 NODE_NAME = "primitive_server"
-
-_DESCRIPTIONS = {
-    "library": "primitive library file; empty = the embedded default library",
-    "synthesis.w_g": "default goal weight of Psi, rad^-2",
-    "synthesis.w_d": "default jerk weight of Psi, rad^-2",
-    "synthesis.max_iterations": "default maximum of EM iterations",
-    "synthesis.rtol": "stop when Psi gains less than rtol * |Psi|",
-    "synthesis.max_duration": "longest motion a request may ask for, s",
-    "synthesis.goal_tolerance": "largest goal error after synthesis, rad (else success false)",
-    "synthesis.max_goals": "most goals in one Synthesize request",
-    "recognition.max_samples": "most points (and resampled frames) of a Recognize request",
-    "synthesis.random_seed": "seed of the random initial guess",
-    "ik.tolerance": "largest miss of a task-space goal (IK and result), m",
-    "ik.base_position": "pelvis position in the world for task-space goals until a "
-    "/base_state arrives, m",
-    "ik.base_quaternion": "pelvis orientation (x, y, z, w) for task-space goals until a "
-    "/base_state arrives",
-    "introspection": "publish service events (CONTENTS) for the recorder",
-    "approach.distance": "guarded approach: pre-contact stand-off along the normal, m",
-    "approach.speed": "guarded approach: creep speed of the link, m/s",
-    "approach.ramp": "guarded approach: smooth start and stop of the creep, s",
-    "approach.settle": "guarded approach: rest at the pre-contact posture before the creep, s",
-    "approach.clearance_tolerance": "guarded approach: how far a frame before the creep may "
-    "be inside the stand-off plane, m",
-    "approach.clearance_margin": "guarded approach: how far behind the stand-off plane a "
-    "pulled-back frame is put, m",
-    "approach.clearance_passes": "guarded approach: extra syntheses at most to keep clear",
-    "start_from_current": "start every synthesized motion at rest at the robot's current "
-    "posture (from /joint_states): a transfer to the motion's first frame, unless the request "
-    "sets one of frames 0-2",
-    "synthesis.still_joint_tolerance": "joints the motion moves less than this (rad, peak to "
-    "peak) are left out of the trajectory: the controller holds them",
-    "transfer.max_speed": "peak joint speed of the transfer from the current posture, rad/s",
-    "transfer.min_duration": "shortest transfer from the current posture, s",
-}
 
 #: Frames pinned to the motion's own first posture when it starts from the current one
 #: (zero velocity and acceleration at the start under the third-difference jerk term; the
@@ -200,23 +168,15 @@ def trajectory_message(names: tuple[str, ...], z: np.ndarray, frame_rate: float)
 class PrimitiveServer(Node):
     """The primitive server node (see module docstring)."""
 
+    NODE_NAME = NODE_NAME
+
     def __init__(self, primitives: dict[str, Primitive] | None = None, **kwargs) -> None:
-        super().__init__(NODE_NAME, automatically_declare_parameters_from_overrides=True, **kwargs)
-        defaults = wbc_params.flatten(wbc_params.load_params(NODE_NAME))
-        for name, value in defaults.items():
-            if not self.has_parameter(name):
-                desc = ParameterDescriptor(
-                    description=_DESCRIPTIONS.get(name, ""), read_only=name in READ_ONLY
-                )
-                self.declare_parameter(name, value, desc)
-        flat = {
-            n: self.get_parameter(n).value
-            for n in self.list_parameters([], 0).names
-            if n != "use_sim_time"
-        }
+        super().__init__(NODE_NAME, **kwargs)
+        # the schema's defaults and the overrides, checked (ParameterError names a bad one)
+        flat = declare_schema(self, SCHEMA)
         p = wbc_params.unflatten(flat)
         #: the validated parameters every request reads (replaced on a valid change)
-        self.config = ServerConfig.from_params(flat)  # ValueError names a bad parameter
+        self.config = ServerConfig.from_params(flat)
         self.rng = np.random.default_rng(int(p["synthesis"]["random_seed"]))
         self.start_from_current = bool(p["start_from_current"])
         self._current_raw: bytes | None = None
@@ -273,13 +233,15 @@ class PrimitiveServer(Node):
 
     # ------------------------------------------------------------------ parameters
     def _config_with(self, params) -> ServerConfig:
-        flat = {n: self.get_parameter(n).value for n in self.list_parameters([], 0).names}
-        flat.update({p.name: p.value for p in params})
+        flat = {n: self.get_parameter(n).value for n in SCHEMA.resolve()}
+        flat.update({p.name: p.value for p in params if p.name != "use_sim_time"})
         return ServerConfig.from_params(flat)
 
     def parameters_callback(self, params) -> SetParametersResult:
         """Refuse a run-time change that is non-finite, out of range or read-only."""
         for param in params:
+            if param.name == "use_sim_time":
+                continue
             reason = check_parameter(param.name, param.value)
             if reason is not None:
                 self.get_logger().warning(f"parameter refused: {reason}")
@@ -602,12 +564,32 @@ class PrimitiveServer(Node):
             self.get_logger().error(f"synthesize: {response.message}")
             return response
         if request.execute:
+            self._stamp_start(response.trajectory)
             self.trajectory_pub.publish(response.trajectory)
         self.get_logger().info(
             f"synthesize: {response.message} in {1e3 * (time.perf_counter() - t0):.1f} ms"
             + (", published" if request.execute else "")
         )
         return response
+
+    def _stamp_start(self, trajectory: JointTrajectory) -> None:
+        """Stamp ``trajectory`` with its start, an absolute sim time: the server's clock
+        (``/clock`` with ``use_sim_time``) plus ``trajectory_lead``, so that the controller's
+        rules apply to it (config/torque_controller.yaml ``trajectory.*``: one that ended is
+        never replayed by a restarted controller, one under way is joined only close to it).
+        Without a sim clock (no ``use_sim_time`` or no ``/clock`` yet) the stamp stays zero:
+        the controller's next tick."""
+        now = self.get_clock().now().nanoseconds
+        if not self.get_parameter("use_sim_time").value or now == 0:
+            self.get_logger().warning(
+                "no sim clock (use_sim_time false or no /clock yet): trajectory stamped zero "
+                "(start at the controller's next tick)",
+                once=True,
+            )
+            trajectory.header.stamp.sec, trajectory.header.stamp.nanosec = 0, 0
+            return
+        start = now + int(round(self.config.trajectory_lead * 1e9))
+        trajectory.header.stamp.sec, trajectory.header.stamp.nanosec = divmod(start, 10**9)
 
     # ------------------------------------------------------------------ recognize
     def _recognize(self, request: Recognize.Request, response: Recognize.Response) -> None:

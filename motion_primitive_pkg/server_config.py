@@ -1,11 +1,12 @@
 """primitive_server's configuration: validated parameters and request limits (pure core).
 
-The node (:mod:`motion_primitive_pkg.primitive_server_node`) declares the parameters of
-``config/primitive_server.yaml`` and freezes them into a :class:`ServerConfig`, at start-up
-(:meth:`ServerConfig.from_params` raises ``ValueError`` naming the parameter) and on every
-run-time change (``ros2 param set``: :func:`check_parameter` gives the reason a value is
-refused; a valid change applies to the next request). Parameters in :data:`READ_ONLY` take
-effect at start-up only.
+:data:`SCHEMA` declares every parameter of primitive_server once (type, default, unit, range,
+read-only; ``config/primitive_server.yaml`` agrees with it). The node
+(:mod:`motion_primitive_pkg.primitive_server_node`) declares its parameters from it and
+freezes them into a :class:`ServerConfig`, at start-up (:meth:`ServerConfig.from_params`
+raises ``ValueError`` naming the parameter) and on every run-time change (``ros2 param
+set``: :func:`check_parameter` gives the reason a value is refused; a valid change applies
+to the next request). Parameters in :data:`READ_ONLY` take effect at start-up only.
 
 Units: weights rad^-2 (Eq. 27 of Takano & Nakamura 2017), angles rad, lengths m, times s,
 speeds m/s.
@@ -22,6 +23,7 @@ from typing import Any
 
 from motion_primitive_pkg.approach import ApproachConfig
 from motion_primitive_pkg.transfer import TransferConfig
+from primitive_wbc.params import Param, ParameterError, Schema
 
 #: Largest goal or jerk weight (rad^-2) a parameter or a request may set. The node
 #: precisions of a primitive are <= 1 / min_covar (1e3 rad^-2 for the default library);
@@ -31,64 +33,196 @@ MAX_WEIGHT = 1.0e12
 #: Most EM iterations a parameter or a request may ask for.
 MAX_ITERATIONS_LIMIT = 10000
 
-#: Parameters applied at start-up only (a run-time change is refused).
-READ_ONLY = (
-    "library",
-    "synthesis.random_seed",
-    "ik.base_position",
-    "ik.base_quaternion",
-    "introspection",
-    "start_from_current",
+_RT = dict(read_only=False)  # applied at run time (to the next request)
+_S = dict(lo=0.0, hi=60.0, **_RT)  # a duration, s
+
+#: Every parameter of primitive_server (config/primitive_server.yaml agrees with it).
+SCHEMA = Schema(
+    "primitive_server",
+    [
+        Param("library", "", "primitive library file; empty = the embedded default library"),
+        Param(
+            "synthesis.w_g",
+            1.0e7,
+            "rad^-2, default goal weight of Psi (Eq. 27)",
+            lo=0.0,
+            lo_open=True,
+            hi=MAX_WEIGHT,
+            **_RT,
+        ),
+        Param(
+            "synthesis.w_d",
+            1.0e6,
+            "rad^-2, default jerk weight of Psi (Eq. 27)",
+            lo=0.0,
+            lo_open=True,
+            hi=MAX_WEIGHT,
+            **_RT,
+        ),
+        Param(
+            "synthesis.max_iterations",
+            50,
+            "default maximum of EM iterations",
+            lo=1,
+            hi=MAX_ITERATIONS_LIMIT,
+            **_RT,
+        ),
+        Param(
+            "synthesis.rtol",
+            1.0e-3,
+            "stop when Psi gains less than rtol * |Psi| in an iteration",
+            lo=0.0,
+            hi=1.0,
+            **_RT,
+        ),
+        Param(
+            "synthesis.max_duration",
+            30.0,
+            "s, longest motion a request may ask for",
+            lo=0.0,
+            lo_open=True,
+            hi=3600.0,
+            **_RT,
+        ),
+        Param(
+            "synthesis.goal_tolerance",
+            0.01,
+            "rad, largest goal error after synthesis (else success: false)",
+            lo=0.0,
+            lo_open=True,
+            hi=math.pi,
+            **_RT,
+        ),
+        Param(
+            "synthesis.still_joint_tolerance",
+            1.0e-4,
+            "rad, peak to peak: joints the motion moves less are left out (the controller "
+            "holds them)",
+            lo=0.0,
+            hi=math.pi,
+            **_RT,
+        ),
+        Param("synthesis.max_goals", 100, "most goals in one request", lo=1, hi=100000, **_RT),
+        Param("synthesis.random_seed", 0, "seed of init random", lo=0),
+        Param(
+            "recognition.max_samples",
+            10000,
+            "most points (and resampled frames) of a Recognize request",
+            lo=2,
+            hi=10_000_000,
+            **_RT,
+        ),
+        Param(
+            "ik.tolerance",
+            0.02,
+            "m, largest miss of a task-space goal (IK and result)",
+            lo=0.0,
+            lo_open=True,
+            hi=1.0,
+            **_RT,
+        ),
+        Param(
+            "ik.base_position",
+            [0.0, 0.0, 0.4708],
+            "m, pelvis in the world until /base_state gives the measured one",
+            length=3,
+        ),
+        Param(
+            "ik.base_quaternion",
+            [0.0, 0.0, 0.0, 1.0],
+            "pelvis orientation (x, y, z, w) until /base_state gives the measured one",
+            length=4,
+        ),
+        Param(
+            "approach.distance",
+            0.03,
+            "m, guarded approach: pre-contact stand-off along the normal",
+            lo=0.0,
+            lo_open=True,
+            hi=1.0,
+            **_RT,
+        ),
+        Param(
+            "approach.speed",
+            0.003,
+            "m/s, guarded approach: creep speed into the surface (peak ~ +3 N per mm/s)",
+            lo=0.0,
+            lo_open=True,
+            hi=1.0,
+            **_RT,
+        ),
+        Param("approach.ramp", 0.3, "s, smooth start and stop of the creep", **_S),
+        Param("approach.settle", 1.0, "s at rest at the pre-contact posture", **_S),
+        Param(
+            "approach.clearance_tolerance",
+            0.002,
+            "m a frame before the creep may be inside the stand-off plane",
+            lo=0.0,
+            hi=1.0,
+            **_RT,
+        ),
+        Param(
+            "approach.clearance_margin",
+            0.01,
+            "m behind the stand-off plane a pulled-back frame is put",
+            lo=0.0,
+            hi=1.0,
+            **_RT,
+        ),
+        Param(
+            "approach.clearance_passes",
+            0,
+            "extra syntheses at most to keep clear (0: off; see the README)",
+            lo=0,
+            hi=100,
+            **_RT,
+        ),
+        Param(
+            "start_from_current",
+            True,
+            "start every motion at rest at the current posture (/joint_states): a transfer "
+            "to the motion's first frame",
+        ),
+        Param(
+            "transfer.max_speed",
+            1.5,
+            "rad/s, peak joint speed of the transfer",
+            lo=0.0,
+            lo_open=True,
+            hi=50.0,
+            **_RT,
+        ),
+        Param("transfer.min_duration", 0.3, "s, shortest transfer", **_S),
+        Param(
+            "trajectory_lead",
+            0.1,
+            "s of sim time between the server's /clock at publication and the start it "
+            "stamps on /reference_trajectory (the controller receives it before then)",
+            lo=0.0,
+            hi=10.0,
+            **_RT,
+        ),
+        Param("introspection", True, "publish service events (CONTENTS) for the recorder"),
+    ],
 )
 
-# name -> (kind, lower, lower_inclusive, upper): the run-time-changeable numbers.
-_RANGES: dict[str, tuple[str, float, bool, float]] = {
-    "synthesis.w_g": ("float", 0.0, False, MAX_WEIGHT),
-    "synthesis.w_d": ("float", 0.0, False, MAX_WEIGHT),
-    "synthesis.max_iterations": ("int", 1, True, MAX_ITERATIONS_LIMIT),
-    "synthesis.rtol": ("float", 0.0, True, 1.0),
-    "synthesis.max_duration": ("float", 0.0, False, 3600.0),
-    "synthesis.goal_tolerance": ("float", 0.0, False, math.pi),
-    "synthesis.still_joint_tolerance": ("float", 0.0, True, math.pi),
-    "synthesis.max_goals": ("int", 1, True, 100000),
-    "recognition.max_samples": ("int", 2, True, 10_000_000),
-    "ik.tolerance": ("float", 0.0, False, 1.0),
-    "approach.distance": ("float", 0.0, False, 1.0),
-    "approach.speed": ("float", 0.0, False, 1.0),
-    "approach.ramp": ("float", 0.0, True, 60.0),
-    "approach.settle": ("float", 0.0, True, 60.0),
-    "approach.clearance_tolerance": ("float", 0.0, True, 1.0),
-    "approach.clearance_margin": ("float", 0.0, True, 1.0),
-    "approach.clearance_passes": ("int", 0, True, 100),
-    "transfer.max_speed": ("float", 0.0, False, 50.0),
-    "transfer.min_duration": ("float", 0.0, True, 60.0),
-}
+#: Parameters applied at start-up only (a run-time change is refused).
+READ_ONLY = tuple(n for n, p in SCHEMA.params.items() if p.read_only)
 
 
 def check_parameter(name: str, value: Any, at_startup: bool = False) -> str | None:
-    """Why ``value`` is refused for parameter ``name`` (None: accepted).
-
-    Numbers must be finite and in their range (:data:`_RANGES`); :data:`READ_ONLY`
-    parameters are refused at run time (``at_startup=False``).
-    """
-    if name in READ_ONLY:
-        return None if at_startup else f"{name} applies at start-up only (read-only at run time)"
-    spec = _RANGES.get(name)
-    if spec is None:
+    """Why ``value`` is refused for parameter ``name`` (None: accepted): :data:`SCHEMA`'s
+    type, range, finite numbers; :data:`READ_ONLY` ones are refused at run time."""
+    if at_startup:
+        spec = SCHEMA.find(name)
+        if spec is None:
+            return f"parameter {name}: unknown to primitive_server"
+        try:
+            spec.check(value, name)
+        except ParameterError as e:
+            return str(e)
         return None
-    kind, lo, lo_inclusive, hi = spec
-    if isinstance(value, bool) or not isinstance(value, int | float):
-        return f"{name} must be a number, got {value!r}"
-    if kind == "int" and not isinstance(value, int):
-        return f"{name} must be an integer, got {value!r}"
-    v = float(value)
-    if not math.isfinite(v):
-        return f"{name} must be finite, got {value!r}"
-    low_ok = v >= lo if lo_inclusive else v > lo
-    if not low_ok or v > hi:
-        bracket = "[" if lo_inclusive else "("
-        return f"{name} = {value!r} outside {bracket}{lo:g}, {hi:g}]"
-    return None
+    return SCHEMA.check_set(name, value)
 
 
 @dataclass(frozen=True)
@@ -121,6 +255,8 @@ class ServerConfig:
         Guarded approach of a touch with a surface normal.
     transfer : TransferConfig
         Transfer from the current posture to a motion's start (``start_from_current``).
+    trajectory_lead : float
+        s of sim time from publication to the start stamped on a published trajectory.
     """
 
     w_g: float
@@ -135,17 +271,14 @@ class ServerConfig:
     ik_tolerance: float
     approach: ApproachConfig
     transfer: TransferConfig
+    trajectory_lead: float
 
     @classmethod
-    def from_params(cls, flat: Mapping[str, Any]) -> ServerConfig:
-        """Build from flat (dotted) parameter names; ``ValueError`` names a bad one."""
-        for name, value in flat.items():
-            reason = check_parameter(name, value, at_startup=True)
-            if reason is not None:
-                raise ValueError(f"parameter {reason}")
-        missing = [n for n in _RANGES if n not in flat]
-        if missing:
-            raise ValueError(f"parameters missing: {', '.join(missing)}")
+    def from_params(cls, flat: Mapping[str, Any] | None = None) -> ServerConfig:
+        """Build from flat (dotted) parameter names; what they leave out takes the schema's
+        default (:data:`SCHEMA`, the one source); :class:`ParameterError` (a ValueError)
+        names a bad one."""
+        flat = SCHEMA.resolve(dict(flat or {}))
         return cls(
             w_g=float(flat["synthesis.w_g"]),
             w_d=float(flat["synthesis.w_d"]),
@@ -170,6 +303,7 @@ class ServerConfig:
                 max_speed=float(flat["transfer.max_speed"]),
                 min_duration=float(flat["transfer.min_duration"]),
             ),
+            trajectory_lead=float(flat["trajectory_lead"]),
         )
 
 

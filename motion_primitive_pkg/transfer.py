@@ -28,10 +28,11 @@ MIN_JERK_PEAK = 15.0 / 8.0
 
 @dataclass(frozen=True)
 class TransferConfig:
-    """Transfer from the current posture to the start of a motion."""
+    """Transfer from the current posture to the start of a motion (the values and their
+    defaults: ``transfer.*`` of :data:`motion_primitive_pkg.server_config.SCHEMA`)."""
 
-    max_speed: float = 1.5  # rad/s, peak joint speed of the transfer
-    min_duration: float = 0.3  # s
+    max_speed: float  # rad/s, peak joint speed of the transfer
+    min_duration: float  # s
 
     def __post_init__(self) -> None:
         if not (self.max_speed > 0 and self.min_duration >= 0):

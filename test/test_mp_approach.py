@@ -7,7 +7,7 @@ from motion_primitive_pkg.approach import ApproachConfig, creep_fractions, creep
 
 
 def test_creep_covers_the_distance_at_the_speed_with_smooth_ends():
-    cfg = ApproachConfig(distance=0.03, speed=0.005, ramp_s=0.3)
+    cfg = ApproachConfig(0.03, 0.005, 0.3, 1.0, 0.002, 0.01, 0)
     fps = 100.0
     s = creep_fractions(cfg, fps)
     assert s[-1] == pytest.approx(1.0)
@@ -19,7 +19,7 @@ def test_creep_covers_the_distance_at_the_speed_with_smooth_ends():
 
 
 def test_creep_frames_interpolate_postures_and_reject_bad_input():
-    cfg = ApproachConfig(distance=0.01, speed=0.01, ramp_s=0.1, settle_s=0.5)
+    cfg = ApproachConfig(0.01, 0.01, 0.1, 0.5, 0.002, 0.01, 0)
     q0, q1 = np.zeros(3), np.array([1.0, -2.0, 0.5])
     z = creep_frames(q0, q1, cfg, 100.0)
     assert np.all(z[:50] == 0.0) and np.any(z[50] != 0.0)  # 0.5 s at rest, then the creep
@@ -28,7 +28,7 @@ def test_creep_frames_interpolate_postures_and_reject_bad_input():
     with pytest.raises(ValueError):
         creep_frames(q0, np.zeros(2), cfg, 100.0)
     with pytest.raises(ValueError):
-        ApproachConfig(distance=0.0)
+        ApproachConfig(0.0, 0.005, 0.3, 1.0, 0.002, 0.01, 0)
     with pytest.raises(ValueError):
         unit_normal([np.nan, 0, 0])
     assert unit_normal([0, 0, 0]) is None

@@ -39,6 +39,6 @@ def test_short_transfer_lasts_at_least_min_duration_and_none_when_there():
 )
 def test_bad_postures_are_refused(args):
     with pytest.raises(ValueError):
-        transfer_frames(*args, TransferConfig(), 100.0)
+        transfer_frames(*args, TransferConfig(1.5, 0.3), 100.0)
     with pytest.raises(ValueError):
-        TransferConfig(max_speed=0.0)
+        TransferConfig(max_speed=0.0, min_duration=0.3)
