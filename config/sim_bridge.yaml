@@ -1,6 +1,9 @@
 # sim_bridge: the PyBullet world of the paper's scene (PAPER.md section 4): G1 seated in
 # front of a wall. ROS 2 parameter file; nested keys are dotted parameter names
 # (scene.wall.x). Lengths m, masses kg, angles rad, stiffness N/m, damping N s/m.
+# Types, defaults, ranges, read-only: sim_bridge_pkg/bridge_config.py SCHEMA (this file
+# agrees with it). Applied at run time: command_timeout, lockstep_timeout,
+# idle_publish_period, standard_topics_every, clock_every; the rest is read-only.
 sim_bridge:
   ros__parameters:
     # lockstep: one 1 ms step per state, with the first valid /joint_commands answering it
@@ -23,7 +26,7 @@ sim_bridge:
     hold:
       kp_max: 300.0            # N m/rad
       kp_cap: 0.1
-      kd_cap: 0.5
+      kd_cap: 0.25
       gravity_compensation: true
     idle_publish_period: 0.1   # s (wall), lockstep: re-publish the state while waiting
     standard_topics_every: 10  # /joint_states, /base_state every n-th step (100 Hz)

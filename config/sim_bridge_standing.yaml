@@ -9,7 +9,7 @@ sim_bridge:
     hold:                      # the safe hold, see sim_bridge.yaml
       kp_max: 300.0
       kp_cap: 0.1
-      kd_cap: 0.5
+      kd_cap: 0.25
       gravity_compensation: true
     idle_publish_period: 0.1
     standard_topics_every: 10  # /joint_states, /base_state every n-th step (100 Hz)

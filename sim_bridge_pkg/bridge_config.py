@@ -106,8 +106,9 @@ _PARAMS = [
     ),
     Param(
         "hold.kd_cap",
-        0.5,
-        "safe hold: Kd = min(2 sqrt(Kp m_eff), kd_cap * m_eff / dt) (critical, capped)",
+        0.25,
+        "safe hold: Kd = min(2 sqrt(Kp m_eff), kd_cap * m_eff / dt) (capped: at 0.5 a light "
+        "wrist chattered into a stuck 10 rad/s in PyBullet after a mid-reach stop)",
         lo=0.0,
         hi=1.0,
     ),

@@ -602,6 +602,11 @@ class SimBridge(Node):
             if now < next_tick:
                 executor.spin_once(timeout_sec=next_tick - now)
                 continue
+            # behind schedule the branch above is never taken: take what has arrived (a
+            # command ends the hold, a service call) before every step
+            executor.spin_once(timeout_sec=0.0)
+            if not self._timed_out or self.paused:
+                break
             self.tick()
             next_tick += dt
             if now - next_tick > 0.05:

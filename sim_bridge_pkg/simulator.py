@@ -1109,7 +1109,10 @@ class SafeHold:
     ) -> None:
         self.model = model
         self.data = model.createData()
-        self.kp, self.kd = inertia_capped_gains(model, postures, dt, kp_max, kp_cap, kd_cap)
+        self.dt, self.kp_max, self.kp_cap, self.kd_cap = dt, kp_max, kp_cap, kd_cap
+        #: kg m^2, the smallest effective joint inertia over ``postures``
+        self.m_eff = effective_joint_inertia(model, postures)
+        self.kp, self.kd = self._gains(self.m_eff)
         self.effort_limit = np.asarray(effort_limit, dtype=float)
         nj = model.nv - 6
         #: 1.0 on the joints whose gravity load is compensated, else 0.0
@@ -1120,9 +1123,20 @@ class SafeHold:
         self.tau = np.zeros(nj)
         self._tmp = np.zeros(nj)
 
+    def _gains(self, m_eff: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Kp = min(kp_max, kp_cap m / dt^2), Kd = min(2 sqrt(Kp m), kd_cap m / dt)."""
+        kp = np.minimum(self.kp_max, self.kp_cap * m_eff / self.dt**2)
+        kd = np.minimum(2.0 * np.sqrt(kp * m_eff), self.kd_cap * m_eff / self.dt)
+        return kp, kd
+
     def capture(self, q: np.ndarray) -> None:
-        """Hold the joint angles of configuration ``q`` (36,) from now on."""
+        """Hold the joint angles of configuration ``q`` (36,) from now on, with gains capped
+        by the joint inertia at ``q`` too (an arm moved by a motion can be lighter for a
+        joint than in the configured postures: with the postures' gains alone a shoulder
+        yaw spun up to 14 rad/s in the hold after a reach). Once per hold: it allocates."""
         self.q_hold[:] = q[7:]
+        m_eff = np.minimum(self.m_eff, effective_joint_inertia(self.model, [np.asarray(q)]))
+        self.kp[:], self.kd[:] = self._gains(m_eff)
 
     def torque(self, q: np.ndarray, v: np.ndarray) -> np.ndarray:
         """The hold torque (29,), N m, at state ``q`` (36,), ``v`` (35,) (a reused buffer)."""

@@ -221,23 +221,36 @@ class ExpectedHold:
         q1 = q0.copy()
         for name, value in robot.REACH_POSTURE.items():
             q1[7 + JOINTS.index(name)] = value
-        hold = load_params("sim_bridge")["hold"]
-        self.kp, self.kd = sm.inertia_capped_gains(
-            self.model, [q0, q1], SCENE.dt, hold["kp_max"], hold["kp_cap"], hold["kd_cap"]
-        )
-        assert self.kp.max() == hold["kp_max"] and self.kp.min() < 0.1 * hold["kp_max"]
+        self.sm, self.postures = sm, [q0, q1]
+        self.hold = load_params("sim_bridge")["hold"]
+        kp, _ = self.gains(q0)
+        assert kp.max() == self.hold["kp_max"] and kp.min() < 0.1 * self.hold["kp_max"]
         # joints with a support (feet, thighs, pelvis) below them: the legs; the rest is free
         legs = [n for n in JOINTS if n.split("_")[1] in ("hip", "knee", "ankle")]
         self.free = np.array([n not in legs for n in JOINTS], dtype=float)
         self.effort = robot.joint_limits(self.model)[2]
 
-    def __call__(self, js: JointState, base: Odometry, q_hold: np.ndarray) -> np.ndarray:
+    def gains(self, q_capture: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Inertia-capped gains over the configured postures and the one held."""
+        h = self.hold
+        postures = [*self.postures, q_capture]
+        return self.sm.inertia_capped_gains(
+            self.model, postures, SCENE.dt, h["kp_max"], h["kp_cap"], h["kd_cap"]
+        )
+
+    @staticmethod
+    def q(js: JointState, base: Odometry) -> np.ndarray:
         p, o = base.pose.pose.position, base.pose.pose.orientation
-        q = np.concatenate([[p.x, p.y, p.z, o.x, o.y, o.z, o.w], js.position])
+        return np.concatenate([[p.x, p.y, p.z, o.x, o.y, o.z, o.w], js.position])
+
+    def __call__(self, js: JointState, base: Odometry, capture: np.ndarray) -> np.ndarray:
+        """The hold torque after state (js, base), holding configuration ``capture``."""
+        q = self.q(js, base)
+        kp, kd = self.gains(capture)
         zero = np.zeros(self.model.nv)
         g = self.pin.rnea(self.model, self.data, q, zero, zero)[6:]
-        tau = self.free * g + self.kp * (q_hold - np.asarray(js.position))
-        tau -= self.kd * np.asarray(js.velocity)
+        tau = self.free * g + kp * (capture[7:] - np.asarray(js.position))
+        tau -= kd * np.asarray(js.velocity)
         return np.clip(tau, -self.effort, self.effort)
 
 
@@ -566,7 +579,8 @@ def test_realtime_mode_rate_and_command_age(graph, tmp_path):
             if lp.delay_steps < 0:  # the safe hold, from the state after step k-1
                 assert stamp_ns(lp.command_stamp) == 0
                 if prev[1].delay_steps >= 0 or s_ns == 1_000_000:  # a hold starts here:
-                    q_hold = np.asarray(prev[0].position)  # the posture of that moment
+                    base0 = client.base_by_stamp[s_ns - 1_000_000]
+                    q_hold = expected_hold.q(prev[0], base0)  # the posture of that moment
                 if q_hold is None:  # (the start of this hold was not received)
                     continue
                 base = client.base_by_stamp[s_ns - 1_000_000]
