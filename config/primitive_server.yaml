@@ -40,8 +40,8 @@ primitive_server:
     transfer:
       max_speed: 1.5           # rad/s, peak joint speed of the transfer
       min_duration: 0.3        # s
-    # s of sim time: a published /reference_trajectory is stamped with its start, the
-    # server's /clock at publication + this lead (use_sim_time; without a /clock: zero, the
-    # controller's next tick), so a restarted controller never replays one that ended
-    trajectory_lead: 0.1
+    # s of sim time: a published /reference_trajectory is stamped with its start, the newest
+    # /clock at publication + this lead (before any /clock: zero, the controller's next
+    # tick), so a restarted controller never replays one that ended
+    trajectory_lead: 0.25
     introspection: true        # service events (CONTENTS) for the recorder

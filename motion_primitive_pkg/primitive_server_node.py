@@ -8,8 +8,8 @@ Services (names and types from ``primitive_wbc.topics`` and ``primitive_wbc_inte
   ``execute`` the trajectory is also published on ``/reference_trajectory``
   (trajectory_msgs/JointTrajectory, transient local; positions rad, velocities rad/s,
   accelerations rad/s^2), its ``header.stamp`` the absolute sim time its first point is
-  meant for: the server's ``/clock`` at publication plus ``trajectory_lead`` (zero without a
-  sim clock: "start at the controller's next tick"). A restarted controller, which receives
+  meant for: the newest ``/clock`` at publication plus ``trajectory_lead`` (zero before any
+  ``/clock``: "start at the controller's next tick"). A restarted controller, which receives
   the latched last one, never replays one that has ended.
 - ``/primitive_server/recognize`` (Recognize): primitives ranked by log-likelihood per
   frame (:mod:`motion_primitive_pkg.recognition`).
@@ -25,6 +25,7 @@ valid change applies to the next request.
 from __future__ import annotations
 
 import math
+import struct
 import sys
 import time
 from dataclasses import dataclass
@@ -38,6 +39,7 @@ from rclpy.node import Node
 from rclpy.qos import QoSProfile
 from rclpy.serialization import deserialize_message
 from rclpy.service_introspection import ServiceIntrospectionState
+from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
 from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
 
@@ -206,6 +208,11 @@ class PrimitiveServer(Node):
 
         self.trajectory_pub = self.create_publisher(
             JointTrajectory, topics.REFERENCE_TRAJECTORY, LATCHED_QOS
+        )
+        #: the newest /clock (ns): read again at publication, see _stamp_start
+        self._clock_ns = 0
+        self._clock_sub = self.create_subscription(
+            Clock, topics.CLOCK, self.clock_callback, QoSProfile(depth=1), raw=True
         )
         if self.start_from_current:
             # raw: the 1 kHz stream is kept as bytes, decoded only when a motion starts
@@ -572,18 +579,32 @@ class PrimitiveServer(Node):
         )
         return response
 
+    def clock_callback(self, data: bytes) -> None:
+        """The newest /clock (CDR: 4-byte header, int32 sec, uint32 nanosec), ns."""
+        if len(data) >= 12:
+            sec, nanosec = struct.unpack_from("<iI", data, 4)
+            self._clock_ns = max(self._clock_ns, sec * 1_000_000_000 + nanosec)
+
+    def _sim_time_now_ns(self) -> int:
+        """The sim time now, ns (0: none yet). A synthesis blocks this node's executor for
+        up to a second, during which /clock callbacks wait: the newest /clock sample is
+        taken from the subscription here, or the stamp would be that second late."""
+        sub = self._clock_sub
+        with sub.handle:
+            while (taken := sub.handle.take_message(sub.msg_type, sub.raw)) is not None:
+                self.clock_callback(taken[0])
+        return self._clock_ns
+
     def _stamp_start(self, trajectory: JointTrajectory) -> None:
-        """Stamp ``trajectory`` with its start, an absolute sim time: the server's clock
-        (``/clock`` with ``use_sim_time``) plus ``trajectory_lead``, so that the controller's
-        rules apply to it (config/torque_controller.yaml ``trajectory.*``: one that ended is
-        never replayed by a restarted controller, one under way is joined only close to it).
-        Without a sim clock (no ``use_sim_time`` or no ``/clock`` yet) the stamp stays zero:
-        the controller's next tick."""
-        now = self.get_clock().now().nanoseconds
-        if not self.get_parameter("use_sim_time").value or now == 0:
+        """Stamp ``trajectory`` with its start, an absolute sim time: the newest ``/clock``
+        at publication plus ``trajectory_lead``, so that the controller's rules apply to it
+        (config/torque_controller.yaml ``trajectory.*``: one that ended is never replayed
+        by a restarted controller, one under way is joined only close to it). Without a
+        /clock yet the stamp stays zero: the controller's next tick."""
+        now = self._sim_time_now_ns()
+        if now == 0:
             self.get_logger().warning(
-                "no sim clock (use_sim_time false or no /clock yet): trajectory stamped zero "
-                "(start at the controller's next tick)",
+                "no /clock yet: trajectory stamped zero (start at the controller's next tick)",
                 once=True,
             )
             trajectory.header.stamp.sec, trajectory.header.stamp.nanosec = 0, 0

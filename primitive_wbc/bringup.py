@@ -275,6 +275,7 @@ class Graph:
     env: dict = field(default_factory=dict, init=False)
     procs: list[_Proc] = field(default_factory=list, init=False)
     _held: bool = field(default=False, init=False, repr=False)
+    _restarts: dict = field(default_factory=dict, init=False, repr=False)
 
     def __post_init__(self) -> None:
         if self.bag_name is None:
@@ -349,10 +350,10 @@ class Graph:
             raise RuntimeError(f"{topics.SIM_PAUSE} {pause} failed: {res.stderr[-2000:]}")
         _log.info("world %s", "held (paused)" if pause else "released")
 
-    def _launch(self, spec: NodeSpec) -> None:
+    def _launch(self, spec: NodeSpec, log_name: str | None = None) -> None:
         log, log_path = None, None
         if self.log_dir is not None:
-            log_path = Path(self.log_dir) / f"{spec.name}.log"
+            log_path = Path(self.log_dir) / f"{log_name or spec.name}.log"
             log_path.parent.mkdir(parents=True, exist_ok=True)
             log = open(log_path, "w")  # noqa: SIM115 (closed in stop)
         command, extra = list(spec.command), {}
@@ -425,6 +426,34 @@ class Graph:
             raise RuntimeError(
                 f"not ready within {timeout:.0f} s ({names}): missing {result['missing']}"
             )
+
+    def kill(self, name: str, sig: int = signal.SIGKILL, timeout: float = 10.0) -> int:
+        """Send ``sig`` (default SIGKILL: a crash) to process ``name``, wait until it exited,
+        return its exit status. It stays in :attr:`procs`, exited, until :meth:`restart`
+        (:meth:`check_alive` reports it meanwhile)."""
+        p = self._proc(name)
+        p.popen.send_signal(sig)
+        return p.popen.wait(timeout)
+
+    def restart(self, name: str, wait: bool = True) -> None:
+        """Start the exited process ``name`` again with its spec (its log goes to
+        ``<name>.<n>.log``, the n-th restart); with ``wait``, until it is ready."""
+        p = self._proc(name)
+        if p.popen.poll() is None:
+            raise RuntimeError(f"{name} is still running")
+        if p.log is not None:
+            p.log.close()
+        self.procs.remove(p)
+        self._restarts[name] = self._restarts.get(name, 0) + 1
+        self._launch(p.spec, log_name=f"{name}.{self._restarts[name]}")
+        if wait:
+            self._wait(self.procs[-1:], self.ready_timeout)
+
+    def _proc(self, name: str) -> _Proc:
+        for p in self.procs:
+            if p.spec.name == name:
+                return p
+        raise KeyError(f"no process {name!r} in the graph")
 
     def check_alive(self) -> None:
         """Raise ``RuntimeError`` (with the log's tail) if a process has exited."""
