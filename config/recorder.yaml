@@ -1,4 +1,5 @@
 # primitive_wbc_record (primitive_wbc/recorder_node.py): every topic of the run to a bag.
+# Types, defaults, ranges: primitive_wbc/recorder_config.py SCHEMA; all start-up only.
 recorder:
   ros__parameters:
     bag_dir: bags            # bags go to <bag_dir>/<bag_name>/

@@ -1,6 +1,9 @@
 # Whole-body torque controller (wbc_controller_pkg): one control step per 1 ms of sim time.
 # Units: SI (N, N m, rad, s). Wrenches are the ones the environment exerts on the robot, world
 # axes, about the contact point (the link origin plus `offset`, m, in the link frame).
+# Types, defaults, ranges, read-only: wbc_controller_pkg/config.py SCHEMA (this file agrees
+# with it). Applied at run time (ros2 param set): mode, diagnostics_period, gains.*,
+# contacts.<link>.force / .torque; everything else is read-only (the QP is built once).
 torque_controller:
   ros__parameters:
     # paper: Eqs. 29-44 exactly | consistent: + unilateral, friction, CoP, torque limits,
@@ -148,7 +151,8 @@ torque_controller:
       limit: 8.0  # N, |xi| per axis (anti-windup clamp)
     # /reference_trajectory (JointTrajectory, latched): checked before it is stored; a refused
     # one is logged with the field at fault and the previous reference is kept. Its header
-    # stamp is its start, s of sim time (zero: the next tick).
+    # stamp is its start, s of sim time (primitive_server: its /clock at publication +
+    # trajectory_lead; zero: the next tick).
     trajectory:
       max_points: 20000  # more are refused from the count alone, before any conversion
       limit_tolerance: 0.02  # rad a point's position may lie beyond the URDF joint limits
