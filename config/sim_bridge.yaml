@@ -1,14 +1,33 @@
 # sim_bridge: the PyBullet world of the paper's scene (PAPER.md section 4): G1 seated in
 # front of a wall. ROS 2 parameter file; nested keys are dotted parameter names
 # (scene.wall.x). Lengths m, masses kg, angles rad, stiffness N/m, damping N s/m.
+# Types, defaults, ranges, read-only: sim_bridge_pkg/bridge_config.py SCHEMA (this file
+# agrees with it). Applied at run time: command_timeout, lockstep_timeout,
+# idle_publish_period, standard_topics_every, clock_every; the rest is read-only.
 sim_bridge:
   ros__parameters:
     # lockstep: one 1 ms step per state, with the first valid /joint_commands answering it
     # (its header stamp = the state's); realtime: 1 kHz wall clock
     step_mode: lockstep
     command_timeout: 0.02      # s, realtime: a command older than this (since the state it
-                               # answers) is not applied: damping torque (lockstep waits)
-    damping_gain: 2.0          # N m s/rad, the safe torque is -damping_gain * joint rate
+                               # answers) is not applied: the safe hold torque instead
+    # s of wall time, lockstep: after a controller has answered once, no valid answer to the
+    # current state for this long = the controller is gone: the world then steps in real
+    # time with the safe hold torque (safe and visible) until a valid answer comes, and
+    # lock-step resumes with it. Before the first answer (and after a reset) it waits. A
+    # live controller that is merely slow answers within milliseconds, even on a loaded
+    # machine: 3 s never fires on it (test_wbc_graph: bit-identical runs under load).
+    lockstep_timeout: 3.0
+    # Safe hold (what ros2_control's hold-position does): when commands stop, joint PD to the
+    # posture measured at that moment, plus gravity compensation from the simulated robot's
+    # Pinocchio model, clipped to the URDF effort limits. Gains per joint: Kp = min(kp_max,
+    # kp_cap m / dt^2), Kd = min(2 sqrt(Kp m), kd_cap m / dt), m = 1/(M^-1)_jj the effective
+    # inertia (smaller of the seated and reach postures): stable at dt (FACTS.md).
+    hold:
+      kp_max: 300.0            # N m/rad
+      kp_cap: 0.1
+      kd_cap: 0.25
+      gravity_compensation: true
     idle_publish_period: 0.1   # s (wall), lockstep: re-publish the state while waiting
     standard_topics_every: 10  # /joint_states, /base_state every n-th step (100 Hz)
     clock_every: 10            # /clock every n-th step (100 Hz; /robot_state: every step)
@@ -19,7 +38,7 @@ sim_bridge:
       dt: 0.001                # s, physics step (1 kHz)
       gravity: -9.81           # m/s^2 along world z
       solver_iterations: 50
-      clip_torque: true        # clip commands to the URDF effort limits
+      clip_torque: true        # clip commands to the URDF effort limits (must be true)
       gui: false
       ground:
         friction: 1.0
