@@ -717,8 +717,6 @@ def session_cases() -> list[Case]:
                     ("primitive_server", "synthesis.max_duration", -1.0),
                 ]
             ),
-            missing="one parameter schema per node (wt-b): diagnostics_period is accepted "
-            "whatever its value and not applied",
         ),
         Case(
             "params_runtime_bridge",
@@ -727,8 +725,6 @@ def session_cases() -> list[Case]:
             _bad_parameters(
                 [("sim_bridge", "scene.gravity", 0.0), ("sim_bridge", "step_mode", "realtime")]
             ),
-            missing="one parameter schema per node (wt-b): sim_bridge has no set-parameters "
-            "callback, every run-time change is accepted and ignored",
         ),
         Case(
             "synthesize_absurd_w_d",
@@ -785,7 +781,9 @@ def run_session(cases: list[Case], work: Path, name: str = "faults_session") -> 
 
     work = Path(work)
     bag_dir, log_dir = work / "bags", work / f"logs_{name}"
-    specs = experiment_specs(bag_dir, name, "consistent")
+    # separate processes: the faults are per node (kill -9 and restart of each, Ctrl-C of
+    # each); the composed loop's process is the two nodes at once
+    specs = experiment_specs(bag_dir, name, "consistent", layout="separate")
     graph = Graph(
         specs=specs,
         bag_dir=bag_dir,
@@ -920,7 +918,8 @@ def _node_argv(module: str, *params: str) -> list[str]:
 
 
 _READY = {
-    "sim_bridge_pkg.sim_bridge_node": "sim_bridge: ",
+    # the node's start-up line (a refusal also starts "sim_bridge: parameter ...")
+    "sim_bridge_pkg.sim_bridge_node": "[sim_bridge]: sim_bridge: ",
     "wbc_controller_pkg.torque_controller_node": "torque_controller: mode",
     "motion_primitive_pkg.primitive_server_node": "primitives (",
 }
@@ -1029,43 +1028,36 @@ def process_cases(bag: Path | None = None) -> list[Case]:
     """Start-up input, damaged files (``bag``: a recorded bag to damage copies of)."""
     sb, tc = "sim_bridge_pkg.sim_bridge_node", "wbc_controller_pkg.torque_controller_node"
     ps = "motion_primitive_pkg.primitive_server_node"
-    schema = "one parameter schema per node (wt-b): safety parameters that cannot be off"
-    one_line = "one parameter schema per node (wt-b): refused today, but by a ValueError traceback"
     return [
         Case(
             "startup_clip_torque_off",
             "sim_bridge -p scene.clip_torque:=false",
             "process",
             _startup_param(sb, "scene.clip_torque:=false"),
-            missing=schema,
         ),
         Case(
             "startup_negative_dt",
             "sim_bridge -p scene.dt:=-0.001",
             "process",
             _startup_param(sb, "scene.dt:=-0.001"),
-            missing=schema,
         ),
         Case(
             "startup_negative_timeout",
             "sim_bridge -p command_timeout:=-1.0",
             "process",
             _startup_param(sb, "command_timeout:=-1.0"),
-            missing=one_line,
         ),
         Case(
             "startup_controller_dt",
             "torque_controller -p dt:=-0.001",
             "process",
             _startup_param(tc, "dt:=-0.001"),
-            missing=one_line,
         ),
         Case(
             "startup_server_w_g",
             "primitive_server -p synthesis.w_g:=-1.0",
             "process",
             _startup_param(ps, "synthesis.w_g:=-1.0"),
-            missing=one_line,
         ),
         Case(
             "library_flipped_bytes",
@@ -1156,7 +1148,7 @@ def run_recorder_case(case: Case, work: Path, sim_s: float = 1.5) -> Result:
     work = Path(work)
     name = case.name
     log_dir = work / f"logs_{name}"
-    graph = scripted_graph(work / "bags", name, log_dir=log_dir)
+    graph = scripted_graph(work / "bags", name, log_dir=log_dir, layout="separate")
     res = Result(name=case.name, fault=case.fault, missing=case.missing)
     with graph:
         run_scripted(graph, sim_s, reach_trajectory())
@@ -1231,8 +1223,6 @@ NO_CONTROLLER = Case(
     "realtime for 3 s of sim time, its safe torque alone",
     "realtime",
     signal.SIGKILL,
-    missing="the bridge's safe joint-PD hold when commands stop (wt-b): today its safe torque "
-    "is joint damping only, the seated robot slumps",
 )
 
 
@@ -1249,9 +1239,12 @@ def run_without_controller(work: Path, sim_s: float = 3.0) -> Result:
     case = NO_CONTROLLER
     work = Path(work)
     log_dir = work / f"logs_{case.name}"
-    graph = scripted_graph(work / "bags", case.name, log_dir=log_dir)
+    # separate processes: the bridge alone, without the controller (composed, it is inside)
+    graph = scripted_graph(work / "bags", case.name, log_dir=log_dir, layout="separate")
     graph.specs = [
         replace(s, command=(*s.command, "-p", "step_mode:=realtime"))
+        if s.name == "sim_bridge"
+        else s
         for s in graph.specs
         if s.name != "torque_controller"
     ]

@@ -54,7 +54,6 @@ def test_ctrl_c_of_every_node_is_clean_and_loses_nothing(session):
     assert r.ok, _explain(r) + f" {r.extra}"
 
 
-@pytest.mark.xfail(strict=True, reason=faults.NO_CONTROLLER.missing)
 def test_seated_robot_stays_seated_without_commands(tmp_path):
     """sim_bridge in real time and no controller: 3 s on the bridge's safe torque alone
     (today damping only: tilt 59 deg, a joint at 10.3 rad/s)."""
