@@ -61,7 +61,6 @@ from primitive_wbc_interfaces.srv import ListPrimitives, Recognize, Synthesize
 NODE_NAME = "primitive_server"
 
 
-
 def _field(obj: Any, name: str, default: Any = None) -> Any:
     if isinstance(obj, dict):
         return obj.get(name, default)

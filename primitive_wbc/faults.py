@@ -503,24 +503,9 @@ def _garbage_state(inj: Injector, graph) -> dict:
 def _wild_stamp_state(inj: Injector, graph) -> dict:
     """A well-formed RobotState of the seated posture stamped 117 901 063 s (the stamp that
     made the recorder claim a 117 901 063 s bag)."""
-    from geometry_msgs.msg import Wrench
+    from primitive_wbc.graph_runs import seated_robot_state
 
-    from primitive_wbc.params import load_params
-    from primitive_wbc_interfaces.msg import RobotState
-
-    names = robot.joint_names(robot.load_pinocchio_model())
-    msg = RobotState()
-    msg.header.stamp.sec = 117_901_063
-    msg.joint_state.name = list(names)
-    msg.joint_state.position = [float(robot.SEATED_POSTURE.get(n, 0.0)) for n in names]
-    msg.joint_state.velocity = [0.0] * len(names)
-    msg.joint_state.effort = [0.0] * len(names)
-    msg.base.pose.pose.position.z = 0.4708
-    msg.base.pose.pose.orientation.w = 1.0
-    links = load_params("torque_controller")["contacts"]["names"]
-    msg.contacts.names = list(links)
-    msg.contacts.wrenches = [Wrench() for _ in links]
-    inj.state_pub.publish(msg)
+    inj.state_pub.publish(seated_robot_state(117_901_063))
     inj.spin_for(0.3)
     log = _controller_log(graph).read_text()
     reset = "went back in time" in log

@@ -175,6 +175,31 @@ def busy_load(n: int | None = None):
             p.wait()
 
 
+def seated_robot_state(stamp_sec: int = 0):
+    """A well-formed ``/robot_state`` of the seated posture at rest (every G1 joint by name,
+    the pelvis at its start pose, zero wrenches on the controller's configured contacts),
+    stamped ``stamp_sec`` s: what a peer that fakes the robot's state would send."""
+    from geometry_msgs.msg import Wrench
+
+    from primitive_wbc import robot
+    from primitive_wbc.params import load_params
+    from primitive_wbc_interfaces.msg import RobotState
+
+    names = robot.joint_names(robot.load_pinocchio_model())
+    msg = RobotState()
+    msg.header.stamp.sec = int(stamp_sec)
+    msg.joint_state.name = list(names)
+    msg.joint_state.position = [float(robot.SEATED_POSTURE.get(n, 0.0)) for n in names]
+    msg.joint_state.velocity = [0.0] * len(names)
+    msg.joint_state.effort = [0.0] * len(names)
+    msg.base.pose.pose.position.z = 0.4708  # m
+    msg.base.pose.pose.orientation.w = 1.0
+    links = load_params("torque_controller")["contacts"]["names"]
+    msg.contacts.names = list(links)
+    msg.contacts.wrenches = [Wrench() for _ in links]
+    return msg
+
+
 def stray_publisher(graph: Graph, count: int = 1000, rate_hz: float = 500.0) -> subprocess.Popen:
     """Start a peer on ``graph``'s domain that publishes ``count`` valid-looking
     ``/joint_commands`` (every joint by name, small finite efforts) at ``rate_hz``, stamped as

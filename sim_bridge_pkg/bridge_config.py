@@ -45,9 +45,7 @@ COLLISION_LINKS = [
 ]
 
 
-def _surface(
-    prefix: str, what: str, stiffness: float = 0.0, damping: float = 0.0
-) -> list[Param]:
+def _surface(prefix: str, what: str, stiffness: float = 0.0, damping: float = 0.0) -> list[Param]:
     return [
         Param(f"{prefix}.friction", 1.0, f"{what}: Coulomb friction coefficient", lo=0.0),
         Param(f"{prefix}.restitution", 0.0, f"{what}: restitution coefficient", lo=0.0, hi=1.0),

@@ -37,28 +37,15 @@ PUBLISHER = textwrap.dedent(
     import struct, time
     import rclpy
     from rclpy.serialization import serialize_message
-    from primitive_wbc import robot, topics
+    from primitive_wbc import topics
+    from primitive_wbc.graph_runs import seated_robot_state
     from primitive_wbc.node_utils import STREAM_QOS
-    from primitive_wbc.params import load_params
     from primitive_wbc_interfaces.msg import RobotState
-    from geometry_msgs.msg import Wrench
 
     rclpy.init()
     node = rclpy.create_node("state_flood")
     pub = node.create_publisher(RobotState, topics.ROBOT_STATE, STREAM_QOS)
-    names = robot.joint_names(robot.load_pinocchio_model())
-    posture = robot.SEATED_POSTURE
-    msg = RobotState()
-    msg.joint_state.name = list(names)
-    msg.joint_state.position = [float(posture.get(n, 0.0)) for n in names]
-    msg.joint_state.velocity = [0.0] * len(names)
-    msg.joint_state.effort = [0.0] * len(names)
-    msg.base.pose.pose.position.z = 0.4708
-    msg.base.pose.pose.orientation.w = 1.0
-    links = load_params("torque_controller")["contacts"]["names"]
-    msg.contacts.names = list(links)
-    msg.contacts.wrenches = [Wrench() for _ in links]
-    data = bytearray(serialize_message(msg))
+    data = bytearray(serialize_message(seated_robot_state()))
     k = 0
     try:
         while rclpy.ok():
