@@ -1241,6 +1241,10 @@ def run_without_controller(work: Path, sim_s: float = 3.0) -> Result:
     windows = read_windows(graph.bag_path)
     m = measure(windows[""], None, set())
     m["recovery_ms_sim"] = 0.0  # nothing to recover to without a controller
+    stamps = [st[0] for st in windows[""].states]
+    # the sim time the recorded states cover (real time on a loaded machine: the recorder may
+    # miss some of the 1 kHz states, which is not what this case measures)
+    res.extra["sim_span_s"] = (max(stamps) - min(stamps)) * 1e-9 if stamps else 0.0
     for key, value in m.items():
         setattr(res, key, value)
     res.node_deaths = len(deaths)

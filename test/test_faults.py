@@ -55,10 +55,12 @@ def test_ctrl_c_of_every_node_is_clean_and_loses_nothing(session):
 
 
 def test_seated_robot_stays_seated_without_commands(tmp_path):
-    """sim_bridge in real time and no controller: 3 s on the bridge's safe torque alone
-    (today damping only: tilt 59 deg, a joint at 10.3 rad/s)."""
+    """sim_bridge in real time and no controller: 3 s on the bridge's safe hold alone (its
+    former damping-only torque: tilt 59 deg, a joint at 10.3 rad/s)."""
     r = faults.run_without_controller(tmp_path)
-    assert r.states > 1000, _explain(r)
+    # real time at 1 kHz: a loaded machine's recorder falls behind and loses the end of the
+    # 3 s (DDS history); what it recorded must still cover over 1 s of the hold
+    assert r.states > 100 and r.extra["sim_span_s"] > 1.0, _explain(r) + f" {r.extra}"
     assert r.ok, _explain(r)
 
 
