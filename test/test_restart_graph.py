@@ -130,7 +130,8 @@ def window(states: dict, t0: float, t1: float) -> dict:
 
 @pytest.fixture
 def graph(tmp_path):
-    specs = experiment_specs(tmp_path / "bags", "restart", "consistent")
+    # separate processes: the controller is killed and restarted alone
+    specs = experiment_specs(tmp_path / "bags", "restart", "consistent", layout="separate")
     g = Graph(
         specs=specs,
         bag_dir=tmp_path / "bags",

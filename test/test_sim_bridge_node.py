@@ -544,7 +544,12 @@ def test_realtime_mode_rate_and_command_age(graph, tmp_path):
         deadline = time.monotonic() + 1.0
         answered = -1
         while time.monotonic() < deadline:  # answer the states as they come
+            # take every state in flight, then answer the newest: a client that took one
+            # message per answer fell ever further behind the 1 kHz stream on a loaded
+            # machine, and every answer came older than command_timeout (none applied)
             client.exe.spin_once(timeout_sec=0.01)
+            for _ in range(200):
+                client.exe.spin_once(timeout_sec=0.0)
             stamp = client.latest_stamp()
             if stamp != answered:
                 effort = 0.2 * np.sin(np.arange(29) + stamp * 1e-6)  # N m, one per state
