@@ -28,6 +28,22 @@ from primitive_wbc.demo import experiment_specs
 pytest.importorskip("pybullet")
 
 HOLD_S = 5.0  # s of sim time under the bridge's safe hold
+MID_REACH_HOLD_S = 2.0  # s of it mid-reach (the slow reach must still be under way after)
+
+
+def _wait_resumed(logs, count: int, timeout: float = 120.0) -> None:
+    """Until sim_bridge's log says lock-step resumed ``count`` times: a restarted controller
+    answers only once it is up, which on a loaded machine takes seconds of wall time, while
+    the bridge's hold runs on in real time."""
+    log = logs / "sim_bridge.log"
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        if log.exists() and log.read_text().count("lock-step resumed") >= count:
+            return
+        time.sleep(0.05)
+    raise AssertionError(f"lock-step not resumed {count} times within {timeout} s")
+
+
 MAX_TILT_DEG = 5.0
 MAX_JOINT_SPEED = 10.0  # rad/s
 WALL = 180.0  # s, the longest any phase may take on a loaded machine
@@ -63,6 +79,18 @@ class Probe:
             self.exe.spin_once(timeout_sec=0.05)
             if graph is not None:
                 graph.check_alive()
+        return self.t
+
+    def now(self) -> float:
+        """The sim time now: spin until a /clock newer than the last one taken arrives (the
+        probe does not spin while the test waits elsewhere, so ``t`` may be old)."""
+        old = self.t
+        deadline = time.monotonic() + WALL
+        while self.t <= old:
+            assert time.monotonic() < deadline, f"no /clock after {old:.3f} s"
+            self.exe.spin_once(timeout_sec=0.05)
+        for _ in range(20):  # the newest of those queued
+            self.exe.spin_once(timeout_sec=0.0)
         return self.t
 
     def synthesize(self, duration: float):
@@ -155,7 +183,7 @@ def test_controller_killed_and_restarted_robot_stays_seated(graph, tmp_path):
         probe.wait_sim(end + 0.5, graph)
         graph.kill("torque_controller")
         graph.restart("torque_controller")  # .1: receives the latched, ended reach
-        t_restart = probe.wait_sim(probe.t)
+        t_restart = probe.now()
         t_back = probe.wait_sim(t_restart + 2.0, graph)
         phases["restart after the reach"] = (t_restart, t_back)
         # 2. seated: the controller is killed; 5 s of sim time under the bridge's hold
@@ -167,9 +195,11 @@ def test_controller_killed_and_restarted_robot_stays_seated(graph, tmp_path):
         _, start, end = probe.synthesize(6.0)
         t_kill = probe.wait_sim(start + 1.5, graph)
         graph.kill("torque_controller")
-        phases["mid-reach hold"] = (t_kill, probe.wait_sim(t_kill + HOLD_S))
+        phases["mid-reach hold"] = (t_kill, probe.wait_sim(t_kill + MID_REACH_HOLD_S))
+        resumed = (logs / "sim_bridge.log").read_text().count("lock-step resumed")
         graph.restart("torque_controller")  # .3
-        t_restart = probe.wait_sim(probe.t)
+        _wait_resumed(logs, resumed + 1)  # the hold runs: it ends when the controller answers
+        t_restart = probe.now()
         t_back = probe.wait_sim(t_restart + 2.0, graph)
         assert t_back < end, "the slow reach ended before the restart: no join decision"
         phases["restart mid-reach"] = (t_restart, t_back)
