@@ -52,5 +52,5 @@ primitive_server:
     # s of sim time: a published /reference_trajectory is stamped with its start, the newest
     # /clock at publication + this lead (before any /clock: zero, the controller's next
     # tick), so a restarted controller never replays one that ended
-    trajectory_lead: 0.25
+    trajectory_lead: 1.0
     introspection: true        # service events (CONTENTS) for the recorder

@@ -224,10 +224,11 @@ SCHEMA = Schema(
         Param("transfer.min_duration", 0.3, "s, shortest transfer", **_S),
         Param(
             "trajectory_lead",
-            0.25,
+            1.0,
             "s of sim time between the newest /clock at publication and the start stamped on "
-            "/reference_trajectory (the controller receives it before then: 0.1 s was short "
-            "for a 1800-point trajectory on a loaded machine, it joined 0.15 s late)",
+            "/reference_trajectory (the controller must receive it before then: 0.25 s was "
+            "short for a 900-point trajectory with every CPU busy, it came 0.26 rad late and "
+            "was refused)",
             lo=0.0,
             hi=10.0,
             **_RT,

@@ -24,6 +24,7 @@ import pytest
 from primitive_wbc import topics
 from primitive_wbc.bringup import Graph
 from primitive_wbc.demo import experiment_specs
+from primitive_wbc.params import load_params
 
 pytest.importorskip("pybullet")
 
@@ -47,7 +48,8 @@ def _wait_resumed(logs, count: int, timeout: float = 120.0) -> None:
 MAX_TILT_DEG = 5.0
 MAX_JOINT_SPEED = 10.0  # rad/s
 WALL = 180.0  # s, the longest any phase may take on a loaded machine
-LEAD = 0.25  # s, primitive_server's trajectory_lead (config/primitive_server.yaml)
+#: s, primitive_server's trajectory_lead
+LEAD = float(load_params("primitive_server")["trajectory_lead"])
 
 
 class Probe:
