@@ -634,9 +634,8 @@ class SimBridge(Node):
                     self._run_holding(executor)
                     continue
                 executor.spin_once(timeout_sec=min(self.idle_publish_period, 0.1))
+                self.publish_if_idle()
                 now = time.monotonic()
-                if now - self._last_publish_wall > self.idle_publish_period:
-                    self.publish_state()
                 if (
                     self._armed
                     and not self._answered
