@@ -4,8 +4,10 @@ the closed loop without ROS; the composed loop in real time.
 Brings the graph up with :class:`primitive_wbc.bringup.Graph` (recorder, the lock-step pair,
 primitive_server) in each layout of the pair: ``composed`` (sim_bridge and torque_controller
 as two nodes of one process, the handoff a direct call: :mod:`primitive_wbc.composed`) and
-``separate`` (each its own process, DDS messages), with and without the recorder; once every
-node is ready it watches each for ``--window`` s of wall time:
+``separate`` (each its own process, DDS messages), with and without the recorder; composed,
+the recorder runs in the loop's process (the default: the loop's own topics written straight
+into the bag, ``composed``) or as a process of its own (``composed_recorder_process``). Once
+every node is ready it watches each for ``--window`` s of wall time:
 
 - ``rtf`` = sim time advanced / wall time, from the ``header.stamp`` of the controller's
   diagnostics (a low-rate topic, so watching costs the graph nothing);
@@ -121,9 +123,12 @@ def run(
     skip: list[str],
     pin: bool = True,
     layout: str = "composed",
+    recorder: str = "in_loop",
 ) -> dict:
-    name = f"graph_{layout}_{int(record)}_{int(pin)}"
-    specs = default_specs(tmp / "bags", name, record=record, pin=pin, layout=layout)
+    name = f"graph_{layout}_{int(record)}_{int(pin)}_{recorder}"
+    specs = default_specs(
+        tmp / "bags", name, record=record, pin=pin, layout=layout, recorder=recorder
+    )
     specs = [s for s in specs if s.name not in skip]
     if controller == "echo":
         specs = default_specs(tmp / "bags", name, record=record, pin=pin, layout="separate")
@@ -284,6 +289,7 @@ def main() -> None:
 
         in_proc = in_process(opts.window / 2)
         graph("composed", record=True, layout="composed")
+        graph("composed_recorder_process", record=True, layout="composed", recorder="process")
         graph("composed_no_recorder", record=False, layout="composed")
         graph("separate", record=True, layout="separate")
         graph("separate_no_recorder", record=False, layout="separate")
@@ -304,7 +310,9 @@ def main() -> None:
             "rtf_no_recorder": runs["composed_no_recorder"]["rtf"],
             "tick_us_p99": comp.get("tick_us_p99"),
             "tick_us_median": comp.get("tick_us_median"),
+            "rtf_recorder_process": runs["composed_recorder_process"]["rtf"],
             "with_recorder": comp,
+            "with_recorder_process": runs["composed_recorder_process"],
             "without_recorder": runs["composed_no_recorder"],
         },
         "separate": {

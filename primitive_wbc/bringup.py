@@ -2,10 +2,11 @@
 
 Layouts of the lock-step pair (``--layout``, :func:`default_specs`):
 
-- ``composed`` (default): the recorder, ``primitive_wbc_loop`` (sim_bridge and
-  torque_controller as two nodes of one process, the handoff a direct call:
-  :mod:`primitive_wbc.composed`) and ``primitive_server``. The loop starts with its world
-  paused (``start_paused``) and is released once every process is ready.
+- ``composed`` (default): ``primitive_wbc_loop`` (sim_bridge, torque_controller and the
+  recorder as three nodes of one process, the handoff a direct call, the loop's own topics
+  written straight into the bag: :mod:`primitive_wbc.composed`) and ``primitive_server``.
+  The loop starts with its world paused (``start_paused``) and is released once every
+  process is ready. ``recorder="process"`` runs the recorder as a process of its own.
 - ``separate``: the recorder, ``sim_bridge``, ``primitive_server`` and
   ``torque_controller`` as four processes (as ``ros2 run`` starts them; same protocol and
   topics).
@@ -140,6 +141,13 @@ class NodeSpec:
 LAYOUTS = ("composed", "separate")
 #: The composed process's name in a graph.
 LOOP = "loop"
+#: Where the composed layout's recorder runs (:func:`default_specs`).
+RECORDER_PLACES = ("in_loop", "process")
+
+
+def records(spec: NodeSpec) -> bool:
+    """Whether the process runs the recorder (as its only node or among several)."""
+    return spec.name == RECORDER or RECORDER in spec.hosts
 
 
 def with_params(specs: Sequence[NodeSpec], node: str, **params) -> list[NodeSpec]:
@@ -185,6 +193,7 @@ def default_specs(
     record: bool = True,
     pin: bool = True,
     layout: str = "composed",
+    recorder: str = "in_loop",
 ) -> list[NodeSpec]:
     """The graph of issue 5: recorder, sim_bridge, primitive_server, torque_controller.
 
@@ -202,17 +211,26 @@ def default_specs(
         False leaves the recorder out.
     pin
         Place the processes on CPUs (see the module docstring); needs 2 or more.
+    recorder
+        Composed layout: ``"in_loop"`` (default) runs the recorder in the loop's process,
+        which writes its own topics straight into the bag (``primitive_wbc_loop
+        --record``); ``"process"`` runs it as a process of its own, as in the separate
+        layout.
     """
     if layout not in LAYOUTS:
         raise ValueError(f"layout must be one of {LAYOUTS}, got {layout!r}")
+    if recorder not in RECORDER_PLACES:
+        raise ValueError(f"recorder must be one of {RECORDER_PLACES}, got {recorder!r}")
+    in_loop = record and layout == "composed" and recorder == "in_loop"
     config = default_config_dir() if config is None else Path(config)
     loop_cpus, other_cpus = _cpu_placement() if pin else (None, None)
     sim_topics = (topics.CLOCK, topics.ROBOT_STATE, topics.JOINT_STATES, topics.BASE_STATE)
     specs = []
     if record:
         name = bag_name or time.strftime("run_%Y%m%d_%H%M%S", time.gmtime())
-        params = ["-p", f"bag_dir:={Path(bag_dir).resolve()}", "-p", f"bag_name:={name}"]
-        params += ["-p", f"preset:={GRAPH_PRESET}"]
+        rec_params = {"bag_dir": Path(bag_dir).resolve(), "bag_name": name, "preset": GRAPH_PRESET}
+        params = [x for k, v in rec_params.items() for x in ("-p", f"{k}:={v}")]
+    if record and not in_loop:
         specs.append(
             NodeSpec(
                 RECORDER,
@@ -230,25 +248,30 @@ def default_specs(
     )
     if layout == "composed":
         loop_topics = (*sim_topics, topics.JOINT_COMMAND)
+        hosts = ("sim_bridge", "torque_controller") + ((RECORDER,) if in_loop else ())
         files = []
-        for node in ("sim_bridge", "torque_controller"):
+        for node in hosts:
             if (config / f"{node}.yaml").is_file():
                 files += ["--params-file", str(config / f"{node}.yaml")]
+        extra = ["-p", "sim_bridge:start_paused:=true"]
+        if in_loop:
+            extra += [x for k, v in rec_params.items() for x in ("-p", f"{RECORDER}:{k}:={v}")]
         command = (
             executable("primitive_wbc_loop"),
+            *(("--record",) if in_loop else ()),
             "--ros-args",
             *files,
-            "-p",
-            "sim_bridge:start_paused:=true",
+            *extra,
         )
         loop = NodeSpec(
             LOOP,
             command,
             publishers=loop_topics,
             services=(topics.SIM_RESET, topics.SIM_PAUSE),
+            nodes=(RECORDER,) if in_loop else (),
             recorded=loop_topics if rec else (),
             cpus=loop_cpus,
-            hosts=("sim_bridge", "torque_controller"),
+            hosts=hosts,
             starts_paused=True,
         )
         return [*specs, loop, server]
@@ -567,7 +590,7 @@ class Graph:
                     grace = (
                         self.stop_timeout if p.spec.stop_timeout is None else p.spec.stop_timeout
                     )
-                    if p.spec.name == RECORDER and p.spec.stop_timeout is None:
+                    if records(p.spec) and p.spec.stop_timeout is None:
                         grace *= 3  # it drains its queues and writes the summary
                     wait_s = grace if sig == signal.SIGINT else 5.0
                     try:
@@ -729,7 +752,7 @@ def main(args: list[str] | None = None) -> int:
     try:
         graph.start(stop_requested=lambda: bool(stop))
         if not stop:
-            recording = any(s.name == RECORDER for s in specs)
+            recording = any(records(s) for s in specs)
             where = f", recording to {graph.bag_path}" if recording else ""
             _log.info("graph up on ROS_DOMAIN_ID=%d%s; Ctrl-C to stop", graph.domain_id, where)
         while not stop:

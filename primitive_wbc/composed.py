@@ -30,6 +30,20 @@ counted. It costs a wake-up and a callback per step (measured: ~15 % more CPU pe
 A state the bridge re-publishes while it waits (paused, or idle) is answered as the separate
 controller does: counted, and the last command re-sent after 50 ms.
 
+``--record``: the recorder (:class:`~primitive_wbc.recorder_node.RecorderNode`, its
+parameters ``recorder:<name>``) is a third node of the process, what rosbag2's composable
+recorder is to a component container. The two nodes' own topics (``/robot_state``,
+``/clock``, ``/joint_states``, ``/base_state``, ``/joint_commands``,
+``/controller_diagnostics``) are written into the bag as they are published, from the
+serialized bytes and at their stamps (:meth:`RecorderNode.write_direct`): no DDS transport to
+a recorder process, which cost the loop more CPU per step than the physics (measured in
+``bench/bench_graph.py``: ``composed`` against ``composed_recorder_process``). Every other
+topic (the server's trajectories, services' events, ``/rosout``) is subscribed through DDS
+as by the recorder process. A publisher of one of the loop's topics in another process is
+then not recorded (the recorder warns); with ``--foreign-commands`` ``/joint_commands`` is
+subscribed, so foreign commands are recorded too. On a stop the recorder closes last: the
+two nodes are done, what other processes sent is drained, the bag is closed.
+
 ``step_mode: realtime``: the bridge steps every ``dt`` of wall time, and the controller
 answers each new state at once; the command for state k is applied in the step after it,
 scheduled ``dt`` after the step that produced state k. ``--timing PATH`` writes, per step,
@@ -52,6 +66,8 @@ from pathlib import Path
 import numpy as np
 import rclpy
 
+from primitive_wbc import topics
+from primitive_wbc.recorder_node import RecorderNode, format_counts
 from sim_bridge_pkg.sim_bridge_node import SimBridge
 from wbc_controller_pkg.torque_controller_node import TorqueControllerNode
 
@@ -91,12 +107,22 @@ class ComposedLoop:
         controller: TorqueControllerNode,
         timing: StepTiming | None = None,
         timing_path: Path | str | None = None,
+        recorder: RecorderNode | None = None,
     ) -> None:
         self.bridge = bridge
         self.controller = controller
-        self.nodes = [bridge, controller]
+        self.recorder = recorder
+        self.nodes = [bridge, controller] + ([recorder] if recorder is not None else [])
         self.timing = timing
         self.timing_path = timing_path
+        self._executor = None
+        if recorder is not None:  # the loop's own topics straight into the bag
+            for node in (bridge, controller):
+                for topic, type_name, qos in node.recorded_publications():
+                    if topic == topics.JOINT_COMMAND and bridge.subscribes_commands:
+                        continue  # subscribed: the foreign commands are recorded too
+                    recorder.record_direct(topic, type_name, qos, node.get_name())
+                node.record = recorder.write_direct
         world = bridge.world
         controller.attach_state_source(world.joint_names, world.contact_links)
         bridge.attach_controller(controller.joint_names)
@@ -148,6 +174,7 @@ class ComposedLoop:
 
     def run(self, executor) -> None:
         """Spin until shutdown (lock-step or real time, the bridge's ``step_mode``)."""
+        self._executor = getattr(executor, "_executor", executor)  # for the recorder's drain
         if self.bridge.step_mode == "lockstep":
             self._run_lockstep(executor)
         else:
@@ -197,9 +224,26 @@ class ComposedLoop:
         try:
             self.controller.close()
         finally:
-            self.bridge.close()
-            if self.timing is not None and self.timing_path is not None:
-                self.timing.save(self.timing_path)
+            try:
+                self.bridge.close()
+            finally:
+                if self.timing is not None and self.timing_path is not None:
+                    self.timing.save(self.timing_path)
+                if self.recorder is not None:
+                    self._close_recorder()
+
+    def _close_recorder(self) -> None:
+        """The recorder last: every publisher of this process is done; what other processes
+        sent is drained, then the bag is closed and its counts printed."""
+        rec = self.recorder
+        for node in (self.bridge, self.controller):
+            node.record = None
+        try:
+            if self._executor is not None and rclpy.ok():
+                rec.drain(self._executor)
+        finally:
+            summary = rec.close()
+            print(format_counts(summary), flush=True)
 
 
 def main(args=None) -> None:
@@ -214,6 +258,12 @@ def main(args=None) -> None:
         "--timing", type=Path, default=None, help="realtime: per-step wall times to this .npz"
     )
     parser.add_argument(
+        "--record",
+        action="store_true",
+        help="run the recorder in this process too (its parameters: recorder:<name>); the "
+        "loop's own topics go straight into the bag",
+    )
+    parser.add_argument(
         "--foreign-commands",
         action="store_true",
         help="subscribe to /joint_commands: count (and ignore) other publishers' commands",
@@ -221,15 +271,21 @@ def main(args=None) -> None:
     opts = parser.parse_args(remove_ros_args(args)[1:])
 
     def make() -> ComposedLoop:
-        bridge = SimBridge(subscribe_commands=opts.foreign_commands)
+        made = []
         try:
+            recorder = RecorderNode() if opts.record else None
+            if recorder is not None:
+                made.append(recorder)
+            bridge = SimBridge(subscribe_commands=opts.foreign_commands)
+            made.append(bridge)
             controller = TorqueControllerNode(subscribe_state=False)
         except BaseException:
-            bridge.close()
-            bridge.destroy_node()
+            for node in reversed(made):
+                node.close()
+                node.destroy_node()
             raise
         timing = StepTiming() if opts.timing else None
-        return ComposedLoop(bridge, controller, timing, opts.timing)
+        return ComposedLoop(bridge, controller, timing, opts.timing, recorder)
 
     spin_node(make, args, executor_factory=EventsExecutor)
 

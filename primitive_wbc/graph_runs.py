@@ -207,15 +207,17 @@ def stray_publisher(graph: Graph, count: int = 1000, rate_hz: float = 500.0) -> 
 
     It starts once every subscriber of the graph's ``/joint_commands`` has matched it (the
     bridge, if it takes DDS commands: separate, or composed with ``--foreign-commands``; the
-    recorder, if recording): under load discovery takes seconds, and the commands sent
-    before a subscription matched never reach it."""
+    recorder, if recording and not in the loop's process): under load discovery takes
+    seconds, and the commands sent before a subscription matched never reach it."""
     from primitive_wbc.bringup import LOOP, RECORDER
 
     names = {s.name: s for s in graph.specs}
-    bridge = "sim_bridge" in names or (
-        LOOP in names and "--foreign-commands" in names[LOOP].command
-    )
-    subscribers = max(1, (RECORDER in names) + bridge)
+    loop = names[LOOP].command if LOOP in names else ()
+    bridge = "sim_bridge" in names or "--foreign-commands" in loop
+    # a recorder in the loop's process takes the loop's commands directly, unless foreign
+    # ones are to be heard (primitive_wbc.composed)
+    recorder = RECORDER in names or ("--record" in loop and "--foreign-commands" in loop)
+    subscribers = recorder + bridge
     return subprocess.Popen(
         [sys.executable, "-m", "primitive_wbc.graph_runs", "--stray", str(count), str(rate_hz)]
         + [str(subscribers)],

@@ -131,7 +131,13 @@ class RecorderNode(Node):
         max_ahead = float(p["stamp_max_ahead"])
         self.include = re.compile(p["include"]) if p["include"] else None
         self.exclude = re.compile(p["exclude"]) if p["exclude"] else None
-        self.bag = BagWriter(Path(p["bag_dir"]) / name, compression=p["compression"])
+        try:
+            self.bag = BagWriter(Path(p["bag_dir"]) / name, compression=p["compression"])
+        except FileExistsError:  # never into (or over) an earlier bag
+            raise ParameterError(
+                f"parameter bag_name = {name!r}: {Path(p['bag_dir']) / name} exists already "
+                "(choose another bag_name, or leave it empty for run_<UTC date_time>)"
+            ) from None
         self.sim = SimClock(round(max_ahead * 1e9))
         self.stamp_topics = {t.strip() for t in p["stamp_topics"].split(",") if t.strip()}
         self.received = 0
@@ -141,6 +147,9 @@ class RecorderNode(Node):
         self._unverified: set[str] = set()  # preset subscriptions not yet checked
         self._skipped: set[str] = set()
         self._clock_only = None
+        #: topics written by :meth:`write_direct` (no subscription) -> their publishers' node
+        #: names in this process, and the number of publishers last seen on the topic
+        self._direct: dict[str, tuple[frozenset[str], int]] = {}
         for topic, (type_name, latched) in parse_preset(p["preset"]).items():
             if self._wanted(topic) and self._subscribe(topic, type_name, True, latched):
                 self._unverified.add(topic)
@@ -164,10 +173,76 @@ class RecorderNode(Node):
             return False
         return not (self.exclude is not None and self.exclude.search(topic))
 
+    # ---- publishers in this process (primitive_wbc.composed) -----------------------------
+
+    def record_direct(self, topic: str, type_name: str, qos: QoSProfile, node: str) -> bool:
+        """Take ``topic`` from the publisher of node ``node`` in this process by
+        :meth:`write_direct`, without a subscription: no DDS transport, no callback, no copy
+        (what rosbag2's composable recorder gains from intra-process messages).
+
+        Publishers of ``topic`` in other processes are then not recorded; discovery warns
+        once if one appears. Returns whether the topic is recorded (``include`` /
+        ``exclude``).
+        """
+        if not self._wanted(topic):
+            return False
+        sub = self._subs.pop(topic, None)
+        if sub is not None:  # a preset subscription: replaced
+            self.destroy_subscription(sub)
+            self._unverified.discard(topic)
+        nodes, _ = self._direct.get(topic, (frozenset(), 0))
+        self._direct[topic] = (nodes | {node}, 0)
+        if topic not in self.bag.topics:
+            self.bag.add_topic(topic, type_name, [offered_profile(qos)])
+        self._types[topic] = type_name
+        self.get_logger().info(f"recording {topic} [{type_name}] from {node} in this process")
+        return True
+
+    def write_direct(self, topic: str, data: bytes, t_ns: int) -> None:
+        """Record one serialized message of a :meth:`record_direct` topic, sim time ``t_ns``
+        (its stamp); ``/clock`` and ``stamp_topics`` advance the sim time as when received."""
+        if topic not in self._direct:
+            return
+        if topic == topics.CLOCK:
+            self.sim.clock(t_ns)
+        elif topic in self.stamp_topics:
+            self.sim.stamp(topic, t_ns)
+        self.bag.write(topic, data, t_ns)
+
+    def _check_direct(self) -> None:
+        """Warn once per topic when a direct topic gets a publisher in another process."""
+        for topic, (nodes, seen) in self._direct.items():
+            n = self.count_publishers(topic)
+            if n <= seen:
+                continue
+            self._direct[topic] = (nodes, n)
+            others = sorted({e.node_name for e in self.get_publishers_info_by_topic(topic)} - nodes)
+            if others:
+                self.get_logger().warn(
+                    f"{topic} is recorded from {sorted(nodes)} in this process only: the "
+                    f"messages of {others} are not in the bag"
+                )
+
+    def drain(self, executor) -> None:
+        """After a stop: take what is queued until nothing came for ``drain_quiet`` s (at
+        most ``drain_max`` s, for publishers that keep going)."""
+        self.destroy_timer(self.discovery_timer)
+        last, quiet_since = self.received, time.monotonic()
+        drain_end = quiet_since + self.drain_max
+        while time.monotonic() - quiet_since < self.drain_quiet and rclpy.ok():
+            executor.spin_once(timeout_sec=0.01)
+            if self.received != last:
+                last, quiet_since = self.received, time.monotonic()
+            if time.monotonic() > drain_end:
+                self.get_logger().warn(f"still receiving after {self.drain_max} s: closing")
+                break
+
     def discovery_callback(self) -> None:
         """Subscribe to each new topic that has a publisher; adapt preset subscriptions."""
+        if self._direct:
+            self._check_direct()
         for topic, _ in self.get_topic_names_and_types():
-            if topic in self._skipped or not self._wanted(topic):
+            if topic in self._skipped or topic in self._direct or not self._wanted(topic):
                 continue
             if topic in self._subs and topic not in self._unverified:
                 continue
@@ -364,17 +439,7 @@ def main(args: list[str] | None = None) -> None:
         executor.add_node(node)
         while not stop and rclpy.ok():
             executor.spin_once(timeout_sec=0.05)
-        # Drain what is queued already: until nothing came for drain_quiet seconds.
-        node.destroy_timer(node.discovery_timer)
-        last, quiet_since = node.received, time.monotonic()
-        drain_end = quiet_since + node.drain_max
-        while time.monotonic() - quiet_since < node.drain_quiet and rclpy.ok():
-            executor.spin_once(timeout_sec=0.01)
-            if node.received != last:
-                last, quiet_since = node.received, time.monotonic()
-            if time.monotonic() > drain_end:
-                node.get_logger().warn(f"still receiving after {node.drain_max} s: closing")
-                break
+        node.drain(executor)  # what is queued already
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     except ParameterError as err:  # a bad start-up value: one line naming it, exit status 2

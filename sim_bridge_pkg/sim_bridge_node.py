@@ -174,6 +174,11 @@ class SimBridge(Node):
         self._stats_physics = 0.0
         self._stats_steps = 0
 
+        #: called as ``record(topic, data, t_ns)`` with every serialized message of the
+        #: 1 kHz stream (``/clock``, ``/robot_state``, ``/base_state``, ``/joint_states``) and
+        #: its sim time: an in-process recorder (:mod:`primitive_wbc.composed`)
+        self.record = None
+
         reliable, latched = STREAM_QOS, LATCHED_QOS
         self._pub_clock = self.create_publisher(Clock, topics.CLOCK, reliable)
         self._pub_joints = self.create_publisher(JointState, topics.JOINT_STATES, reliable)
@@ -181,6 +186,8 @@ class SimBridge(Node):
         self._pub_state = self.create_publisher(RobotState, topics.ROBOT_STATE, reliable)
         self._pub_description = self.create_publisher(String, topics.ROBOT_DESCRIPTION, latched)
         self._command_reader = CdrReader(cdr.JOINT_STATE)
+        #: whether /joint_commands is subscribed (foreign commands are heard and counted)
+        self.subscribes_commands = subscribe_commands
         if subscribe_commands:
             self.create_subscription(
                 JointState, topics.JOINT_COMMAND, self.joint_commands_callback, reliable, raw=True
@@ -343,10 +350,18 @@ class SimBridge(Node):
         self._loop_rejected[0] = self.n_rejected
         # /clock and the standard topics at their rates, and with every idle re-publication
         idle = w.steps == self._last_published_step
+        record = self.record
+        t_ns = w.steps * self._dt_ns
         if w.steps % self.clock_every == 0 or idle:
             self._raw_clock.set_stamp(sec, nanosec)
-            self._pub_clock.publish(self._raw_clock.data())
-        self._pub_state.publish(state.data())
+            data = self._raw_clock.data()
+            self._pub_clock.publish(data)
+            if record is not None:
+                record(topics.CLOCK, data, t_ns)
+        data = state.data()
+        self._pub_state.publish(data)
+        if record is not None:
+            record(topics.ROBOT_STATE, data, t_ns)
         standard = w.steps % self.standard_every == 0 or idle
         if standard:
             odom, js = self._raw_odom, self._raw_js
@@ -357,13 +372,30 @@ class SimBridge(Node):
             js.views["position"][:] = views["position"]
             js.views["velocity"][:] = views["velocity"]
             js.views["effort"][:] = views["effort"]
-            self._pub_base.publish(odom.data())
-            self._pub_joints.publish(js.data())
+            base, joints = odom.data(), js.data()
+            self._pub_base.publish(base)
+            self._pub_joints.publish(joints)
+            if record is not None:
+                record(topics.BASE_STATE, base, t_ns)
+                record(topics.JOINT_STATES, joints, t_ns)
         if not idle:
             self.state_serial += 1
         self.publish_serial += 1
         self._last_published_step = w.steps
         self._last_publish_wall = time.monotonic()
+
+    def recorded_publications(self) -> list[tuple[str, str, object]]:
+        """(topic, type, QoS profile) of each publication passed to :attr:`record`."""
+        return [
+            (topics.CLOCK, "rosgraph_msgs/msg/Clock", self._pub_clock.qos_profile),
+            (
+                topics.ROBOT_STATE,
+                "primitive_wbc_interfaces/msg/RobotState",
+                self._pub_state.qos_profile,
+            ),
+            (topics.BASE_STATE, "nav_msgs/msg/Odometry", self._pub_base.qos_profile),
+            (topics.JOINT_STATES, "sensor_msgs/msg/JointState", self._pub_joints.qos_profile),
+        ]
 
     def publish_if_idle(self) -> None:
         """Re-publish the state if nothing went out for ``idle_publish_period`` s (wall)."""

@@ -185,3 +185,82 @@ def test_composed_loop_in_real_time(tmp_path):
         if proc.poll() is None:
             stop_process(proc)
         log.close()
+
+
+def test_recorder_in_the_loop_process_writes_the_loop_topics_directly(tmp_path):
+    """``--record``: the recorder is a third node of the process. The loop's own topics go
+    straight into the bag (every state once, at its stamp; every command with the stamp it
+    answers), another process's topics through DDS as usual; a publisher of a loop topic in
+    another process is warned about (its messages are not recorded); SIGINT closes the bag.
+    Read back with mcap's own reader."""
+    from mcap.reader import make_reader
+    from rclpy.serialization import deserialize_message
+    from std_msgs.msg import String
+
+    from primitive_wbc.recording import read_summary
+
+    config = config_dir()
+    bag_args = ["-p", f"recorder:bag_dir:={tmp_path}", "-p", "recorder:bag_name:=inloop"]
+    command = [
+        executable("primitive_wbc_loop"),
+        "--record",
+        "--ros-args",
+        *[
+            x
+            for n in ("sim_bridge", "torque_controller", "recorder")
+            for x in ("--params-file", str(config / f"{n}.yaml"))
+        ],
+        "-p",
+        "sim_bridge:start_paused:=true",
+        *bag_args,
+    ]
+    log = open(tmp_path / "loop.log", "w")  # noqa: SIM115
+    proc = subprocess.Popen(command, env=isolated_ros_env(), stdout=log, stderr=subprocess.STDOUT)
+    rclpy.init()
+    node = Client()
+    marker = node.create_publisher(String, "/test_marker", STREAM_QOS)
+    node.create_publisher(RobotState, topics.ROBOT_STATE, STREAM_QOS)  # a foreign publisher
+    try:
+        assert node.spin_until(lambda: node.states, 60.0), (tmp_path / "loop.log").read_text()
+        assert node.spin_until(lambda: marker.get_subscription_count() > 0, 30.0)
+        marker.publish(String(data="hello"))
+        assert node.call(SetBool, topics.SIM_PAUSE, SetBool.Request(data=False)).success
+        assert node.spin_until(lambda: _ns(node.states[-1].header.stamp) >= 300 * MS, 60.0)
+        marker.publish(String(data="bye"))
+        node.spin_until(lambda: False, 0.5)
+        assert stop_process(proc) == 0, (tmp_path / "loop.log").read_text()[-3000:]
+    finally:
+        node.destroy_node()
+        rclpy.try_shutdown()
+        if proc.poll() is None:
+            stop_process(proc)
+        log.close()
+    text = (tmp_path / "loop.log").read_text()
+    assert "Traceback" not in text
+    assert (
+        "recording /robot_state [primitive_wbc_interfaces/msg/RobotState] from sim_bridge" in text
+    )
+    assert "/robot_state is recorded from ['sim_bridge'] in this process only" in text
+    bag = tmp_path / "inloop"
+    assert (bag / "metadata.yaml").is_file()
+    states, commands, markers = [], [], []
+    with open(bag / "inloop_0.mcap", "rb") as f:
+        for _schema, channel, message in make_reader(f).iter_messages():
+            if channel.topic == topics.ROBOT_STATE:
+                msg = deserialize_message(message.data, RobotState)
+                assert message.log_time == _ns(msg.header.stamp)  # recorded at its sim time
+                states.append(_ns(msg.header.stamp))
+            elif channel.topic == topics.JOINT_COMMAND:
+                msg = deserialize_message(message.data, JointState)
+                assert message.log_time == _ns(msg.header.stamp)
+                commands.append(_ns(msg.header.stamp))
+            elif channel.topic == "/test_marker":
+                markers.append(deserialize_message(message.data, String).data)
+    moving = sorted(set(states))
+    assert moving == list(range(0, moving[-1] + 1, MS)) and moving[-1] >= 300 * MS
+    assert states.count(0) >= 1 and len(states) - len(moving) == states.count(0) - 1
+    assert set(range(0, moving[-1], MS)) <= set(commands)  # every state answered, in the bag
+    assert markers == ["hello", "bye"]
+    summary = read_summary(bag)
+    assert summary.counts()[topics.ROBOT_STATE] == len(states)
+    assert summary.counts()[topics.CLOCK] > 0 and summary.counts()[topics.JOINT_STATES] > 0

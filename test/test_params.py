@@ -135,3 +135,23 @@ def test_a_bad_start_up_value_stops_the_node_with_one_line_naming_it(module, arg
     assert "Traceback" not in out, out[-2000:]
     lines = [ln for ln in proc.stderr.splitlines() if f"parameter {name}" in ln]
     assert len(lines) == 1, out[-2000:]
+
+
+def test_the_recorder_refuses_an_existing_bag_and_leaves_it_alone(tmp_path):
+    old = tmp_path / "run1"
+    old.mkdir()
+    (old / "run1_0.mcap").write_bytes(b"earlier run")
+    proc = subprocess.run(
+        [sys.executable, "-m", "primitive_wbc.recorder_node", "--ros-args"]
+        + ["-p", f"bag_dir:={tmp_path}", "-p", "bag_name:=run1"],
+        env=isolated_ros_env(),
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
+    out = proc.stdout + proc.stderr
+    assert proc.returncode == 2 and "Traceback" not in out, out[-2000:]
+    assert len([ln for ln in proc.stderr.splitlines() if "parameter bag_name" in ln]) == 1
+    assert "exists already" in proc.stderr
+    assert sorted(p.name for p in old.iterdir()) == ["run1_0.mcap"]
+    assert (old / "run1_0.mcap").read_bytes() == b"earlier run"

@@ -146,14 +146,31 @@ def test_default_specs_compose_the_lockstep_pair(tmp_path):
     from primitive_wbc.bringup import LOOP, with_params
 
     specs = default_specs(tmp_path, "run1")
-    assert [s.name for s in specs] == [RECORDER, LOOP, "primitive_server"]
-    loop = with_params(specs, "torque_controller", mode="paper")[1]
-    assert loop.command[0].endswith("/primitive_wbc_loop")
+    assert [s.name for s in specs] == [LOOP, "primitive_server"]  # the recorder in the loop
+    loop = with_params(specs, "torque_controller", mode="paper")[0]
+    assert loop.command[0].endswith("/primitive_wbc_loop") and "--record" in loop.command
+    assert loop.hosts == ("sim_bridge", "torque_controller", RECORDER)
+    assert loop.nodes == (RECORDER,)
     files = [loop.command[i + 1] for i, x in enumerate(loop.command) if x == "--params-file"]
-    assert [Path(f).name for f in files] == ["sim_bridge.yaml", "torque_controller.yaml"]
+    assert [Path(f).name for f in files] == [
+        "sim_bridge.yaml",
+        "torque_controller.yaml",
+        "recorder.yaml",
+    ]
     assert "sim_bridge:start_paused:=true" in loop.command and loop.starts_paused
     assert "torque_controller:mode:=paper" in loop.command
+    assert f"recorder:bag_dir:={tmp_path.resolve()}" in loop.command
+    assert "recorder:bag_name:=run1" in loop.command
     assert "/joint_commands" in loop.recorded and "/robot_state" in loop.recorded
+    # the recorder as a process of its own, and no recorder
+    own = default_specs(tmp_path, "run1", recorder="process")
+    assert [s.name for s in own] == [RECORDER, LOOP, "primitive_server"]
+    assert "--record" not in own[1].command and RECORDER not in own[1].hosts
+    bare = default_specs(tmp_path, "run1", record=False)
+    assert [s.name for s in bare] == [LOOP, "primitive_server"]
+    assert "--record" not in bare[0].command and not bare[0].recorded
+    with pytest.raises(ValueError, match="recorder"):
+        default_specs(tmp_path, "run1", recorder="thread")
     separate = with_params(default_specs(tmp_path, "run1", layout="separate"), "sim_bridge", x=1)
     by_name = {s.name: s for s in separate}
     assert "x:=1" in by_name["sim_bridge"].command

@@ -151,8 +151,11 @@ def test_composed_and_separate_layouts_same_run(tmp_path):
         with graph:
             names = [p.spec.name for p in graph.procs]
             _run(graph, SAME_RUN_S, _reach_trajectory())
-        expected = ["loop"] if layout == "composed" else ["sim_bridge", "torque_controller"]
-        assert names == ["recorder", *expected]
+        # composed: the recorder is a node of the loop's process
+        expected = (
+            ["loop"] if layout == "composed" else ["recorder", "sim_bridge", "torque_controller"]
+        )
+        assert names == expected
         _assert_lockstep(graph.bag_path)
         series[layout] = state_series(graph.bag_path)
     same = compare_states(series["composed"], series["separate"])

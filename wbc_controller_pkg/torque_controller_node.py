@@ -43,7 +43,7 @@ import time
 
 import numpy as np
 from rclpy.node import Node
-from rclpy.serialization import deserialize_message
+from rclpy.serialization import deserialize_message, serialize_message
 from sensor_msgs.msg import JointState
 from trajectory_msgs.msg import JointTrajectory
 
@@ -189,6 +189,9 @@ class TorqueControllerNode(Node):
         self.n_ticks = 0
         #: called with every serialized command published (the composed loop's bridge)
         self.on_publish = None
+        #: called as ``record(topic, data, t_ns)`` with every serialized command and
+        #: diagnostics message and its stamp (sim time): an in-process recorder
+        self.record = None
 
         reliable, latched = STREAM_QOS, LATCHED_QOS
         self.pub_cmd = self.create_publisher(JointState, topics.JOINT_COMMAND, reliable)
@@ -420,6 +423,9 @@ class TorqueControllerNode(Node):
         self._last_sent_wall = time.monotonic()
         if self.on_publish is not None:
             self.on_publish(data)
+        if self.record is not None and self._last_key is not None:
+            sec, nanosec = self._last_key
+            self.record(topics.JOINT_COMMAND, data, sec * 1_000_000_000 + nanosec)
 
     def state_repeated(self) -> None:
         """The state answered last came again (a re-publication while the world waits):
@@ -470,6 +476,23 @@ class TorqueControllerNode(Node):
             self._fill_wrench(cd.commanded, np.nan_to_num(c["commanded"]))
             d.contacts.append(cd)
         self.pub_diag.publish(d)
+        if self.record is not None:
+            self.record(
+                topics.CONTROLLER_DIAGNOSTICS,
+                serialize_message(d),
+                stamp[0] * 1_000_000_000 + stamp[1],
+            )
+
+    def recorded_publications(self) -> list[tuple[str, str, object]]:
+        """(topic, type, QoS profile) of each publication passed to :attr:`record`."""
+        return [
+            (topics.JOINT_COMMAND, "sensor_msgs/msg/JointState", self.pub_cmd.qos_profile),
+            (
+                topics.CONTROLLER_DIAGNOSTICS,
+                "primitive_wbc_interfaces/msg/ControllerDiagnostics",
+                self.pub_diag.qos_profile,
+            ),
+        ]
 
     @staticmethod
     def _fill_wrench(msg, w: np.ndarray) -> None:
