@@ -707,6 +707,13 @@ def main(args: list[str] | None = None) -> int:
         help="composed (default): sim_bridge and torque_controller in one process "
         "(primitive_wbc_loop); separate: each in its own",
     )
+    parser.add_argument(
+        "--recorder",
+        choices=RECORDER_PLACES,
+        default="in_loop",
+        help="composed layout: the recorder in the loop's process (in_loop, default: the "
+        "loop's topics straight into the bag) or a process of its own",
+    )
     parser.add_argument("--domain-id", type=int, default=None, help="ROS_DOMAIN_ID of the graph")
     parser.add_argument("--log-dir", default=None, help="node logs to files here")
     parser.add_argument("--timeout", type=float, default=60.0, help="s for each node to be ready")
@@ -739,6 +746,7 @@ def main(args: list[str] | None = None) -> int:
             record=not opts.no_record,
             pin=not opts.no_pin,
             layout=opts.layout,
+            recorder=opts.recorder,
         )
     graph = Graph(
         specs=specs,
