@@ -240,6 +240,8 @@ class ComposedLoop:
             node.record = None
         try:
             if self._executor is not None and rclpy.ok():
+                for node in (self.bridge, self.controller):  # closed: no more callbacks
+                    self._executor.remove_node(node)
                 rec.drain(self._executor)
         finally:
             summary = rec.close()
