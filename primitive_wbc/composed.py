@@ -126,7 +126,8 @@ class ComposedLoop:
         world = bridge.world
         controller.attach_state_source(world.joint_names, world.contact_links)
         bridge.attach_controller(controller.joint_names)
-        controller.on_publish = bridge.own_command_published
+        if bridge.subscribes_commands:  # its DDS copies of our commands are not foreign
+            controller.on_publish = bridge.own_command_published
         self._dt_ns = int(round(world.dt * 1e9))
         self._state_serial = -1  # the bridge's last state answered
         self._publish_serial = -1
