@@ -5,6 +5,8 @@
 
 from __future__ import annotations
 
+import faulthandler
+import os
 import signal
 import sys
 import threading
@@ -127,13 +129,84 @@ class StoppableExecutor:
         return getattr(self._executor, name)
 
 
-def _install_stop_handlers(stop: threading.Event) -> dict:
-    """SIGINT and SIGTERM set ``stop`` (a second one raises KeyboardInterrupt at once).
+#: s a node may take from its first stop signal (or the end of its loop) to its exit before
+#: :func:`spin_node`'s watchdog dumps every thread's stack to stderr and exits with status 1.
+#: Below the bring-up's SIGINT grace (``Graph.stop_timeout``, 10 s), so a stuck node leaves
+#: its stack in its log instead of waiting for SIGKILL.
+SHUTDOWN_TIMEOUT_S = 8.0
+#: Exit status of a node whose shutdown outlived its watchdog (faulthandler's ``_exit(1)``).
+WATCHDOG_EXIT_STATUS = 1
+
+
+class ShutdownWatchdog:
+    """Bounds a node's shutdown: :meth:`arm` starts faulthandler's watchdog, a C thread that
+    needs no GIL, so it fires even while the main thread is stuck inside a C call (PyBullet,
+    rcl, Fast DDS) with the GIL held, where no Python signal handler can run. When it fires,
+    it writes every thread's stack to stderr and ends the process (``_exit(1)``).
+
+    :meth:`watch_signals` also arms it from a thread of its own when SIGINT / SIGTERM arrives
+    (through :func:`signal.set_wakeup_fd`, written by the interpreter's C-level handler), for
+    a main thread stuck in a C call that released the GIL: the Python handler runs only when
+    the main thread returns to Python, and until then the stop signals seemed ignored.
+    """
+
+    def __init__(self, timeout_s: float = SHUTDOWN_TIMEOUT_S) -> None:
+        if not timeout_s > 0.0:
+            raise ValueError(f"shutdown timeout must be > 0 s, got {timeout_s}")
+        self.timeout_s = float(timeout_s)
+        self.armed = False
+        self._lock = threading.Lock()
+        self._pipe: tuple[int, int] | None = None
+        self._previous_fd: int | None = None
+
+    def arm(self) -> None:
+        """Start the countdown (once: a later call keeps the first deadline)."""
+        with self._lock:
+            if self.armed:
+                return
+            self.armed = True
+            faulthandler.dump_traceback_later(self.timeout_s, exit=True, file=sys.__stderr__)
+
+    def watch_signals(self) -> None:
+        """Arm on the first stop signal, wherever the main thread is (main thread only)."""
+        r, w = os.pipe()
+        os.set_blocking(w, False)
+        self._pipe = (r, w)
+        self._previous_fd = signal.set_wakeup_fd(w, warn_on_full_buffer=False)
+
+        def wait_for_signal() -> None:
+            try:
+                while True:
+                    data = os.read(r, 64)
+                    if not data:
+                        return
+                    if any(b in (signal.SIGINT, signal.SIGTERM) for b in data):
+                        self.arm()
+            except OSError:  # closed by close()
+                return
+
+        threading.Thread(target=wait_for_signal, name="stop_signal_watch", daemon=True).start()
+
+    def close(self) -> None:
+        """Cancel the countdown, restore the wakeup fd (the process is done)."""
+        faulthandler.cancel_dump_traceback_later()
+        if self._pipe is not None:
+            signal.set_wakeup_fd(-1 if self._previous_fd is None else self._previous_fd)
+            for fd in self._pipe[::-1]:  # the writer first: the reader sees end of file
+                os.close(fd)
+            self._pipe = None
+
+
+def _install_stop_handlers(stop: threading.Event, watchdog: ShutdownWatchdog | None = None) -> dict:
+    """SIGINT and SIGTERM set ``stop`` and arm ``watchdog`` (a second one raises
+    KeyboardInterrupt at once).
 
     Returns the previous handlers, for :func:`signal.signal` to restore.
     """
 
     def handler(signum: int, frame: object) -> None:
+        if watchdog is not None:
+            watchdog.arm()
         if stop.is_set():  # asked twice: stop now, wherever the main thread is
             raise KeyboardInterrupt
         stop.set()
@@ -146,7 +219,12 @@ def node_name(make_node: Callable) -> str:
     return getattr(make_node, "NODE_NAME", getattr(make_node, "__name__", "node"))
 
 
-def spin_node(make_node: Callable, args=None, executor_factory: Callable | None = None) -> None:
+def spin_node(
+    make_node: Callable,
+    args=None,
+    executor_factory: Callable | None = None,
+    shutdown_timeout: float = SHUTDOWN_TIMEOUT_S,
+) -> None:
     """Create a node, spin it in a ``spin_once`` loop until SIGINT / SIGTERM, clean up.
 
     ``make_node`` may also return several nodes of one process: an object with their list
@@ -163,6 +241,12 @@ def spin_node(make_node: Callable, args=None, executor_factory: Callable | None 
     running, which the EventsExecutor logs as ``[FATAL] Exception in 'subscriptions'
     callback`` with a trace, while rclpy's signal thread shut the context down under it.)
     Called from another thread than the main one, rclpy's handlers are kept.
+
+    Bounded stop (main thread): from the first SIGINT / SIGTERM, or from the end of the loop,
+    the process has ``shutdown_timeout`` s to exit; past that a :class:`ShutdownWatchdog`
+    writes every thread's stack to stderr and exits with status 1, even when the main thread
+    is stuck in a C call. ``kill -USR1 <pid>`` writes the stacks at any time (faulthandler:
+    also from a main thread stuck with the GIL held).
     """
     from rclpy.executors import SingleThreadedExecutor
     from rclpy.signals import SignalHandlerOptions
@@ -170,9 +254,12 @@ def spin_node(make_node: Callable, args=None, executor_factory: Callable | None 
     own_handlers = threading.current_thread() is threading.main_thread()
     stop = threading.Event()
     previous: dict = {}
+    watchdog = ShutdownWatchdog(shutdown_timeout)
     if own_handlers:
         rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
-        previous = _install_stop_handlers(stop)
+        previous = _install_stop_handlers(stop, watchdog)
+        watchdog.watch_signals()
+        faulthandler.register(signal.SIGUSR1, all_threads=True, file=sys.__stderr__)
     else:
         rclpy.init(args=args)
     node = None
@@ -197,6 +284,8 @@ def spin_node(make_node: Callable, args=None, executor_factory: Callable | None 
         if rclpy.ok():
             raise
     finally:
+        if own_handlers:
+            watchdog.arm()  # the teardown (close, destroy, shutdown) is bounded too
         try:
             if node is not None:
                 if hasattr(node, "close"):
@@ -205,5 +294,8 @@ def spin_node(make_node: Callable, args=None, executor_factory: Callable | None 
                     n.destroy_node()
             rclpy.try_shutdown()
         finally:
+            if own_handlers:
+                watchdog.close()
+                faulthandler.unregister(signal.SIGUSR1)
             for signum, handler in previous.items():
                 signal.signal(signum, handler)
