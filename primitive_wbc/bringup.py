@@ -37,7 +37,8 @@ free; with ``ros2 run``, ``taskset -c 0 ros2 run ...`` does the same.
 
 Stopping (Ctrl-C / SIGTERM, or :meth:`Graph.stop`): one node at a time in reverse start
 order (the controller first, so the world stops stepping), SIGINT, wait, SIGTERM, wait,
-SIGKILL; the recorder last, so it drains its queues and closes the bag (valid MCAP +
+SIGUSR1 if the process catches it (our nodes then write every thread's stack to their log:
+where a stuck node was stuck), SIGKILL; the recorder last, so it drains its queues and closes the bag (valid MCAP +
 ``metadata.yaml``) after every publisher is gone. Children run
 in their own session (a terminal Ctrl-C reaches only the bring-up, which orders the stop)
 and get SIGTERM if the bring-up dies (``PR_SET_PDEATHSIG``, through util-linux ``setpriv``
@@ -557,6 +558,8 @@ class Graph:
                 if not alive:
                     break
                 t_sent = time.monotonic()
+                if sig is None:
+                    _dump_stacks(alive)
                 for p in alive:
                     if sig is None:
                         _log.warning("killing %s", p.spec.name)
@@ -580,6 +583,36 @@ class Graph:
                     p.log.close()
         self.procs = []
         return codes
+
+
+#: s a process that catches SIGUSR1 is given to write its stacks before SIGKILL
+STACK_DUMP_WAIT_S = 1.0
+
+
+def catches_signal(pid: int, sig: int) -> bool:
+    """Whether process ``pid`` has a handler for ``sig`` (``SigCgt`` of /proc/<pid>/status)."""
+    try:
+        for line in Path(f"/proc/{pid}/status").read_text().splitlines():
+            if line.startswith("SigCgt:"):
+                return bool(int(line.split()[1], 16) >> (sig - 1) & 1)
+    except (OSError, ValueError):
+        pass
+    return False
+
+
+def _dump_stacks(procs: list[_Proc]) -> None:
+    """SIGUSR1 to each process of ``procs`` that catches it (our nodes: faulthandler writes
+    every thread's stack to their log), then wait ``STACK_DUMP_WAIT_S``: a process about to be
+    killed for ignoring SIGINT and SIGTERM tells where it was stuck. A process with no
+    handler is left alone (SIGUSR1 would end it, as SIGKILL is about to)."""
+    dumped = [p for p in procs if catches_signal(p.popen.pid, signal.SIGUSR1)]
+    for p in dumped:
+        _log.warning(
+            "%s ignored SIGINT and SIGTERM: its stacks (SIGUSR1) go to its log", p.spec.name
+        )
+        p.popen.send_signal(signal.SIGUSR1)
+    if dumped:
+        time.sleep(STACK_DUMP_WAIT_S)
 
 
 def load_specs(path: Path | str) -> list[NodeSpec]:

@@ -155,7 +155,7 @@ class ShutdownWatchdog:
             raise ValueError(f"shutdown timeout must be > 0 s, got {timeout_s}")
         self.timeout_s = float(timeout_s)
         self.armed = False
-        self._lock = threading.Lock()
+        self._lock = threading.RLock()  # re-entered by a signal handler on the main thread
         self._pipe: tuple[int, int] | None = None
         self._previous_fd: int | None = None
 
@@ -176,14 +176,11 @@ class ShutdownWatchdog:
 
         def wait_for_signal() -> None:
             try:
-                while True:
-                    data = os.read(r, 64)
-                    if not data:
-                        return
+                while data := os.read(r, 64):  # b"": close() closed the writing end
                     if any(b in (signal.SIGINT, signal.SIGTERM) for b in data):
                         self.arm()
-            except OSError:  # closed by close()
-                return
+            finally:
+                os.close(r)  # here, not in close(): never a read of a reused descriptor
 
         threading.Thread(target=wait_for_signal, name="stop_signal_watch", daemon=True).start()
 
@@ -192,8 +189,7 @@ class ShutdownWatchdog:
         faulthandler.cancel_dump_traceback_later()
         if self._pipe is not None:
             signal.set_wakeup_fd(-1 if self._previous_fd is None else self._previous_fd)
-            for fd in self._pipe[::-1]:  # the writer first: the reader sees end of file
-                os.close(fd)
+            os.close(self._pipe[1])  # the reading thread sees end of file and ends
             self._pipe = None
 
 

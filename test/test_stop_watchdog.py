@@ -144,3 +144,41 @@ def test_clean_stop_exits_0_without_a_dump(tmp_path):
     assert "clean exit" in out
     assert "most recent call first" not in err
     assert not os.path.exists(f"/proc/{proc.pid}/status") or code is not None
+
+
+STUCK_IGNORING = textwrap.dedent(
+    """
+    import ctypes, faulthandler, signal, sys
+    for s in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(s, signal.SIG_IGN)
+    faulthandler.register(signal.SIGUSR1)
+
+    def stuck_forever():
+        mutex = ctypes.create_string_buffer(64)
+        ctypes.PyDLL(None).pthread_mutex_lock(mutex)
+        ctypes.PyDLL(None).pthread_mutex_lock(mutex)
+
+    print("ready", flush=True)
+    stuck_forever()
+    """
+)
+
+
+def test_graph_stop_takes_the_stacks_of_a_stuck_node_before_sigkill(tmp_path):
+    """A process that ignores SIGINT and SIGTERM and catches SIGUSR1 (as our nodes do) gets
+    SIGUSR1 before SIGKILL: its log then says where it was stuck."""
+    from primitive_wbc.bringup import Graph, NodeSpec, catches_signal
+
+    spec = NodeSpec("stuck", (sys.executable, "-c", STUCK_IGNORING), stop_timeout=1.0)
+    graph = Graph(specs=[spec], log_dir=tmp_path)
+    graph.start()
+    pid = graph.procs[0].popen.pid
+    deadline = time.monotonic() + START_TIMEOUT
+    while "ready" not in (tmp_path / "stuck.log").read_text() and time.monotonic() < deadline:
+        time.sleep(0.1)
+    assert catches_signal(pid, signal.SIGUSR1)
+    assert not catches_signal(pid, signal.SIGUSR2)
+    codes = graph.stop()
+    assert codes == {"stuck": -signal.SIGKILL}
+    log = (tmp_path / "stuck.log").read_text()
+    assert "most recent call first" in log and "stuck_forever" in log, log[-2000:]
