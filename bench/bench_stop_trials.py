@@ -31,6 +31,7 @@ import subprocess
 import sys
 import tempfile
 import time
+from dataclasses import replace
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -108,9 +109,14 @@ def trial(k: int, ns, work: Path) -> dict:
     tag = f"t{k:02d}"
     log_dir = work / tag
     specs = default_specs(work / "bags", tag, pin=ns.cpu in ("pinned", "busy0"), layout=ns.layout)
+    if ns.loop_cpu is not None and ns.cpu in ("pinned", "busy0"):  # a placement of one's own
+        rest = tuple(c for c in sorted(os.sched_getaffinity(0)) if c != ns.loop_cpu)
+        loop = {"loop", "sim_bridge", "torque_controller"}
+        specs = [replace(s, cpus=(ns.loop_cpu,) if s.name in loop else rest) for s in specs]
     graph = Graph(specs=specs, bag_dir=work / "bags", bag_name=tag, log_dir=log_dir)
     graph.ready_timeout = ns.ready_timeout
     out: dict = {"trial": k, "domain": graph.domain_id, "shm_before": domain_shm(graph.domain_id)}
+    out["loop_cpus"] = next(s.cpus for s in specs if s.name in ("loop", "sim_bridge"))
     t0 = time.monotonic()
     try:
         graph.start()
@@ -165,6 +171,13 @@ def main() -> None:
     ap.add_argument("--grace", type=float, default=10.0, help="s after SIGINT before SIGTERM")
     ap.add_argument("--ready-timeout", type=float, default=60.0)
     ap.add_argument("--hogs", type=int, default=1, help="busy loops on CPU 0 (busy0 modes)")
+    ap.add_argument(
+        "--loop-cpu",
+        type=int,
+        default=None,
+        help="pinned modes: the lock-step pair on this CPU (0: the placement before issue 10's "
+        "fix), the rest on the others; default: the bring-up's choice",
+    )
     ap.add_argument("--kill", action="store_true", help="SIGKILL every process mid-run (no stop)")
     ap.add_argument("--keep", action="store_true", help="keep logs and bags")
     ns = ap.parse_args()
@@ -200,6 +213,7 @@ def main() -> None:
         "layout": ns.layout,
         "cpu": ns.cpu,
         "hogs": ns.hogs if ns.cpu.endswith("busy0") else 0,
+        "loop_cpu": ns.loop_cpu,
         "trials": len(rows),
         "not_ready": sum(not r["ready"] for r in rows),
         "outlived_sigint": sum(bool(s.get("outlived")) for r in rows for s in r["stops"]),
@@ -207,14 +221,24 @@ def main() -> None:
         "max_exit_s": max((s["exit_s"] for r in rows for s in r["stops"]), default=0.0),
         "rows": rows,
     }
+    ready = sorted(r["ready_s"] for r in rows if r["ready"])
+    placed = sorted({str(r["loop_cpus"]) for r in rows})
+    summary["loop_cpus"] = placed
+    summary["ready_s_median"] = ready[len(ready) // 2] if ready else None
+    summary["ready_s_max"] = ready[-1] if ready else None
     print(
-        f"| layout | cpu | trials | not ready | outlived SIGINT | SIGKILLed | max exit s |\n"
-        f"| {ns.layout} | {ns.cpu} | {summary['trials']} | {summary['not_ready']} | "
-        f"{summary['outlived_sigint']} | {summary['killed']} | {summary['max_exit_s']:.2f} |"
+        "| layout | cpu | hogs | loop CPU | trials | not ready | ready s median / max "
+        "| outlived SIGINT | SIGKILLed | max exit s |\n"
+        f"| {ns.layout} | {ns.cpu} | {summary['hogs']} | {placed} "
+        f"| {summary['trials']} | {summary['not_ready']} | {summary['ready_s_median']} / "
+        f"{summary['ready_s_max']} | {summary['outlived_sigint']} | {summary['killed']} "
+        f"| {summary['max_exit_s']:.2f} |"
     )
     hog_tag = f"_h{ns.hogs}" if ns.cpu.endswith("busy0") and ns.hogs != 1 else ""
     kill_tag = "_kill" if ns.kill else ""
-    out = ROOT / "results" / "bench" / f"stop_trials_{ns.layout}_{ns.cpu}{hog_tag}{kill_tag}.json"
+    cpu_tag = "" if ns.loop_cpu is None else f"_cpu{ns.loop_cpu}"
+    name = f"stop_trials_{ns.layout}_{ns.cpu}{hog_tag}{cpu_tag}{kill_tag}.json"
+    out = ROOT / "results" / "bench" / name
     out.parent.mkdir(parents=True, exist_ok=True)
     out.write_text(json.dumps(summary, indent=1))
 

@@ -26,9 +26,11 @@ topics of nodes started later (:data:`GRAPH_PRESET`). Only sim_bridge's idle
 re-publications of its initial state before the recorder matched it can be missing.
 
 CPU placement (``NodeSpec.cpus``, on by default with 2 or more cores): the lock-step pair,
-sim_bridge and torque_controller (or the composed process), runs on CPU 0 (the two never
+sim_bridge and torque_controller (or the composed process), runs on one CPU (the two never
 compute at the same time: each waits for the other), the recorder and primitive_server on
-the other CPUs.
+the other CPUs. The pair's CPU is the first this process may use, unless another is idler by
+more than a quarter of a CPU over a 0.25 s sample of ``/proc/stat`` (:func:`choose_loop_cpu`:
+other graphs' loops are already there).
 Their wake-ups (one per received message) then never preempt the loop nor evict its
 caches: measured, the whole graph's real-time factor rose from 0.85 to 0.98. The affinity
 is set on the child's only thread right after it is spawned, so every thread it creates
@@ -38,8 +40,8 @@ free; with ``ros2 run``, ``taskset -c 0 ros2 run ...`` does the same.
 Stopping (Ctrl-C / SIGTERM, or :meth:`Graph.stop`): one node at a time in reverse start
 order (the controller first, so the world stops stepping), SIGINT, wait, SIGTERM, wait,
 SIGUSR1 if the process catches it (our nodes then write every thread's stack to their log:
-where a stuck node was stuck), SIGKILL; the recorder last, so it drains its queues and closes the bag (valid MCAP +
-``metadata.yaml``) after every publisher is gone. Children run
+where a stuck node was stuck), SIGKILL; the recorder last, so it drains its queues and
+closes the bag (valid MCAP + ``metadata.yaml``) after every publisher is gone. Children run
 in their own session (a terminal Ctrl-C reaches only the bring-up, which orders the stop)
 and get SIGTERM if the bring-up dies (``PR_SET_PDEATHSIG``, through util-linux ``setpriv``
 when installed; note that it fires when the *thread* that started the graph ends).
@@ -274,16 +276,63 @@ def default_specs(
     return specs
 
 
+#: s of ``/proc/stat`` sampled to find an idle CPU for the lock-step pair
+CPU_SAMPLE_S = 0.25
+#: the pair leaves the first CPU only for one idler by more than this fraction of a CPU
+CPU_MARGIN = 0.25
+
+
+def cpu_busy(cpus: Sequence[int], sample_s: float = CPU_SAMPLE_S) -> dict[int, float]:
+    """Fraction of ``sample_s`` s each CPU of ``cpus`` was busy (neither idle nor iowait),
+    from two reads of ``/proc/stat``; {} where it cannot be read (not Linux)."""
+
+    def read() -> dict[int, tuple[int, int]]:
+        out = {}
+        for line in Path("/proc/stat").read_text().splitlines():
+            name, *fields = line.split()
+            if name.startswith("cpu") and name[3:].isdigit() and int(name[3:]) in cpus:
+                ticks = [int(x) for x in fields[:8]]  # user nice system idle iowait irq ...
+                out[int(name[3:])] = (sum(ticks), ticks[3] + ticks[4])
+        return out
+
+    try:
+        a = read()
+        time.sleep(sample_s)
+        b = read()
+    except (OSError, ValueError):
+        return {}
+    busy = {}
+    for cpu in a.keys() & b.keys():
+        total, idle = b[cpu][0] - a[cpu][0], b[cpu][1] - a[cpu][1]
+        busy[cpu] = 1.0 - idle / total if total > 0 else 0.0
+    return busy
+
+
+def choose_loop_cpu(cpus: Sequence[int], busy: dict[int, float], margin: float = CPU_MARGIN) -> int:
+    """The CPU for the lock-step pair: the first of ``cpus``, unless another is idler than it
+    by more than ``margin`` (then the idlest; the lowest number among equals).
+
+    Every graph on a machine used to take the first CPU: concurrent graphs (several test runs,
+    benchmarks) then shared one CPU while the others idled, and a pinned start there could
+    take longer than the readiness timeout (issue 10).
+    """
+    first = cpus[0]
+    best = min(cpus, key=lambda c: (busy.get(c, 1.0), c))
+    return best if busy.get(first, 0.0) - busy.get(best, 1.0) > margin else first
+
+
 def _cpu_placement() -> tuple[tuple[int, ...] | None, tuple[int, ...] | None]:
-    """(CPUs of the lock-step pair, CPUs of the rest) among the CPUs this process may use;
-    (None, None) with fewer than 2."""
+    """(CPUs of the lock-step pair, CPUs of the rest) among the CPUs this process may use:
+    the pair on the CPU :func:`choose_loop_cpu` picks, the rest on the others; (None, None)
+    with fewer than 2."""
     try:
         cpus = sorted(os.sched_getaffinity(0))
     except (AttributeError, OSError):  # not Linux
         return None, None
     if len(cpus) < 2:
         return None, None
-    return (cpus[0],), tuple(cpus[1:])
+    loop = choose_loop_cpu(cpus, cpu_busy(cpus))
+    return (loop,), tuple(c for c in cpus if c != loop)
 
 
 def _set_pdeathsig() -> None:  # runs in the child between fork and exec
