@@ -1,6 +1,7 @@
 """Where the bring-up puts the lock-step pair (issue 10: pinned starts that were not ready
-within 60 s while unpinned ones were): the first CPU unless another is clearly idler, and
-the sampler behind that choice sees a CPU that a busy loop occupies."""
+within 60 s while unpinned ones were; every graph took CPU 0): the first CPU unless another is
+clearly less loaded by pinned threads, and the sampler behind that choice sees a busy loop
+pinned to a CPU."""
 
 from __future__ import annotations
 
@@ -9,7 +10,7 @@ import os
 
 import pytest
 
-from primitive_wbc.bringup import CPU_MARGIN, choose_loop_cpu, cpu_busy
+from primitive_wbc.bringup import CPU_MARGIN, _single_cpu, choose_loop_cpu, pinned_load
 
 
 @pytest.mark.parametrize(
@@ -35,16 +36,29 @@ def _spin() -> None:
         pass
 
 
-def test_cpu_busy_sees_a_busy_loop_on_its_cpu():
-    cpus = sorted(os.sched_getaffinity(0))
+def test_single_cpu_of_an_allowed_list():
+    assert _single_cpu("3") == 3
+    assert _single_cpu("0-1") is None
+    assert _single_cpu("0,2") is None
+
+
+def _hog(cpus: set[int] | None):
     hog = multiprocessing.get_context("fork").Process(target=_spin, daemon=True)
     hog.start()
+    if cpus is not None:
+        os.sched_setaffinity(hog.pid, cpus)
+    return hog
+
+
+def test_pinned_load_counts_a_busy_loop_pinned_to_its_cpu_only():
+    cpus = sorted(os.sched_getaffinity(0))
+    hogs = [_hog({cpus[0]}), _hog(None)]  # one pinned, one free to run anywhere
     try:
-        os.sched_setaffinity(hog.pid, {cpus[0]})
-        busy = cpu_busy(cpus, sample_s=0.5)
+        with_hogs = pinned_load(cpus, sample_s=0.5)
     finally:
-        hog.terminate()
-        hog.join()
-    assert set(busy) == set(cpus)
-    assert all(0.0 <= b <= 1.0 for b in busy.values())
-    assert busy[cpus[0]] > 0.8  # the busy loop has it (and whatever else runs there)
+        for hog in hogs:
+            hog.terminate()
+            hog.join()
+    assert set(with_hogs) == set(cpus) and all(v >= 0.0 for v in with_hogs.values())
+    # the pinned loop's share of its CPU is counted (>= 1/10 even beside others' work)
+    assert with_hogs[cpus[0]] >= 0.1
