@@ -26,11 +26,9 @@ topics of nodes started later (:data:`GRAPH_PRESET`). Only sim_bridge's idle
 re-publications of its initial state before the recorder matched it can be missing.
 
 CPU placement (``NodeSpec.cpus``, on by default with 2 or more cores): the lock-step pair,
-sim_bridge and torque_controller (or the composed process), runs on one CPU (the two never
+sim_bridge and torque_controller (or the composed process), runs on CPU 0 (the two never
 compute at the same time: each waits for the other), the recorder and primitive_server on
-the other CPUs. The pair's CPU is the first this process may use, unless the threads
-pinned to it (other graphs' lock-step pairs) used more CPU time over a 0.25 s sample than
-those pinned to another, by a quarter of a CPU (:func:`choose_loop_cpu`, :func:`pinned_load`).
+the other CPUs.
 Their wake-ups (one per received message) then never preempt the loop nor evict its
 caches: measured, the whole graph's real-time factor rose from 0.85 to 0.98. The affinity
 is set on the child's only thread right after it is spawned, so every thread it creates
@@ -276,76 +274,16 @@ def default_specs(
     return specs
 
 
-#: s over which the CPU time of pinned threads is sampled to place the lock-step pair
-CPU_SAMPLE_S = 0.25
-#: the pair leaves the first CPU only for one less loaded by more than this fraction of a CPU
-CPU_MARGIN = 0.25
-
-
-def _single_cpu(allowed: str) -> int | None:
-    """The CPU of a ``Cpus_allowed_list`` value that names exactly one ("3"), else None."""
-    return int(allowed) if allowed.isdigit() else None
-
-
-def pinned_load(cpus: Sequence[int], sample_s: float = CPU_SAMPLE_S) -> dict[int, float]:
-    """CPU time per second (1.0: a whole CPU) that the machine's threads allowed on one CPU
-    only used over ``sample_s`` s, for each CPU of ``cpus`` (0.0 where none ran): other
-    graphs' lock-step pairs, or anything else pinned there. From ``/proc/<pid>/task/<tid>``
-    (``Cpus_allowed_list`` of ``status``, utime + stime of ``stat``); a thread that ends
-    during the sample is left out."""
-
-    def read() -> dict[str, tuple[int, int]]:
-        out = {}
-        for task in Path("/proc").glob("[0-9]*/task/[0-9]*"):
-            try:
-                status = (task / "status").read_text()
-                allowed = status.split("Cpus_allowed_list:", 1)[1].split(None, 1)[0]
-                cpu = _single_cpu(allowed)
-                if cpu is None or cpu not in cpus:
-                    continue
-                fields = (task / "stat").read_text().rsplit(")", 1)[1].split()
-                out[str(task)] = (cpu, int(fields[11]) + int(fields[12]))  # utime, stime
-            except (OSError, IndexError, ValueError):
-                continue
-        return out
-
-    load = dict.fromkeys(cpus, 0.0)
-    a = read()
-    time.sleep(sample_s)
-    b = read()
-    ticks = os.sysconf("SC_CLK_TCK") * sample_s
-    for key, (cpu, t1) in b.items():
-        if key in a:
-            load[cpu] += max(t1 - a[key][1], 0) / ticks
-    return load
-
-
-def choose_loop_cpu(cpus: Sequence[int], busy: dict[int, float], margin: float = CPU_MARGIN) -> int:
-    """The CPU for the lock-step pair: the first of ``cpus``, unless another is less loaded
-    (``busy``: CPUs per CPU, e.g. :func:`pinned_load`) by more than ``margin`` (then the least
-    loaded; the lowest number among equals; a CPU missing from ``busy`` is never chosen).
-
-    Every graph on a machine used to take the first CPU: concurrent graphs (several test runs,
-    benchmarks) then shared one CPU while the others idled, and a pinned start there could
-    take longer than the readiness timeout (issue 10).
-    """
-    first = cpus[0]
-    best = min(cpus, key=lambda c: (busy.get(c, 1.0), c))
-    return best if busy.get(first, 0.0) - busy.get(best, 1.0) > margin else first
-
-
 def _cpu_placement() -> tuple[tuple[int, ...] | None, tuple[int, ...] | None]:
-    """(CPUs of the lock-step pair, CPUs of the rest) among the CPUs this process may use:
-    the pair on the CPU :func:`choose_loop_cpu` picks by :func:`pinned_load`, the rest on the
-    others; (None, None) with fewer than 2."""
+    """(CPUs of the lock-step pair, CPUs of the rest) among the CPUs this process may use;
+    (None, None) with fewer than 2."""
     try:
         cpus = sorted(os.sched_getaffinity(0))
     except (AttributeError, OSError):  # not Linux
         return None, None
     if len(cpus) < 2:
         return None, None
-    loop = choose_loop_cpu(cpus, pinned_load(cpus))
-    return (loop,), tuple(c for c in cpus if c != loop)
+    return (cpus[0],), tuple(cpus[1:])
 
 
 def _set_pdeathsig() -> None:  # runs in the child between fork and exec

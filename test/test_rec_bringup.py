@@ -178,10 +178,8 @@ def test_default_specs_use_console_scripts_and_configs(tmp_path):
     # the lock-step pair shares one CPU, the rest run on the others
     cpus = sorted(os.sched_getaffinity(0))
     if len(cpus) >= 2:
-        (loop,) = by_name["sim_bridge"].cpus  # one CPU (bringup.choose_loop_cpu's)
-        assert by_name["torque_controller"].cpus == (loop,) and loop in cpus
-        rest = tuple(c for c in cpus if c != loop)
-        assert by_name[RECORDER].cpus == by_name["primitive_server"].cpus == rest
+        assert by_name["sim_bridge"].cpus == by_name["torque_controller"].cpus == (cpus[0],)
+        assert by_name[RECORDER].cpus == by_name["primitive_server"].cpus == tuple(cpus[1:])
     unpinned = default_specs(tmp_path, "run1", pin=False, layout="separate")
     assert all(s.cpus is None for s in unpinned)
     assert "use_sim_time:=true" not in by_name["sim_bridge"].command  # it publishes /clock
