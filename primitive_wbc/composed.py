@@ -254,7 +254,7 @@ def main(args=None) -> None:
     from rclpy.experimental import EventsExecutor
     from rclpy.utilities import remove_ros_args
 
-    from primitive_wbc.node_utils import spin_node
+    from primitive_wbc.node_utils import SHUTDOWN_TIMEOUT_S, spin_node
 
     parser = argparse.ArgumentParser(prog="primitive_wbc_loop", description=__doc__)
     parser.add_argument(
@@ -290,7 +290,9 @@ def main(args=None) -> None:
         timing = StepTiming() if opts.timing else None
         return ComposedLoop(bridge, controller, timing, opts.timing, recorder)
 
-    spin_node(make, args, executor_factory=EventsExecutor)
+    # with the recorder, the stop drains and closes the bag: the bring-up's recorder grace
+    timeout = 3.0 * SHUTDOWN_TIMEOUT_S if opts.record else SHUTDOWN_TIMEOUT_S
+    spin_node(make, args, executor_factory=EventsExecutor, shutdown_timeout=timeout)
 
 
 if __name__ == "__main__":
