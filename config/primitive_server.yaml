@@ -43,6 +43,21 @@ primitive_server:
       clearance_tolerance: 0.002  # m a frame may be inside the plane
       clearance_margin: 0.01      # m behind the plane a pulled-back frame is put
       clearance_passes: 0         # extra syntheses at most (0: off; see the README)
+    # both arms keep clear of the seat, the wall and the body (convex hulls of G1's collision
+    # meshes, motion_primitive_pkg/clearance.py): a clearance term in the Eq. 27 iteration,
+    # the transfer and the approach corrected likewise; the touching hand and the wall only
+    # in the last touch_frames of the motion and the approach are left out
+    # (off: measured, the term does not reach the margin yet: the left hand is wedged
+    # between the seat and the left thigh by the primitive; results/primitives.json)
+    clearance:
+      enabled: false
+      margin: 0.02             # m, least distance of an arm link from seat, wall, body
+      weight: 1.0e+8           # m^-2, w_c of -(w_c / 2) sum max(0, margin - d)^2
+      tolerance: 0.005         # m a plan may fall short of the margin (tests, report)
+      touch_frames: 25         # last frames of a guarded touch without hand-wall pairs
+      # m, x_min, x_max, y_min, y_max, z_min, z_max (config/sim_bridge.yaml scene.seat / wall)
+      seat_box: [-0.25, 0.26, -0.225, 0.225, 0.0, 0.3155]
+      wall_box: [0.63, 0.73, -0.75, 0.75, 0.0, 1.5]
     # motions start at rest at the current posture (/joint_states): a minimum-jerk transfer
     # from it to the synthesized motion's first frame (at rest), then the motion
     start_from_current: true

@@ -44,6 +44,8 @@ TARGET_X = WALL_X - HAND_CONTACT_RADIUS + WALL_PRESS_DEPTH
 LOW_Z = 0.64
 HIGH_Z = 0.86
 TOUCH = "touch_right_hand"
+#: The touching link (the fingertip contact sphere's centre).
+HAND_LINK = "right_hand_contact"
 LEFT_ARM = (
     "left_shoulder_pitch_joint",
     "left_shoulder_roll_joint",
@@ -246,6 +248,59 @@ def leave_one_out(library: Any, demonstration_sets: dict[str, list[np.ndarray]])
     }
 
 
+def clearance_summary(duration_s: float = 3.0) -> dict[str, Any]:
+    """Clearance of the demo's low / high touch plans (primitive_server's plan from the seated
+    posture: transfer, motion, guarded approach; ``primitive_wbc.demo.wall_targets``), with
+    the clearance term off and on, and its cost in log-likelihood per frame of the motion
+    (nats; off minus on). Distances m (:mod:`motion_primitive_pkg.clearance`)."""
+    from dataclasses import replace
+
+    from motion_primitive_pkg.library import default_library
+    from motion_primitive_pkg.plan import Planner, PlanRequest, Primitive, RequestGoal
+    from motion_primitive_pkg.server_config import ServerConfig
+    from primitive_wbc.demo import WALL_NORMAL, wall_targets
+    from primitive_wbc.params import flatten, load_params
+    from primitive_wbc.robot import SEATED_POSTURE, posture_vector
+
+    lib = default_library()
+    prims = {
+        n: Primitive(n, p.hmm, tuple(p.joint_names), float(p.frame_rate))
+        for n, p in lib.primitives.items()
+    }
+    planner = Planner(prims, ReachIK(), np.random.default_rng(0))
+    cfg = ServerConfig.from_params(flatten(load_params("primitive_server")))
+    names = planner.ik.joint_names
+    current = dict(zip(names, posture_vector(names, SEATED_POSTURE), strict=True))
+    out: dict[str, Any] = {
+        "margin_m": cfg.clearance.margin,
+        "weight_m^-2": cfg.clearance.weight,
+        "clearance_min_m": {},
+        "clearance_pair": {},
+        "clearance_frame": {},
+        "log_likelihood_per_frame": {},
+        "clearance_log_likelihood_cost_per_frame": {},
+        "goal_error_rad": {},
+    }
+    for target in wall_targets():
+        goal = RequestGoal(frame=-1, link=HAND_LINK, point=target.point, normal=WALL_NORMAL)
+        request = PlanRequest(primitive=TOUCH, duration=duration_s, goals=(goal,))
+        ll = {}
+        for label, on in (("off", False), ("on", True)):
+            c = replace(cfg, clearance=replace(cfg.clearance, enabled=on))
+            plan = planner.plan(request, c, current=current)
+            clear = planner.plan_clearance(plan, c)
+            key = f"{target.name}_{label}"
+            out["clearance_min_m"][key] = clear.distance_m
+            out["clearance_pair"][key] = list(clear.pair)
+            out["clearance_frame"][key] = clear.frame
+            ll[label] = plan.result.log_likelihood / plan.n_frames
+            out["log_likelihood_per_frame"][key] = ll[label]
+            out["goal_error_rad"][key] = plan.result.goal_error_max
+            logger.info("%s: clearance %.4f m (%s)", key, clear.distance_m, clear.pair)
+        out["clearance_log_likelihood_cost_per_frame"][target.name] = ll["off"] - ll["on"]
+    return out
+
+
 def _format_confusion(rec: dict) -> str:
     names = rec["names"]
     width = max(len(n) for n in names) + 2
@@ -260,7 +315,26 @@ def main(argv: list[str] | None = None) -> dict:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("--out", default="results", help="output directory")
     parser.add_argument("--no-recognition", action="store_true")
+    parser.add_argument(
+        "--clearance-only",
+        action="store_true",
+        help="only the clearance of the demo's plans (clearance_summary), merged into "
+        "primitives.json",
+    )
     ns = parser.parse_args(argv)
+    if ns.clearance_only:
+        path = Path(ns.out) / "primitives.json"
+        summary = json.loads(path.read_text()) if path.is_file() else {}
+        summary["clearance"] = clearance_summary()
+        c = summary["clearance"]
+        print(f"{'plan':10s} {'min clearance (m)':>18s} {'pair':>45s} {'ln P / frame':>13s}")
+        for k, v in c["clearance_min_m"].items():
+            pair = " / ".join(c["clearance_pair"][k])
+            ll = c["log_likelihood_per_frame"][k]
+            print(f"{k:10s} {v:18.4f} {pair:>45s} {ll:13.3f}")
+        path.parent.mkdir(parents=True, exist_ok=True)
+        path.write_text(json.dumps(summary, indent=2))
+        return summary
     from motion_primitive_pkg import demonstrations as demos
     from motion_primitive_pkg.library import default_library
 

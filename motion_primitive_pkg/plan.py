@@ -28,6 +28,7 @@ import numpy as np
 
 from motion_primitive_pkg import synthesis
 from motion_primitive_pkg.approach import creep_frames, unit_normal
+from motion_primitive_pkg.clearance import ClearanceTerm, keep_clear, project
 from motion_primitive_pkg.goals import GoalResolver, GoalSpec, ReachIK, arm_joints_for
 from motion_primitive_pkg.hmm import LeftToRightHMM
 from motion_primitive_pkg.server_config import (
@@ -179,11 +180,18 @@ class Planner:
     """
 
     def __init__(
-        self, primitives: dict[str, Primitive], ik: ReachIK, rng: np.random.Generator
+        self,
+        primitives: dict[str, Primitive],
+        ik: ReachIK,
+        rng: np.random.Generator,
+        clearance_model=None,
     ) -> None:
         self.primitives = primitives
         self.ik = ik
         self.rng = rng
+        #: motion_primitive_pkg.clearance.ClearanceModel (built on the first request with
+        #: ``clearance.enabled``: ~6 s, the convex hulls of G1's meshes)
+        self.clearance_model = clearance_model
         lower, upper, _ = joint_limits(ik.model)
         self.resolvers: dict[str, GoalResolver] = {}
         for prim in primitives.values():
@@ -317,7 +325,7 @@ class Planner:
         w_g, w_d = res.w_g, res.w_d
         w_s, reference = res.w_s, res.reference
 
-        def run(goals, init):
+        def run(goals, init, clearance=None):
             return synthesis.synthesize(
                 prim.hmm,
                 n_frames,
@@ -330,6 +338,7 @@ class Planner:
                 random_state=self.rng,
                 w_s=w_s,
                 reference=reference,
+                clearance=clearance,
             )
 
         anchored = w_s > 0.0 and not any(g.frame % n_frames in (0, 1, 2) for g in goals)
@@ -364,6 +373,8 @@ class Planner:
             res = run(goals, res.z)
         if touch is not None and np.all(np.isfinite(res.z)):
             res, goals = self._keep_clear(prim, res, goals, touch, n_frames, run, cfg)
+        if cfg.clearance.enabled and np.all(np.isfinite(res.z)):
+            res, goals = self._clear_motion(prim, res, goals, touch, n_frames, run, cfg)
         if not np.all(np.isfinite(res.z)):
             raise PlanError("synthesis diverged (non-finite trajectory)")
         missed, worst = resolver.check_reached(specs, request_goals, res.z, cfg.goal_tolerance)
@@ -376,6 +387,12 @@ class Planner:
         n_approach = 0
         if touch is not None:
             creep = self._guarded_approach(prim, res.z[-1], touch, cfg)
+            if cfg.clearance.enabled and len(creep):
+                # the creep leans the waist: the other arm keeps clear (its joints only)
+                other = "left" if touch[0].startswith("right_") else "right"
+                term = self.clearance_term(prim.joint_names, cfg, _arm(other), skip_touch_from=0)
+                path = keep_clear(np.vstack([res.z[-1], creep]), term, w_d, pinned=(0, 1, 2))
+                creep = path[1:]
             n_approach = len(creep)
             z = np.vstack([z, creep])
         # The joints the motion does not move (a reach primitive's legs: constant channels,
@@ -389,6 +406,18 @@ class Planner:
         n_transfer = 0
         if q_current is not None:
             transfer = transfer_frames(q_current[moving], z[0], cfg.transfer, prim.frame_rate)
+            if cfg.clearance.enabled and len(transfer) >= 3:
+                # the transfer leaves the rest posture's contacts (hands on the thighs) and
+                # keeps clear, ends held (at rest: first and last three frames)
+                full = np.tile(q_current, (len(transfer) + 1, 1))
+                full[:-1, moving] = transfer
+                full[-1, moving] = z[0]
+                term = self.clearance_term(
+                    prim.joint_names, cfg, (*_arm("left"), *_arm("right")), from_rest=True
+                )
+                k = len(full)
+                pins = (0, 1, 2, k - 3, k - 2, k - 1)
+                transfer = keep_clear(full, term, w_d, pinned=pins)[:-1, moving]
             n_transfer = len(transfer)
             z = np.vstack([transfer, z])
         return Plan(
@@ -431,6 +460,68 @@ class Planner:
     def link_path(self, prim: Primitive, z: np.ndarray, link: str) -> np.ndarray:
         """World positions (K, 3), m, of ``link`` along the frames z (K, d) of ``prim``."""
         return np.array([self.ik.frame_position(self.full_posture(prim, f), link) for f in z])
+
+    def clearance_term(
+        self, names, cfg: ServerConfig, joints, skip_touch_from=None, from_rest=False
+    ) -> ClearanceTerm:
+        """The clearance term (:class:`~.clearance.ClearanceTerm`) of frames of the joints
+        ``names`` (the others at the seated posture) moving ``joints``."""
+        if self.clearance_model is None:
+            from motion_primitive_pkg.clearance import ClearanceModel
+
+            self.clearance_model = ClearanceModel(
+                self.ik.model, cfg.clearance.scene, base=self.ik.base
+            )
+        self.clearance_model.base[:] = self.ik.base
+        return ClearanceTerm(
+            self.clearance_model,
+            names,
+            posture_vector(self.ik.joint_names, SEATED_POSTURE),
+            cfg.clearance.margin,
+            cfg.clearance.weight,
+            joints,
+            skip_touch_from=skip_touch_from,
+            from_rest=from_rest,
+        )
+
+    def plan_clearance(self, plan: Plan, cfg: ServerConfig):
+        """The smallest clearance (:class:`~.clearance.Clearance`) along a plan's whole
+        trajectory (transfer, motion, approach): from the first frame's rest contacts on
+        (they may be left, not deepened), the touching hand's pairs with the wall left out
+        from ``clearance.touch_frames`` before the motion's end."""
+        skip = None
+        if plan.n_approach:
+            skip = plan.n_transfer + plan.n_frames - cfg.clearance.touch_frames
+        term = self.clearance_term(plan.joint_names, cfg, (), skip, from_rest=True)
+        return term.clearance(plan.z)
+
+    def _clear_motion(self, prim, res, goals, touch, n_frames, run, cfg: ServerConfig):
+        """Keep both arms clear of the seat, the wall and the body (the clearance term of
+        :func:`~.synthesis.synthesize`): the pinned first / last postures are moved clear
+        first (:func:`~.clearance.project`), then the motion is synthesized again with the
+        term, from the last result."""
+        joints = (*_arm("left"), *_arm("right"))
+        skip = n_frames - cfg.clearance.touch_frames if touch is not None else None
+        term = self.clearance_term(prim.joint_names, cfg, joints, skip_touch_from=skip)
+        moved = {}
+        for g in goals:
+            f = g.frame % n_frames
+            if g.weight > 0.0 and len(g.joints) == len(prim.joint_names) and f not in moved:
+                near_end = skip is not None and f >= skip
+                one = self.clearance_term(
+                    prim.joint_names, cfg, joints, skip_touch_from=0 if near_end else None
+                )
+                moved[f] = project(np.asarray(g.positions), one)
+        goals = [
+            replace(g, positions=tuple(float(x) for x in moved[g.frame % n_frames]))
+            if g.frame % n_frames in moved and g.weight > 0.0
+            else g
+            for g in goals
+        ]
+        out = run(goals, res.z, clearance=term)
+        if not np.all(np.isfinite(out.z)):
+            return res, goals
+        return out, goals
 
     def _keep_clear(self, prim, res, goals, touch, n_frames, run, cfg: ServerConfig):
         """Keep a guarded touch's motion out of the stand-off until its end (Eq. 27 goals,
@@ -498,3 +589,8 @@ class Planner:
                 f"({sol.error_m * 1e3:.0f} mm)"
             )
         return creep_frames(q_pre, sol.posture[order], cfg.approach, prim.frame_rate)
+
+
+def _arm(side: str) -> tuple[str, ...]:
+    """G1's arm joints of one side ("left", "right")."""
+    return tuple(j.replace("right_", f"{side}_", 1) for j in arm_joints_for("right_hand"))

@@ -22,6 +22,7 @@ from dataclasses import dataclass
 from typing import Any
 
 from motion_primitive_pkg.approach import ApproachConfig
+from motion_primitive_pkg.clearance import ClearanceConfig, SceneBoxes
 from motion_primitive_pkg.synthesis import WEIGHT_PRESETS, Weights
 from motion_primitive_pkg.transfer import TransferConfig
 from primitive_wbc.params import Param, ParameterError, Schema
@@ -207,6 +208,63 @@ SCHEMA = Schema(
             **_RT,
         ),
         Param(
+            "clearance.enabled",
+            False,
+            "keep both arms clear of the seat, the wall and the body (a clearance term in "
+            "the Eq. 27 iteration; the transfer and the approach corrected likewise). Off: it does "
+            "not reach the margin yet (README, results/primitives.json clearance)",
+            **_RT,
+        ),
+        Param(
+            "clearance.margin",
+            0.02,
+            "m, least distance of an arm link from the seat, the wall and the body (convex "
+            "hulls of G1's collision meshes)",
+            lo=0.0,
+            hi=0.2,
+            **_RT,
+        ),
+        Param(
+            "clearance.weight",
+            1.0e8,
+            "m^-2, w_c of the clearance term -(w_c / 2) sum max(0, margin - d)^2",
+            lo=0.0,
+            lo_open=True,
+            hi=MAX_WEIGHT,
+            **_RT,
+        ),
+        Param(
+            "clearance.tolerance",
+            0.005,
+            "m a plan's clearance may fall short of the margin (tests, report)",
+            lo=0.0,
+            hi=0.2,
+            **_RT,
+        ),
+        Param(
+            "clearance.touch_frames",
+            25,
+            "last frames of a guarded touch's motion (and its approach) in which the touching "
+            "hand's pairs with the wall are left out (the stand-off plane governs them)",
+            lo=0,
+            hi=100000,
+            **_RT,
+        ),
+        Param(
+            "clearance.seat_box",
+            [-0.25, 0.26, -0.225, 0.225, 0.0, 0.3155],
+            "m, the seat: x_min, x_max, y_min, y_max, z_min, z_max (config/sim_bridge.yaml "
+            "scene.seat)",
+            length=6,
+        ),
+        Param(
+            "clearance.wall_box",
+            [0.63, 0.73, -0.75, 0.75, 0.0, 1.5],
+            "m, the wall: x_min, x_max, y_min, y_max, z_min, z_max (config/sim_bridge.yaml "
+            "scene.wall)",
+            length=6,
+        ),
+        Param(
             "start_from_current",
             True,
             "start every motion at rest at the current posture (/joint_states): a transfer "
@@ -290,6 +348,8 @@ class ServerConfig:
         Guarded approach of a touch with a surface normal.
     transfer : TransferConfig
         Transfer from the current posture to a motion's start (``start_from_current``).
+    clearance : ClearanceConfig
+        Clearance of the arms from the seat, the wall and the body (``clearance.*``).
     trajectory_lead : float
         s of sim time from publication to the start stamped on a published trajectory.
     """
@@ -308,6 +368,7 @@ class ServerConfig:
     approach: ApproachConfig
     transfer: TransferConfig
     trajectory_lead: float
+    clearance: ClearanceConfig = ClearanceConfig()
 
     @classmethod
     def from_params(cls, flat: Mapping[str, Any] | None = None) -> ServerConfig:
@@ -347,6 +408,17 @@ class ServerConfig:
                 min_duration=float(flat["transfer.min_duration"]),
             ),
             trajectory_lead=float(flat["trajectory_lead"]),
+            clearance=ClearanceConfig(
+                enabled=bool(flat["clearance.enabled"]),
+                margin=float(flat["clearance.margin"]),
+                weight=float(flat["clearance.weight"]),
+                tolerance=float(flat["clearance.tolerance"]),
+                touch_frames=int(flat["clearance.touch_frames"]),
+                scene=SceneBoxes(
+                    seat=tuple(float(x) for x in flat["clearance.seat_box"]),
+                    wall=tuple(float(x) for x in flat["clearance.wall_box"]),
+                ),
+            ),
         )
 
 

@@ -404,6 +404,7 @@ def synthesize(
     random_state: int | np.random.Generator | None = None,
     w_s: float = 0.0,
     reference: np.ndarray | None = None,
+    clearance=None,
 ) -> SynthesisResult:
     """Synthesize a motion of ``n_frames`` frames from ``hmm`` meeting ``goals`` (Eq. 27).
 
@@ -441,6 +442,14 @@ def synthesize(
         decrease Psi).
     reference : ndarray (l, d), optional
         z_ref, rad: the goal-free motion (needed when ``w_s > 0``).
+    clearance : motion_primitive_pkg.clearance.ClearanceTerm, optional
+        A clearance term (beyond the paper): Psi loses ``clearance.penalty(z)``, and every
+        M-step adds its Gauss-Newton model at the current iterate (``clearance.quadratic``:
+        rank-one blocks ``w_c g g^T`` and ``w_c g (r - d + g^T x)`` on the right), the
+        distances linearized through the link-point Jacobians like the touch goal through
+        its IK. The system then has full d x d blocks (banded solve of half-bandwidth
+        4d - 1). The penalty's linearization makes a step that lowers Psi possible: such a
+        step is dropped, as any.
 
     Returns
     -------
@@ -487,7 +496,9 @@ def synthesize(
         raise ValueError(f"init must be 'mean', 'random' or an array, got {init!r}")
 
     with blas_one_thread():
-        res = _em(hmm, z, mask, z_g, w_g_entries, w_d, max_iterations, rtol, w_s, reference)
+        res = _em(
+            hmm, z, mask, z_g, w_g_entries, w_d, max_iterations, rtol, w_s, reference, clearance
+        )
     res.hmm = hmm
     res.w_g, res.w_d, res.w_s = float(w_g), float(w_d), float(w_s)
     res.reference = reference
@@ -495,14 +506,16 @@ def synthesize(
 
 
 def _em(
-    hmm, z, mask, z_g, w_g, w_d, max_iterations, rtol, w_s=0.0, reference=None
+    hmm, z, mask, z_g, w_g, w_d, max_iterations, rtol, w_s=0.0, reference=None, clearance=None
 ) -> SynthesisResult:
     """The EM iteration of Eq. 27 from z^(0) = ``z`` (see :func:`synthesize`)."""
     t_fb = t_solve = 0.0
     t0 = time.perf_counter()
     fb = hmm.forward_backward(z)
     t_fb += time.perf_counter() - t0
-    psis = [psi(fb.log_likelihood, z, mask, z_g, w_g, w_d, w_s, reference)]
+    quad = clearance.quadratic(z) if clearance is not None else (0.0, None, None)
+    psis = [psi(fb.log_likelihood, z, mask, z_g, w_g, w_d, w_s, reference) - quad[0]]
+    idx = np.arange(z.shape[1])
     rhs_ref = w_s * apply_jerk(reference) if w_s > 0.0 else 0.0
     raw = list(psis)
     converged = False
@@ -510,13 +523,22 @@ def _em(
     for it in range(1, max_iterations + 1):
         t0 = time.perf_counter()
         blocks, rhs = system_terms(hmm, fb.gamma, mask, z_g, w_g)
+        if quad[1] is not None:  # the clearance term's Gauss-Newton model at z
+            if blocks.ndim == 2:
+                full = np.zeros(blocks.shape + (blocks.shape[1],))
+                full[:, idx, idx] = blocks
+                blocks = full
+            blocks = blocks + quad[1]
+            rhs = rhs + quad[2]
         z_new = solve_banded(blocks, rhs + rhs_ref, w_d + w_s, pin_threads=False)
         t1 = time.perf_counter()
         fb_new = hmm.forward_backward(z_new)
         t2 = time.perf_counter()
         t_solve += t1 - t0
         t_fb += t2 - t1
+        quad_new = clearance.quadratic(z_new) if clearance is not None else (0.0, None, None)
         p_new = psi(fb_new.log_likelihood, z_new, mask, z_g, w_g, w_d, w_s, reference)
+        p_new -= quad_new[0]
         raw.append(p_new)
         gain = p_new - psis[-1]
         if not np.isfinite(p_new) or gain < -1e-9 * max(1.0, abs(psis[-1])):
@@ -525,7 +547,7 @@ def _em(
             converged = True
             it -= 1
             break
-        z, fb = z_new, fb_new
+        z, fb, quad = z_new, fb_new, quad_new
         psis.append(p_new)
         if gain <= rtol * abs(p_new):
             converged = True

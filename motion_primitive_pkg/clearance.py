@@ -1,0 +1,479 @@
+"""Clearance of G1's arms from the seat, the wall and the robot's own body (pure core).
+
+A synthesized motion (Takano & Nakamura 2017, Eq. 27) knows only joint angles: nothing in
+Psi keeps the hand out of the knee. This module measures and linearizes the distances that
+do:
+
+- **Geometry.** G1's collision model from example-robot-data (``pin.buildGeomFromUrdf``,
+  COLLISION), every mesh replaced by its convex hull (what PyBullet collides too), plus the
+  rubber hands (they have only a visual mesh: its hull) and the fingertip contact sphere.
+  The scene adds the seat and the wall as boxes fixed in the world (:class:`SceneBoxes`,
+  ``config/sim_bridge.yaml`` scene.seat / scene.wall).
+- **Pairs.** Every arm link from the upper arm (``*_shoulder_yaw_link``) to the hand against
+  the seat, the wall, the pelvis, thighs, shins, torso, head, and the other arm's links
+  (:data:`ARM_LINKS`, :data:`BODY_LINKS`). The shoulder pitch / roll links sit on the torso
+  by design and are left out.
+- **Distances.** ``pin.computeDistances`` (coal GJK / EPA between convex shapes): signed,
+  negative when the shapes overlap, with the witness points p1, p2 and the normal n.
+- **Gradient.** With p1 and p2 moving with their links, the distance's gradient in the
+  joint angles is ``n^T (J_2(p2) - J_1(p1))`` over the joint columns, with ``J(p)`` the
+  translational Jacobian of a point fixed to its link
+  (``pin.getJointJacobian(..., LOCAL_WORLD_ALIGNED)`` moved to p), the base held fixed (the
+  seated pelvis): the linearization of the clearance term of
+  :func:`motion_primitive_pkg.synthesis.synthesize`, as the touch goal is linearized by IK.
+
+Lengths m, angles rad. Pure Pinocchio / coal / numpy: no rclpy import.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from primitive_wbc.robot import HAND_CONTACT_LINK, g1_files, joint_names
+
+#: The arm links the clearance covers, per side (upper arm to hand; the fingertip contact
+#: sphere ``right_hand_contact`` belongs to the right hand).
+ARM_CHAIN = (
+    "shoulder_yaw_link",
+    "elbow_link",
+    "wrist_roll_link",
+    "wrist_pitch_link",
+    "wrist_yaw_link",
+    "rubber_hand",
+)
+ARM_LINKS = {
+    side: tuple(f"{side}_{n}" for n in ARM_CHAIN)
+    + ((HAND_CONTACT_LINK,) if side == "right" else ())
+    for side in ("left", "right")
+}
+#: The robot's own body the arms must keep clear of.
+BODY_LINKS = (
+    "pelvis_contour_link",
+    "left_hip_pitch_link",
+    "left_hip_roll_link",
+    "left_hip_yaw_link",
+    "left_knee_link",
+    "right_hip_pitch_link",
+    "right_hip_roll_link",
+    "right_hip_yaw_link",
+    "right_knee_link",
+    "torso_link",
+    "head_link",
+)
+#: Links of the touching hand (right): with the wall they make the touch itself, so the
+#: guarded approach (the creep onto the wall) leaves these pairs out.
+TOUCH_HAND_LINKS = ("right_wrist_yaw_link", "right_rubber_hand", HAND_CONTACT_LINK)
+
+
+#: Tolerance of coal's GJK / EPA, m.
+GJK_TOLERANCE = 1e-9
+
+
+@dataclass(frozen=True)
+class SceneBoxes:
+    """The seat and the wall as world boxes ``(x_min, x_max, y_min, y_max, z_min, z_max)``,
+    m (defaults: ``config/sim_bridge.yaml`` scene.seat, scene.wall)."""
+
+    seat: tuple[float, ...] = (-0.25, 0.26, -0.225, 0.225, 0.0, 0.3155)
+    wall: tuple[float, ...] = (0.63, 0.73, -0.75, 0.75, 0.0, 1.5)
+
+    def __post_init__(self) -> None:
+        for name in ("seat", "wall"):
+            b = np.asarray(getattr(self, name), float)
+            if b.shape != (6,) or not np.all(np.isfinite(b)) or np.any(b[1::2] <= b[0::2]):
+                raise ValueError(f"{name} box must be finite (x0, x1, y0, y1, z0, z1), x0 < x1...")
+
+    @classmethod
+    def from_sim_bridge(cls, scene: dict) -> SceneBoxes:
+        """From sim_bridge's ``scene`` parameters (nested dict, ``load_params('sim_bridge')
+        ['scene']``; a gap in the seat is ignored: the box spans the whole width)."""
+        s, w = scene["seat"], scene["wall"]
+        seat = (
+            float(s["x_min"]),
+            float(s["x_max"]),
+            float(s["y"]) - 0.5 * float(s["width"]),
+            float(s["y"]) + 0.5 * float(s["width"]),
+            0.0,
+            float(s["top"]),
+        )
+        wall = (
+            float(w["x"]),
+            float(w["x"]) + float(w["thickness"]),
+            float(w["y"]) - 0.5 * float(w["width"]),
+            float(w["y"]) + 0.5 * float(w["width"]),
+            0.0,
+            float(w["height"]),
+        )
+        return cls(seat=seat, wall=wall)
+
+
+@dataclass(frozen=True)
+class Clearance:
+    """The smallest clearance over a trajectory.
+
+    Attributes
+    ----------
+    distance_m : float
+        Signed distance of the closest pair, m (negative: overlapping).
+    frame : int
+        Frame where it occurs.
+    pair : tuple of str
+        The two bodies (arm link, obstacle: a link, ``seat`` or ``wall``).
+    per_frame_m : ndarray (K,)
+        The smallest distance at every frame, m.
+    """
+
+    distance_m: float
+    frame: int
+    pair: tuple[str, str]
+    per_frame_m: np.ndarray
+
+
+@dataclass(frozen=True)
+class Linearization:
+    """Signed distances (n,) m of the checked pairs at one posture and their gradients
+    (n, 29) m/rad in the joint angles (Pinocchio joint order)."""
+
+    distance_m: np.ndarray
+    gradient: np.ndarray
+    pairs: tuple[int, ...]
+
+
+class ClearanceModel:
+    """Convex-hull collision model of the seated G1 in its scene (see module doc).
+
+    Parameters
+    ----------
+    model : pinocchio.Model, optional
+        G1 with a free-flyer root (``primitive_wbc.robot.load_pinocchio_model()`` if None).
+    scene : SceneBoxes
+        The seat and the wall.
+    base : (7,) m and quaternion x, y, z, w
+        Pelvis pose (the seated one by default).
+    """
+
+    def __init__(self, model=None, scene: SceneBoxes | None = None, base=None) -> None:
+        import coal
+        import pinocchio as pin
+
+        from primitive_wbc.robot import load_pinocchio_model
+
+        self._pin = pin
+        files = g1_files()
+        self.model = model if model is not None else load_pinocchio_model()
+        self.data = self.model.createData()
+        self.joint_names = joint_names(self.model)
+        self.scene = scene or SceneBoxes()
+        self.base = np.array(
+            base if base is not None else (0.0, 0.0, 0.4708, 0.0, 0.0, 0.0, 1.0), float
+        )
+        dirs = [str(files.package_dir)]
+        col = pin.buildGeomFromUrdf(self.model, str(files.urdf), pin.COLLISION, package_dirs=dirs)
+        vis = pin.buildGeomFromUrdf(self.model, str(files.urdf), pin.VISUAL, package_dirs=dirs)
+        gm = pin.GeometryModel()
+        frame_of: dict[str, str] = {}
+        wanted = set(BODY_LINKS) | {n for links in ARM_LINKS.values() for n in links}
+
+        def add(go, name):
+            g = go.geometry
+            if isinstance(g, coal.BVHModelBase):
+                g.buildConvexHull(True, "Qt")
+                g = g.convex
+            obj = pin.GeometryObject(name, go.parentJoint, go.parentFrame, go.placement, g)
+            gm.addGeometryObject(obj)
+            frame_of[name] = self.model.frames[go.parentFrame].name
+
+        for go in col.geometryObjects:
+            link = self.model.frames[go.parentFrame].name
+            if link in wanted and not link.endswith("ankle_roll_link"):
+                add(go, link)
+        for go in vis.geometryObjects:  # the hands have only a visual mesh
+            link = self.model.frames[go.parentFrame].name
+            if link.endswith("rubber_hand") and link not in frame_of.values():
+                add(go, link)
+        for name, (x0, x1, y0, y1, z0, z1) in (
+            ("seat", self.scene.seat),
+            ("wall", self.scene.wall),
+        ):
+            box = coal.Box(x1 - x0, y1 - y0, z1 - z0)
+            oMb = pin.SE3(np.eye(3), np.array([x0 + x1, y0 + y1, z0 + z1]) / 2)
+            gm.addGeometryObject(pin.GeometryObject(name, 0, 0, oMb, box))
+        self.names = tuple(o.name for o in gm.geometryObjects)
+        missing = wanted - set(self.names)
+        if missing:
+            raise ValueError(f"G1's model lacks collision geometry for {sorted(missing)}")
+        gid = {n: k for k, n in enumerate(self.names)}
+        pairs = []
+        for side, links in ARM_LINKS.items():
+            other = ARM_LINKS["left" if side == "right" else "right"]
+            for a in links:
+                for b in (*BODY_LINKS, "seat", "wall"):
+                    pairs.append((gid[a], gid[b]))
+                if side == "right":  # each pair of arms once
+                    pairs += [(gid[a], gid[b]) for b in other]
+        for a, b in pairs:
+            gm.addCollisionPair(pin.CollisionPair(a, b))
+        self.geom_model = gm
+        self.geom_data = pin.GeometryData(gm)
+        for req in self.geom_data.distanceRequests:
+            req.enable_signed_distance = True
+            # coal's default 1e-6 m leaves the witness points (the gradient) a few percent
+            # off on flat faces of the hulls
+            req.gjk_tolerance = GJK_TOLERANCE
+            req.epa_tolerance = GJK_TOLERANCE
+        self.pairs = tuple((self.names[a], self.names[b]) for a, b in pairs)
+        self._pair_index = np.array(pairs)
+        self.touch_pairs = tuple(
+            k for k, (a, b) in enumerate(self.pairs) if a in TOUCH_HAND_LINKS and b == "wall"
+        )
+
+    # ------------------------------------------------------------------ distances
+    def _q(self, posture: np.ndarray) -> np.ndarray:
+        posture = np.asarray(posture, float)
+        if posture.shape != (self.model.nq - 7,):
+            raise ValueError(f"posture must be ({self.model.nq - 7},) rad, got {posture.shape}")
+        return np.concatenate([self.base, posture])
+
+    def distances(self, posture: np.ndarray) -> np.ndarray:
+        """Signed distance (n_pairs,) m of every pair (:attr:`pairs`) at a joint posture
+        (29,) rad (Pinocchio joint order)."""
+        pin = self._pin
+        pin.computeDistances(
+            self.model, self.data, self.geom_model, self.geom_data, self._q(posture)
+        )
+        return np.array([r.min_distance for r in self.geom_data.distanceResults])
+
+    def linearize(self, posture: np.ndarray, below: float = np.inf) -> Linearization:
+        """Distances of the pairs closer than ``below`` m and their gradients (m/rad) in the
+        joint angles: ``n^T (J_2(p2) - J_1(p1))`` (see module doc)."""
+        pin = self._pin
+        q = self._q(posture)
+        d = self.distances(posture)
+        close = np.flatnonzero(d < below)
+        grad = np.zeros((len(close), self.model.nv - 6))
+        if len(close):
+            pin.computeJointJacobians(self.model, self.data, q)
+            for row, k in enumerate(close):
+                res = self.geom_data.distanceResults[int(k)]
+                n = np.asarray(res.normal)  # from shape 1 to shape 2
+                a, b = (int(i) for i in self._pair_index[k])
+                g = np.zeros(self.model.nv)
+                for obj, p, sign in (
+                    (a, res.getNearestPoint1(), -1.0),
+                    (b, res.getNearestPoint2(), 1.0),
+                ):
+                    jid = self.geom_model.geometryObjects[obj].parentJoint
+                    if jid == 0:  # fixed in the world
+                        continue
+                    J = pin.getJointJacobian(
+                        self.model, self.data, jid, pin.ReferenceFrame.LOCAL_WORLD_ALIGNED
+                    )
+                    r = np.asarray(p) - self.data.oMi[jid].translation
+                    Jp = J[:3] - _skew(r) @ J[3:]
+                    g += sign * (n @ Jp)
+                grad[row] = g[6:]
+        return Linearization(distance_m=d[close], gradient=grad, pairs=tuple(int(k) for k in close))
+
+    def clearance(self, postures: np.ndarray, skip_touch_from: int | None = None) -> Clearance:
+        """The smallest clearance over postures (K, 29) rad; from frame ``skip_touch_from`` on
+        (the guarded approach) the touching hand's pairs with the wall are left out."""
+        postures = np.atleast_2d(np.asarray(postures, float))
+        best = (np.inf, -1, -1)
+        per_frame = np.full(len(postures), np.inf)
+        for t, posture in enumerate(postures):
+            d = self.distances(posture)
+            if skip_touch_from is not None and t >= skip_touch_from:
+                d[list(self.touch_pairs)] = np.inf
+            k = int(np.argmin(d))
+            per_frame[t] = d[k]
+            if d[k] < best[0]:
+                best = (float(d[k]), t, k)
+        return Clearance(
+            distance_m=best[0],
+            frame=best[1],
+            pair=self.pairs[best[2]] if best[2] >= 0 else ("", ""),
+            per_frame_m=per_frame,
+        )
+
+
+def _skew(r: np.ndarray) -> np.ndarray:
+    return np.array([[0.0, -r[2], r[1]], [r[2], 0.0, -r[0]], [-r[1], r[0], 0.0]])
+
+
+class ClearanceTerm:
+    """The clearance term of Psi for one trajectory in a primitive's joint space (Eq. 27,
+    beyond the paper): ``-(w_c / 2) sum_{t, pairs} max(0, r_t - d_t(x_t))^2``.
+
+    ``d_t`` is the signed distance of a pair at frame t (:class:`ClearanceModel`), ``r_t``
+    its required clearance: ``margin``, except for a pair closer than the margin at the
+    first frame (a rest contact, e.g. hands resting on the thighs), whose requirement is the
+    largest distance it has had so far (capped at the margin): it may leave the contact,
+    never press deeper nor come back. :meth:`quadratic` linearizes ``d_t`` at the current
+    trajectory (``d_t(x) ~ d_t + g_t^T (x - x_t)``, like the touch goal's IK), which gives
+    the Eq. 27 system a rank-one block ``w_c g g^T`` per active pair and frame.
+
+    Parameters
+    ----------
+    model : ClearanceModel
+    joint_names : sequence of str
+        The trajectory's joints (its column order); G1's others at ``held`` (29,) rad.
+    margin : float
+        m.
+    weight : float
+        w_c, m^-2.
+    joints : sequence of str
+        The joints the term may move (its gradient is zero on the others).
+    skip_touch_from : int, optional
+        From this frame on the touching hand's pairs with the wall are left out.
+    from_rest : bool
+        The first frame is a rest posture: its contacts may be left, not deepened (see
+        above); False: the margin everywhere.
+    """
+
+    def __init__(
+        self,
+        model: ClearanceModel,
+        joint_names,
+        held: np.ndarray,
+        margin: float,
+        weight: float,
+        joints,
+        skip_touch_from: int | None = None,
+        from_rest: bool = False,
+    ) -> None:
+        self.model = model
+        self.from_rest = bool(from_rest)
+        self.order = np.array([model.joint_names.index(n) for n in joint_names])
+        self.held = np.asarray(held, float)
+        self.margin = float(margin)
+        self.weight = float(weight)
+        self.free = np.array([n in set(joints) for n in joint_names])
+        self.skip_touch_from = skip_touch_from
+
+    def posture(self, frame: np.ndarray) -> np.ndarray:
+        """G1's joint posture (29,) rad of one frame."""
+        q = self.held.copy()
+        q[self.order] = frame
+        return q
+
+    def _required(self, D: np.ndarray, from_rest: bool | None = None) -> np.ndarray:
+        """r (K, n_pairs), m, from the distances D (K, n_pairs) along the trajectory."""
+        r = np.full(D.shape, self.margin)
+        if self.from_rest if from_rest is None else from_rest:
+            run = np.maximum.accumulate(D, axis=0)
+            r = np.where(D[0] < self.margin, np.minimum(run, self.margin), self.margin)
+        if self.skip_touch_from is not None:
+            r[self.skip_touch_from :, list(self.model.touch_pairs)] = -np.inf
+        return r
+
+    def penalty(self, z: np.ndarray) -> float:
+        """``(w_c / 2) sum max(0, r - d)^2`` of a trajectory z (K, d) rad."""
+        D = np.array([self.model.distances(self.posture(f)) for f in z])
+        short = np.maximum(self._required(D) - D, 0.0)
+        return 0.5 * self.weight * float(np.sum(short * short))
+
+    def quadratic(self, z: np.ndarray, from_rest: bool | None = None):
+        """Penalty at z (K, d) and its Gauss-Newton model: blocks H (K, d, d) m^-2 rad^-2
+        and b (K, d) such that the linearized penalty is ``(1/2) x^T H x - b^T x + c``."""
+        K, d = z.shape
+        D = np.array([self.model.distances(self.posture(f)) for f in z])
+        r = self._required(D, from_rest)
+        short = np.maximum(r - D, 0.0)
+        H = np.zeros((K, d, d))
+        b = np.zeros((K, d))
+        for t in np.flatnonzero(short.max(axis=1) > 0.0):
+            lin = self.model.linearize(self.posture(z[t]))
+            active = np.flatnonzero(short[t] > 0.0)
+            G = lin.gradient[active][:, self.order] * self.free  # (n_active, d) m/rad
+            c = r[t, active] - D[t, active] + G @ z[t]  # target of g^T x, m
+            H[t] = self.weight * G.T @ G
+            b[t] = self.weight * G.T @ c
+        return 0.5 * self.weight * float(np.sum(short * short)), H, b
+
+    def clearance(self, z: np.ndarray) -> Clearance:
+        """:meth:`ClearanceModel.clearance` of z (K, d) with this term's requirements:
+        the distance reported is ``d - r + margin`` (equal to d wherever r = margin)."""
+        D = np.array([self.model.distances(self.posture(f)) for f in z])
+        E = D - self._required(D) + self.margin
+        t, k = np.unravel_index(int(np.argmin(E)), E.shape)
+        return Clearance(float(E[t, k]), int(t), self.model.pairs[k], E.min(axis=1))
+
+
+def keep_clear(
+    z: np.ndarray,
+    term: ClearanceTerm,
+    w_d: float,
+    pinned=(),
+    pin_weight: float = 1e12,
+    iterations: int = 10,
+    tol: float = 1e-4,
+) -> np.ndarray:
+    """A trajectory (K, d) rad near z that keeps clear (Gauss-Newton on
+    ``(w_d / 2) |D (x - z)|^2 + pins + clearance term``: the jerk of the correction, D the
+    third differences per frame, rad^-2; ``pinned`` frames held at z with ``pin_weight``).
+    Used for the transfer and the guarded approach, which are not synthesized from the
+    primitive. Stops once the largest shortfall is below ``tol`` m."""
+    from motion_primitive_pkg.synthesis import apply_jerk, solve_banded
+
+    z0 = np.asarray(z, float)
+    x = z0.copy()
+    K, d = x.shape
+    if K < 4:
+        return x
+    pins = np.zeros(K)
+    pins[list(pinned)] = pin_weight
+    for _ in range(iterations):
+        clear = term.clearance(x)
+        if clear.distance_m >= term.margin - tol:
+            break
+        _, H, b = term.quadratic(x)
+        idx = np.arange(d)
+        H[:, idx, idx] += pins[:, None]
+        x = solve_banded(H, b + pins[:, None] * z0 + w_d * apply_jerk(z0), w_d)
+    return x
+
+
+def project(
+    frame: np.ndarray,
+    term: ClearanceTerm,
+    iterations: int = 30,
+    tol: float = 1e-4,
+    max_step: float = 0.05,
+):
+    """The posture (d,) rad nearest ``frame`` (unit weight per rad^2) that keeps clear:
+    Gauss-Newton on ``|x - frame|^2 / 2 + penalty`` (one frame of :class:`ClearanceTerm`,
+    requirement the margin; at most ``max_step`` rad per iteration). For the pinned first
+    and last frames of a motion."""
+    x0 = np.asarray(frame, float)
+    x = x0.copy()
+    for _ in range(iterations):
+        _, H, b = term.quadratic(x[None], from_rest=False)
+        if not np.any(H):
+            break
+        x_new = np.linalg.solve(np.eye(len(x)) + H[0], x0 + b[0])
+        step = float(np.max(np.abs(x_new - x)))
+        if step > max_step:  # the linearization holds only nearby
+            x_new = x + (x_new - x) * (max_step / step)
+        x = x_new
+        if step < tol:
+            break
+    return x
+
+
+@dataclass(frozen=True)
+class ClearanceConfig:
+    """Clearance of the synthesized motion (the values and their defaults: ``clearance.*``
+    of :data:`motion_primitive_pkg.server_config.SCHEMA`)."""
+
+    enabled: bool = False
+    margin: float = 0.02  # m
+    weight: float = 1.0e8  # w_c, m^-2
+    tolerance: float = 0.005  # m a checked plan may fall short of the margin
+    touch_frames: int = 25  # last frames of a guarded touch's motion without hand-wall pairs
+    scene: SceneBoxes = SceneBoxes()
+
+    def __post_init__(self) -> None:
+        if not (self.margin >= 0.0 and self.weight > 0.0 and self.tolerance >= 0.0):
+            raise ValueError(f"clearance needs margin >= 0 m, weight > 0, tolerance >= 0: {self}")
