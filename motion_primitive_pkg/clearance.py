@@ -67,6 +67,8 @@ BODY_LINKS = (
 TOUCH_HAND_LINKS = ("right_wrist_yaw_link", "right_rubber_hand", HAND_CONTACT_LINK)
 
 
+#: m past the margin up to which the clearance term computes exact distances (broad phase).
+BROAD_PHASE = 0.005
 #: Tolerance of coal's GJK / EPA, m.
 GJK_TOLERANCE = 1e-9
 
@@ -223,6 +225,15 @@ class ClearanceModel:
             # off on flat faces of the hulls
             req.gjk_tolerance = GJK_TOLERANCE
             req.epa_tolerance = GJK_TOLERANCE
+        # broad phase: a bounding sphere of every object in its joint's frame (the boxes:
+        # their world extent)
+        self._centers = []
+        self._radii = np.zeros(len(self.names))
+        for k, o in enumerate(gm.geometryObjects):
+            o.geometry.computeLocalAABB()
+            self._centers.append(np.asarray(o.geometry.aabb_center, float).copy())
+            self._radii[k] = float(o.geometry.aabb_radius)
+        self._boxes = {gid["seat"]: self.scene.seat, gid["wall"]: self.scene.wall}
         self.pairs = tuple((self.names[a], self.names[b]) for a, b in pairs)
         self._pair_index = np.array(pairs)
         self.touch_pairs = tuple(
@@ -236,21 +247,43 @@ class ClearanceModel:
             raise ValueError(f"posture must be ({self.model.nq - 7},) rad, got {posture.shape}")
         return np.concatenate([self.base, posture])
 
-    def distances(self, posture: np.ndarray) -> np.ndarray:
+    def distances(self, posture: np.ndarray, cutoff: float | None = None) -> np.ndarray:
         """Signed distance (n_pairs,) m of every pair (:attr:`pairs`) at a joint posture
-        (29,) rad (Pinocchio joint order)."""
+        (29,) rad (Pinocchio joint order).
+
+        With ``cutoff`` (m), pairs whose bounding spheres are farther apart than that get
+        that lower bound of their distance instead (> cutoff; exact for the others): the
+        broad phase of the clearance term, which needs only the pairs near the margin.
+        """
         pin = self._pin
-        pin.computeDistances(
-            self.model, self.data, self.geom_model, self.geom_data, self._q(posture)
-        )
-        return np.array([r.min_distance for r in self.geom_data.distanceResults])
+        q = self._q(posture)
+        if cutoff is None:
+            pin.computeDistances(self.model, self.data, self.geom_model, self.geom_data, q)
+            return np.array([r.min_distance for r in self.geom_data.distanceResults])
+        pin.forwardKinematics(self.model, self.data, q)
+        pin.updateGeometryPlacements(self.model, self.data, self.geom_model, self.geom_data)
+        oMg = self.geom_data.oMg
+        centers = np.array([oMg[k].act(c) for k, c in enumerate(self._centers)])
+        a, b = self._pair_index[:, 0], self._pair_index[:, 1]
+        bound = np.linalg.norm(centers[a] - centers[b], axis=1) - self._radii[a] - self._radii[b]
+        for k, box in self._boxes.items():  # moving sphere against a world box
+            on = b == k
+            lo, hi = np.asarray(box[0::2]), np.asarray(box[1::2])
+            c = centers[a[on]]
+            bound[on] = np.linalg.norm(c - np.clip(c, lo, hi), axis=1) - self._radii[a[on]]
+        out = bound.copy()
+        results = self.geom_data.distanceResults
+        for k in np.flatnonzero(bound < cutoff):
+            pin.computeDistance(self.geom_model, self.geom_data, int(k))
+            out[k] = results[int(k)].min_distance
+        return out
 
     def linearize(self, posture: np.ndarray, below: float = np.inf) -> Linearization:
         """Distances of the pairs closer than ``below`` m and their gradients (m/rad) in the
         joint angles: ``n^T (J_2(p2) - J_1(p1))`` (see module doc)."""
         pin = self._pin
         q = self._q(posture)
-        d = self.distances(posture)
+        d = self.distances(posture, cutoff=below if np.isfinite(below) else None)
         close = np.flatnonzero(d < below)
         grad = np.zeros((len(close), self.model.nv - 6))
         if len(close):
@@ -352,6 +385,11 @@ class ClearanceTerm:
         self.free = np.array([n in set(joints) for n in joint_names])
         self.skip_touch_from = skip_touch_from
 
+    def _distances(self, z: np.ndarray, beyond: float) -> np.ndarray:
+        """Distances (K, n_pairs) m along z, exact up to ``beyond`` m past the margin."""
+        cut = self.margin + beyond
+        return np.array([self.model.distances(self.posture(f), cutoff=cut) for f in z])
+
     def posture(self, frame: np.ndarray) -> np.ndarray:
         """G1's joint posture (29,) rad of one frame."""
         q = self.held.copy()
@@ -370,7 +408,7 @@ class ClearanceTerm:
 
     def penalty(self, z: np.ndarray) -> float:
         """``(w_c / 2) sum max(0, r - d)^2`` of a trajectory z (K, d) rad."""
-        D = np.array([self.model.distances(self.posture(f)) for f in z])
+        D = self._distances(z, BROAD_PHASE)
         short = np.maximum(self._required(D) - D, 0.0)
         return 0.5 * self.weight * float(np.sum(short * short))
 
@@ -378,15 +416,16 @@ class ClearanceTerm:
         """Penalty at z (K, d) and its Gauss-Newton model: blocks H (K, d, d) m^-2 rad^-2
         and b (K, d) such that the linearized penalty is ``(1/2) x^T H x - b^T x + c``."""
         K, d = z.shape
-        D = np.array([self.model.distances(self.posture(f)) for f in z])
+        D = self._distances(z, BROAD_PHASE)
         r = self._required(D, from_rest)
         short = np.maximum(r - D, 0.0)
         H = np.zeros((K, d, d))
         b = np.zeros((K, d))
         for t in np.flatnonzero(short.max(axis=1) > 0.0):
-            lin = self.model.linearize(self.posture(z[t]))
             active = np.flatnonzero(short[t] > 0.0)
-            G = lin.gradient[active][:, self.order] * self.free  # (n_active, d) m/rad
+            lin = self.model.linearize(self.posture(z[t]), below=self.margin + BROAD_PHASE)
+            rows = [lin.pairs.index(int(k)) for k in active]
+            G = lin.gradient[rows][:, self.order] * self.free  # (n_active, d) m/rad
             c = r[t, active] - D[t, active] + G @ z[t]  # target of g^T x, m
             H[t] = self.weight * G.T @ G
             b[t] = self.weight * G.T @ c
@@ -395,7 +434,7 @@ class ClearanceTerm:
     def clearance(self, z: np.ndarray) -> Clearance:
         """:meth:`ClearanceModel.clearance` of z (K, d) with this term's requirements:
         the distance reported is ``d - r + margin`` (equal to d wherever r = margin)."""
-        D = np.array([self.model.distances(self.posture(f)) for f in z])
+        D = self._distances(z, 0.05)
         E = D - self._required(D) + self.margin
         t, k = np.unravel_index(int(np.argmin(E)), E.shape)
         return Clearance(float(E[t, k]), int(t), self.model.pairs[k], E.min(axis=1))
@@ -407,14 +446,16 @@ def keep_clear(
     w_d: float,
     pinned=(),
     pin_weight: float = 1e12,
-    iterations: int = 10,
+    iterations: int = 30,
     tol: float = 1e-4,
+    max_step: float = 0.1,
 ) -> np.ndarray:
     """A trajectory (K, d) rad near z that keeps clear (Gauss-Newton on
     ``(w_d / 2) |D (x - z)|^2 + pins + clearance term``: the jerk of the correction, D the
     third differences per frame, rad^-2; ``pinned`` frames held at z with ``pin_weight``).
     Used for the transfer and the guarded approach, which are not synthesized from the
-    primitive. Stops once the largest shortfall is below ``tol`` m."""
+    primitive. At most ``max_step`` rad per iteration; stops when no pair falls short or
+    a step is below ``tol`` rad."""
     from motion_primitive_pkg.synthesis import apply_jerk, solve_banded
 
     z0 = np.asarray(z, float)
@@ -424,23 +465,28 @@ def keep_clear(
         return x
     pins = np.zeros(K)
     pins[list(pinned)] = pin_weight
+    idx = np.arange(d)
     for _ in range(iterations):
-        clear = term.clearance(x)
-        if clear.distance_m >= term.margin - tol:
+        penalty, H, b = term.quadratic(x)
+        if not np.any(H):
             break
-        _, H, b = term.quadratic(x)
-        idx = np.arange(d)
         H[:, idx, idx] += pins[:, None]
-        x = solve_banded(H, b + pins[:, None] * z0 + w_d * apply_jerk(z0), w_d)
+        x_new = solve_banded(H, b + pins[:, None] * z0 + w_d * apply_jerk(z0), w_d)
+        step = float(np.max(np.abs(x_new - x)))
+        if step > max_step:  # the linearization holds only nearby
+            x_new = x + (x_new - x) * (max_step / step)
+        x = x_new
+        if step < tol:
+            break
     return x
 
 
 def project(
     frame: np.ndarray,
     term: ClearanceTerm,
-    iterations: int = 30,
+    iterations: int = 60,
     tol: float = 1e-4,
-    max_step: float = 0.05,
+    max_step: float = 0.1,
 ):
     """The posture (d,) rad nearest ``frame`` (unit weight per rad^2) that keeps clear:
     Gauss-Newton on ``|x - frame|^2 / 2 + penalty`` (one frame of :class:`ClearanceTerm`,

@@ -374,7 +374,9 @@ class Planner:
         if touch is not None and np.all(np.isfinite(res.z)):
             res, goals = self._keep_clear(prim, res, goals, touch, n_frames, run, cfg)
         if cfg.clearance.enabled and np.all(np.isfinite(res.z)):
-            res, goals = self._clear_motion(prim, res, goals, touch, n_frames, run, cfg)
+            res, goals = self._clear_motion(
+                prim, res, goals, request_goals, touch, n_frames, run, cfg
+            )
         if not np.all(np.isfinite(res.z)):
             raise PlanError("synthesis diverged (non-finite trajectory)")
         missed, worst = resolver.check_reached(specs, request_goals, res.z, cfg.goal_tolerance)
@@ -495,7 +497,9 @@ class Planner:
         term = self.clearance_term(plan.joint_names, cfg, (), skip, from_rest=True)
         return term.clearance(plan.z)
 
-    def _clear_motion(self, prim, res, goals, touch, n_frames, run, cfg: ServerConfig):
+    def _clear_motion(
+        self, prim, res, goals, request_goals, touch, n_frames, run, cfg: ServerConfig
+    ):
         """Keep both arms clear of the seat, the wall and the body (the clearance term of
         :func:`~.synthesis.synthesize`): the pinned first / last postures are moved clear
         first (:func:`~.clearance.project`), then the motion is synthesized again with the
@@ -503,22 +507,52 @@ class Planner:
         joints = (*_arm("left"), *_arm("right"))
         skip = n_frames - cfg.clearance.touch_frames if touch is not None else None
         term = self.clearance_term(prim.joint_names, cfg, joints, skip_touch_from=skip)
-        moved = {}
+        init = res.z.copy()
+        # An arm without a goal of its own (the one that does not touch) starts from its
+        # rest posture (the motion's first frame) moved clear: the primitive's free arm
+        # may hang through the seat beside the thigh, a pocket that the local
+        # (linearized) term cannot leave; from outside it, the term keeps it out while the
+        # likelihood pulls it toward the primitive.
+        goal_joints = {j for g in request_goals for j in g.joints}
+        rest, free = None, set()
+        for side in ("left", "right"):
+            cols = [prim.joint_names.index(j) for j in _arm(side) if j in prim.joint_names]
+            if not cols or goal_joints & set(cols):
+                continue
+            if rest is None:
+                rest = project(res.z[0], term)
+            init[:, cols] = rest[cols]
+            free |= set(cols)
+        if rest is not None:  # pins of the free arm: its rest posture
+            goals = [
+                replace(
+                    g,
+                    positions=tuple(
+                        float(rest[j]) if j in free and g.weight > 0.0 else float(p)
+                        for j, p in zip(g.joints, g.positions, strict=True)
+                    ),
+                )
+                for g in goals
+            ]
+        moved, done = {}, {}
         for g in goals:
             f = g.frame % n_frames
             if g.weight > 0.0 and len(g.joints) == len(prim.joint_names) and f not in moved:
                 near_end = skip is not None and f >= skip
-                one = self.clearance_term(
-                    prim.joint_names, cfg, joints, skip_touch_from=0 if near_end else None
-                )
-                moved[f] = project(np.asarray(g.positions), one)
+                key = (g.positions, near_end)
+                if key not in done:
+                    one = self.clearance_term(
+                        prim.joint_names, cfg, joints, skip_touch_from=0 if near_end else None
+                    )
+                    done[key] = project(np.asarray(g.positions), one)
+                moved[f] = done[key]
         goals = [
             replace(g, positions=tuple(float(x) for x in moved[g.frame % n_frames]))
             if g.frame % n_frames in moved and g.weight > 0.0
             else g
             for g in goals
         ]
-        out = run(goals, res.z, clearance=term)
+        out = run(goals, init, clearance=term)
         if not np.all(np.isfinite(out.z)):
             return res, goals
         return out, goals

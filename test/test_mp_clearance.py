@@ -1,0 +1,128 @@
+"""Clearance of G1's arms (motion_primitive_pkg.clearance) and collision-free plans, no ROS."""
+
+from dataclasses import replace
+
+import numpy as np
+import pytest
+
+from motion_primitive_pkg.clearance import ClearanceModel
+from primitive_wbc.robot import SEATED_POSTURE, posture_vector
+
+
+@pytest.fixture(scope="module")
+def model():
+    return ClearanceModel()
+
+
+@pytest.fixture(scope="module")
+def seated(model):
+    return posture_vector(model.joint_names, SEATED_POSTURE)
+
+
+def test_seated_hands_rest_in_the_thighs(model, seated):
+    """The seated posture's hands lie on the thighs: their hulls overlap the legs' (the
+    simulator has no self-collision), which the plans must leave, not deepen."""
+    d = model.distances(seated)
+    k = int(np.argmin(d))
+    assert d[k] < -0.01
+    arm, body = model.pairs[k]
+    assert arm.endswith("rubber_hand") and ("knee" in body or "hip" in body)
+    # lifting the right forearm (elbow flexed to 1 rad) clears that hand from the knee
+    lifted = seated.copy()
+    lifted[model.joint_names.index("right_elbow_joint")] = 1.0
+    k = model.pairs.index(("right_rubber_hand", "right_knee_link"))
+    assert model.distances(lifted)[k] > model.distances(seated)[k] + 0.05
+
+
+def test_gradient_matches_finite_differences(model, seated):
+    """n^T (J_2(p2) - J_1(p1)) against central differences of the signed distance, for every
+    pair within 5 cm of the seated posture (overlapping ones included)."""
+    rng = np.random.default_rng(3)
+    q = seated + rng.normal(0.0, 0.02, seated.shape)
+    lin = model.linearize(q, below=0.05)
+    assert len(lin.pairs) >= 5 and lin.distance_m.min() < 0.0
+    eps = 1e-5
+    fd = np.zeros_like(lin.gradient)
+    for j in range(len(q)):
+        e = np.zeros_like(q)
+        e[j] = eps
+        fd[:, j] = (
+            model.distances(q + e)[list(lin.pairs)] - model.distances(q - e)[list(lin.pairs)]
+        ) / (2 * eps)
+    np.testing.assert_allclose(lin.gradient, fd, atol=1e-5)
+    assert np.abs(lin.gradient).max() > 0.1  # m/rad: not all zero
+
+
+def test_broad_phase_is_exact_near_and_a_bound_far(model, seated):
+    q = seated.copy()
+    q[model.joint_names.index("right_shoulder_pitch_joint")] = -1.2
+    exact = model.distances(q)
+    broad = model.distances(q, cutoff=0.05)
+    near = exact < 0.05
+    assert near.any() and (~near).any()
+    np.testing.assert_allclose(broad[near], exact[near], atol=1e-12)
+    assert np.all(broad[~near] <= exact[~near] + 1e-12)
+    assert np.all(broad[~near] >= 0.05)
+
+
+# ---------------------------------------------------------------------- plans
+@pytest.fixture(scope="module")
+def planner(model):
+    from motion_primitive_pkg.goals import ReachIK
+    from motion_primitive_pkg.library import default_library
+    from motion_primitive_pkg.plan import Planner, Primitive
+
+    lib = default_library()
+    prims = {
+        n: Primitive(n, p.hmm, tuple(p.joint_names), float(p.frame_rate))
+        for n, p in lib.primitives.items()
+    }
+    return Planner(prims, ReachIK(), np.random.default_rng(0), clearance_model=model)
+
+
+@pytest.fixture(scope="module")
+def cfg():
+    from motion_primitive_pkg.server_config import ServerConfig
+    from primitive_wbc.params import flatten, load_params
+
+    return ServerConfig.from_params(flatten(load_params("primitive_server")))
+
+
+def demo_request(name):
+    from motion_primitive_pkg.plan import PlanRequest, RequestGoal
+    from primitive_wbc.demo import WALL_NORMAL, wall_targets
+
+    target = {t.name: t for t in wall_targets()}[name]
+    goal = RequestGoal(frame=-1, link="right_hand_contact", point=target.point, normal=WALL_NORMAL)
+    return target, PlanRequest(primitive="touch_right_hand", duration=3.0, goals=(goal,))
+
+
+def plan_from_seat(planner, cfg, name, enabled):
+    names = planner.ik.joint_names
+    current = dict(zip(names, posture_vector(names, SEATED_POSTURE), strict=True))
+    c = replace(cfg, clearance=replace(cfg.clearance, enabled=enabled))
+    target, request = demo_request(name)
+    return target, c, planner.plan(request, c, current=current)
+
+
+def test_plan_without_the_term_collides(planner, cfg):
+    """Today's plan (clearance off): the free left hand hangs ~9 cm into the seat."""
+    _, c, plan = plan_from_seat(planner, cfg, "low", enabled=False)
+    clear = planner.plan_clearance(plan, c)
+    assert clear.distance_m < c.clearance.margin - c.clearance.tolerance
+    assert clear.distance_m < -0.05
+
+
+@pytest.mark.parametrize("name", ["low", "high"])
+def test_demo_plans_keep_clear_and_meet_the_goal(planner, cfg, name):
+    """With the clearance term every arm link stays >= margin - tolerance from the seat, the
+    wall and the body along the whole plan (transfer, motion, approach; rest contacts of the
+    seated posture left, the touching hand and the wall excepted at the end), and the touch
+    still lands on its point."""
+    target, c, plan = plan_from_seat(planner, cfg, name, enabled=True)
+    clear = planner.plan_clearance(plan, c)
+    assert clear.distance_m >= c.clearance.margin - c.clearance.tolerance, clear
+    last = planner.posture_of(plan.joint_names, plan.z[-1])
+    hand = planner.ik.frame_position(last, "right_hand_contact")
+    np.testing.assert_allclose(hand, target.point, atol=c.ik_tolerance)
+    assert plan.result.goal_error_max <= c.goal_tolerance
