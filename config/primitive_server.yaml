@@ -52,7 +52,7 @@ primitive_server:
     clearance:
       enabled: false
       margin: 0.02             # m, least distance of an arm link from seat, wall, body
-      weight: 1.0e+8           # m^-2, w_c of -(w_c / 2) sum max(0, margin - d)^2
+      weight: 1.0e+9           # m^-2, w_c of -(w_c / 2) sum max(0, margin - d)^2
       tolerance: 0.005         # m a plan may fall short of the margin (tests, report)
       touch_frames: 25         # last frames of a guarded touch without hand-wall pairs
       # m, x_min, x_max, y_min, y_max, z_min, z_max (config/sim_bridge.yaml scene.seat / wall)

@@ -67,8 +67,11 @@ BODY_LINKS = (
 TOUCH_HAND_LINKS = ("right_wrist_yaw_link", "right_rubber_hand", HAND_CONTACT_LINK)
 
 
+#: m past the requirement up to which the clearance term's Gauss-Newton model holds a pair
+#: (at requirement + this), so that an M-step does not push a nearby pair in unseen.
+MODEL_BUFFER = 0.005
 #: m past the margin up to which the clearance term computes exact distances (broad phase).
-BROAD_PHASE = 0.005
+BROAD_PHASE = 0.01
 #: Tolerance of coal's GJK / EPA, m.
 GJK_TOLERANCE = 1e-9
 
@@ -281,33 +284,42 @@ class ClearanceModel:
     def linearize(self, posture: np.ndarray, below: float = np.inf) -> Linearization:
         """Distances of the pairs closer than ``below`` m and their gradients (m/rad) in the
         joint angles: ``n^T (J_2(p2) - J_1(p1))`` (see module doc)."""
-        pin = self._pin
-        q = self._q(posture)
         d = self.distances(posture, cutoff=below if np.isfinite(below) else None)
         close = np.flatnonzero(d < below)
-        grad = np.zeros((len(close), self.model.nv - 6))
-        if len(close):
-            pin.computeJointJacobians(self.model, self.data, q)
-            for row, k in enumerate(close):
-                res = self.geom_data.distanceResults[int(k)]
-                n = np.asarray(res.normal)  # from shape 1 to shape 2
-                a, b = (int(i) for i in self._pair_index[k])
-                g = np.zeros(self.model.nv)
-                for obj, p, sign in (
-                    (a, res.getNearestPoint1(), -1.0),
-                    (b, res.getNearestPoint2(), 1.0),
-                ):
-                    jid = self.geom_model.geometryObjects[obj].parentJoint
-                    if jid == 0:  # fixed in the world
-                        continue
-                    J = pin.getJointJacobian(
+        grad = self.gradients(posture, close)
+        return Linearization(distance_m=d[close], gradient=grad, pairs=tuple(int(k) for k in close))
+
+    def gradients(self, posture: np.ndarray, pairs) -> np.ndarray:
+        """Gradients (len(pairs), 29) m/rad of the distances of ``pairs`` (indices into
+        :attr:`pairs`) at the posture of the last :meth:`distances` call (its witness
+        points and normals), which must have computed them exactly."""
+        pin = self._pin
+        grad = np.zeros((len(pairs), self.model.nv - 6))
+        if not len(pairs):
+            return grad
+        pin.computeJointJacobians(self.model, self.data, self._q(posture))
+        jacobians: dict[int, np.ndarray] = {}
+        for row, k in enumerate(pairs):
+            res = self.geom_data.distanceResults[int(k)]
+            n = np.asarray(res.normal)  # from shape 1 to shape 2
+            a, b = (int(i) for i in self._pair_index[k])
+            g = np.zeros(self.model.nv)
+            for obj, p, sign in (
+                (a, res.getNearestPoint1(), -1.0),
+                (b, res.getNearestPoint2(), 1.0),
+            ):
+                jid = self.geom_model.geometryObjects[obj].parentJoint
+                if jid == 0:  # fixed in the world
+                    continue
+                if jid not in jacobians:
+                    jacobians[jid] = pin.getJointJacobian(
                         self.model, self.data, jid, pin.ReferenceFrame.LOCAL_WORLD_ALIGNED
                     )
-                    r = np.asarray(p) - self.data.oMi[jid].translation
-                    Jp = J[:3] - _skew(r) @ J[3:]
-                    g += sign * (n @ Jp)
-                grad[row] = g[6:]
-        return Linearization(distance_m=d[close], gradient=grad, pairs=tuple(int(k) for k in close))
+                J = jacobians[jid]
+                r = np.asarray(p) - self.data.oMi[jid].translation
+                g += sign * (n @ (J[:3] - _skew(r) @ J[3:]))
+            grad[row] = g[6:]
+        return grad
 
     def clearance(self, postures: np.ndarray, skip_touch_from: int | None = None) -> Clearance:
         """The smallest clearance over postures (K, 29) rad; from frame ``skip_touch_from`` on
@@ -416,20 +428,37 @@ class ClearanceTerm:
         """Penalty at z (K, d) and its Gauss-Newton model: blocks H (K, d, d) m^-2 rad^-2
         and b (K, d) such that the linearized penalty is ``(1/2) x^T H x - b^T x + c``."""
         K, d = z.shape
-        D = self._distances(z, BROAD_PHASE)
-        r = self._required(D, from_rest)
-        short = np.maximum(r - D, 0.0)
+        rest = self.from_rest if from_rest is None else from_rest
+        touch = list(self.model.touch_pairs)
         H = np.zeros((K, d, d))
         b = np.zeros((K, d))
-        for t in np.flatnonzero(short.max(axis=1) > 0.0):
-            active = np.flatnonzero(short[t] > 0.0)
-            lin = self.model.linearize(self.posture(z[t]), below=self.margin + BROAD_PHASE)
-            rows = [lin.pairs.index(int(k)) for k in active]
-            G = lin.gradient[rows][:, self.order] * self.free  # (n_active, d) m/rad
-            c = r[t, active] - D[t, active] + G @ z[t]  # target of g^T x, m
+        total = 0.0
+        first = run = None
+        for t in range(K):
+            posture = self.posture(z[t])
+            D = self.model.distances(posture, cutoff=self.margin + BROAD_PHASE)
+            # the requirement of _required, frame by frame (running max of rest contacts)
+            if first is None:
+                first, run = D < self.margin, D.copy()
+            else:
+                np.maximum(run, D, out=run)
+            r = np.where(first, np.minimum(run, self.margin), self.margin) if rest else None
+            if r is None:
+                r = np.full(D.shape, self.margin)
+            if self.skip_touch_from is not None and t >= self.skip_touch_from:
+                r[touch] = -np.inf
+            short = np.maximum(r - D, 0.0)
+            total += float(np.sum(short * short))
+            # the model also holds the pairs within MODEL_BUFFER of their requirement, out at
+            # requirement + MODEL_BUFFER: a step that would bring them in is seen before
+            active = np.flatnonzero(r + MODEL_BUFFER - D > 0.0)
+            if not len(active):
+                continue
+            G = self.model.gradients(posture, active)[:, self.order] * self.free  # m/rad
+            c = r[active] + MODEL_BUFFER - D[active] + G @ z[t]  # target of g^T x, m
             H[t] = self.weight * G.T @ G
             b[t] = self.weight * G.T @ c
-        return 0.5 * self.weight * float(np.sum(short * short)), H, b
+        return 0.5 * self.weight * total, H, b
 
     def clearance(self, z: np.ndarray) -> Clearance:
         """:meth:`ClearanceModel.clearance` of z (K, d) with this term's requirements:
@@ -446,16 +475,19 @@ def keep_clear(
     w_d: float,
     pinned=(),
     pin_weight: float = 1e12,
+    w_dev: float = 1e4,
     iterations: int = 30,
     tol: float = 1e-4,
     max_step: float = 0.1,
 ) -> np.ndarray:
     """A trajectory (K, d) rad near z that keeps clear (Gauss-Newton on
-    ``(w_d / 2) |D (x - z)|^2 + pins + clearance term``: the jerk of the correction, D the
-    third differences per frame, rad^-2; ``pinned`` frames held at z with ``pin_weight``).
+    ``(w_d / 2) |D (x - z)|^2 + (w_dev / 2) |x - z|^2 + pins + clearance term``: the jerk
+    of the correction, D the third differences per frame, rad^-2, and its size, rad^-2 (the
+    directions the distances do not see stay put); ``pinned`` frames held at z with
+    ``pin_weight``).
     Used for the transfer and the guarded approach, which are not synthesized from the
     primitive. At most ``max_step`` rad per iteration; stops when no pair falls short or
-    a step is below ``tol`` rad."""
+    a step is below ``tol`` rad, and returns the iterate of least penalty."""
     from motion_primitive_pkg.synthesis import apply_jerk, solve_banded
 
     z0 = np.asarray(z, float)
@@ -463,12 +495,15 @@ def keep_clear(
     K, d = x.shape
     if K < 4:
         return x
-    pins = np.zeros(K)
+    pins = np.full(K, float(w_dev))
     pins[list(pinned)] = pin_weight
     idx = np.arange(d)
+    best = (np.inf, x)
     for _ in range(iterations):
         penalty, H, b = term.quadratic(x)
-        if not np.any(H):
+        if penalty < best[0]:
+            best = (penalty, x)
+        if penalty == 0.0 or not np.any(H):
             break
         H[:, idx, idx] += pins[:, None]
         x_new = solve_banded(H, b + pins[:, None] * z0 + w_d * apply_jerk(z0), w_d)
@@ -478,7 +513,7 @@ def keep_clear(
         x = x_new
         if step < tol:
             break
-    return x
+    return best[1]
 
 
 def project(
@@ -494,9 +529,12 @@ def project(
     and last frames of a motion."""
     x0 = np.asarray(frame, float)
     x = x0.copy()
+    best = (np.inf, x)
     for _ in range(iterations):
-        _, H, b = term.quadratic(x[None], from_rest=False)
-        if not np.any(H):
+        penalty, H, b = term.quadratic(x[None], from_rest=False)
+        if penalty < best[0]:
+            best = (penalty, x)
+        if penalty == 0.0 or not np.any(H):
             break
         x_new = np.linalg.solve(np.eye(len(x)) + H[0], x0 + b[0])
         step = float(np.max(np.abs(x_new - x)))
@@ -505,7 +543,7 @@ def project(
         x = x_new
         if step < tol:
             break
-    return x
+    return best[1]
 
 
 @dataclass(frozen=True)
@@ -515,7 +553,7 @@ class ClearanceConfig:
 
     enabled: bool = False
     margin: float = 0.02  # m
-    weight: float = 1.0e8  # w_c, m^-2
+    weight: float = 1.0e9  # w_c, m^-2
     tolerance: float = 0.005  # m a checked plan may fall short of the margin
     touch_frames: int = 25  # last frames of a guarded touch's motion without hand-wall pairs
     scene: SceneBoxes = SceneBoxes()

@@ -375,7 +375,7 @@ class Planner:
             res, goals = self._keep_clear(prim, res, goals, touch, n_frames, run, cfg)
         if cfg.clearance.enabled and np.all(np.isfinite(res.z)):
             res, goals = self._clear_motion(
-                prim, res, goals, request_goals, touch, n_frames, run, cfg
+                prim, res, goals, request_goals, q_current, touch, n_frames, run, cfg
             )
         if not np.all(np.isfinite(res.z)):
             raise PlanError("synthesis diverged (non-finite trajectory)")
@@ -498,7 +498,7 @@ class Planner:
         return term.clearance(plan.z)
 
     def _clear_motion(
-        self, prim, res, goals, request_goals, touch, n_frames, run, cfg: ServerConfig
+        self, prim, res, goals, request_goals, q_current, touch, n_frames, run, cfg: ServerConfig
     ):
         """Keep both arms clear of the seat, the wall and the body (the clearance term of
         :func:`~.synthesis.synthesize`): the pinned first / last postures are moved clear
@@ -509,7 +509,7 @@ class Planner:
         term = self.clearance_term(prim.joint_names, cfg, joints, skip_touch_from=skip)
         init = res.z.copy()
         # An arm without a goal of its own (the one that does not touch) starts from its
-        # rest posture (the motion's first frame) moved clear: the primitive's free arm
+        # rest posture (the current one, else the motion's first frame) moved clear: the primitive's free arm
         # may hang through the seat beside the thigh, a pocket that the local
         # (linearized) term cannot leave; from outside it, the term keeps it out while the
         # likelihood pulls it toward the primitive.
@@ -520,7 +520,8 @@ class Planner:
             if not cols or goal_joints & set(cols):
                 continue
             if rest is None:
-                rest = project(res.z[0], term)
+                start = res.z[0] if q_current is None else q_current
+                rest = project(start, term)
             init[:, cols] = rest[cols]
             free |= set(cols)
         if rest is not None:  # pins of the free arm: its rest posture

@@ -226,7 +226,7 @@ SCHEMA = Schema(
         ),
         Param(
             "clearance.weight",
-            1.0e8,
+            1.0e9,
             "m^-2, w_c of the clearance term -(w_c / 2) sum max(0, margin - d)^2",
             lo=0.0,
             lo_open=True,

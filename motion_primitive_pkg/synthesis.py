@@ -62,6 +62,10 @@ DEFAULT_W_G = 1.0e7
 DEFAULT_W_D = 1.0e6
 
 
+#: Halvings of an M-step that lowered Psi with a clearance term (its linearization).
+CLEARANCE_HALVINGS = 4
+
+
 @dataclass(frozen=True)
 class PostureGoal:
     """A goal posture on a subset of joints at one frame (one row of z_g and Delta_g).
@@ -541,6 +545,17 @@ def _em(
         p_new -= quad_new[0]
         raw.append(p_new)
         gain = p_new - psis[-1]
+        # With the clearance term the M-step is a Gauss-Newton step on a linearized penalty:
+        # it may overshoot. Halve it (at most CLEARANCE_HALVINGS times) until Psi gains.
+        for _ in range(CLEARANCE_HALVINGS if clearance is not None else 0):
+            if np.isfinite(p_new) and gain >= 0.0:
+                break
+            z_new = 0.5 * (z + z_new)
+            fb_new = hmm.forward_backward(z_new)
+            quad_new = clearance.quadratic(z_new)
+            p_new = psi(fb_new.log_likelihood, z_new, mask, z_g, w_g, w_d, w_s, reference)
+            p_new -= quad_new[0]
+            gain = p_new - psis[-1]
         if not np.isfinite(p_new) or gain < -1e-9 * max(1.0, abs(psis[-1])):
             # Numerically no better (EM cannot decrease Psi): keep the previous iterate.
             logger.debug("synthesis: Psi did not increase at iteration %d (%.3g)", it, gain)
