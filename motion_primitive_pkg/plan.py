@@ -509,10 +509,11 @@ class Planner:
         term = self.clearance_term(prim.joint_names, cfg, joints, skip_touch_from=skip)
         init = res.z.copy()
         # An arm without a goal of its own (the one that does not touch) starts from its
-        # rest posture (the current one, else the motion's first frame) moved clear: the primitive's free arm
-        # may hang through the seat beside the thigh, a pocket that the local
-        # (linearized) term cannot leave; from outside it, the term keeps it out while the
-        # likelihood pulls it toward the primitive.
+        # rest posture (the current one, else the motion's first frame) moved clear: the
+        # primitive's free arm hangs its hand 9 cm into the seat beside the thigh, a pocket
+        # the local (linearized) term cannot leave (projecting the primitive's first frame
+        # out of it moved the arm 1.6 rad); from outside it, the term keeps it out while
+        # the likelihood pulls it toward the primitive.
         goal_joints = {j for g in request_goals for j in g.joints}
         rest, free = None, set()
         for side in ("left", "right"):
