@@ -47,8 +47,8 @@ primitive_server:
     # meshes, motion_primitive_pkg/clearance.py): a clearance term in the Eq. 27 iteration,
     # the transfer and the approach corrected likewise; the touching hand and the wall only
     # in the last touch_frames of the motion and the approach are left out
-    # (off: measured, the term does not reach the margin yet: the left hand is wedged
-    # between the seat and the left thigh by the primitive; results/primitives.json)
+    # (off by default: a touch request then takes ~90 s on a loaded machine, too long for
+    # the demo; on, the demo's plans keep 2.0 cm: results/primitives.json "clearance")
     clearance:
       enabled: false
       margin: 0.02             # m, least distance of an arm link from seat, wall, body

@@ -13,8 +13,12 @@ the :class:`Plan` back. Steps (Takano & Nakamura 2017, Eq. 27 for the synthesis)
    first posture; a transfer brings the robot there) and, for a guarded touch, the last
    frames (it arrives at the pre-contact posture at rest), and synthesize again from that.
 3. Check that the goals are met (``synthesis.goal_tolerance`` rad, ``ik.tolerance`` m).
+   With ``clearance.enabled`` (:mod:`~.clearance`) the pinned postures are moved clear of
+   the seat, the wall and the body, the arm without a goal starts from the current posture
+   moved clear, and the motion is synthesized again with the clearance term.
 4. Append the guarded approach (:mod:`~.approach`), leave out the joints the motion does not
-   move, and prepend the minimum-jerk transfer from the current posture (:mod:`~.transfer`).
+   move, and prepend the minimum-jerk transfer from the current posture (:mod:`~.transfer`);
+   with ``clearance.enabled`` both are corrected by the same term (:func:`~.clearance.keep_clear`).
 
 Angles rad, lengths m, times s.
 """

@@ -211,8 +211,8 @@ SCHEMA = Schema(
             "clearance.enabled",
             False,
             "keep both arms clear of the seat, the wall and the body (a clearance term in "
-            "the Eq. 27 iteration; the transfer and the approach corrected likewise). Off: it does "
-            "not reach the margin yet (README, results/primitives.json clearance)",
+            "the Eq. 27 iteration; the transfer and the approach corrected likewise). Off by "
+            "default: ~90 s per touch request on a loaded machine (README)",
             **_RT,
         ),
         Param(
