@@ -47,7 +47,14 @@ sim_bridge:
         contact_damping: 0.0
       seat:
         enabled: true
-        top: 0.3155            # m, seat surface height
+        # m, seat surface height: the pelvis frame at base_position rests on it (pelvis
+        # contour touching, no drop at the start) and, at the posture below, the thighs
+        # touch its front edge and the soles lie flat on the ground: all five supports
+        # closed at zero joint error (found by bisection on PyBullet's closest points; the
+        # gaps are below 0.05 mm). Before (top 0.3155, hip -1.53, knee 1.20, ankle 0.33, the
+        # pelvis 2 mm above the seat) the soles hung 16 mm above the ground and the thighs
+        # 7.5 mm above the edge once seated: only a posture error put the feet down.
+        top: 0.3175
         x_min: -0.25           # m, back edge
         x_max: 0.26            # m, front edge (the thighs rest on it: at most ~0.27)
         width: 0.45
@@ -69,15 +76,17 @@ sim_bridge:
         contact_stiffness: 0.0
         contact_damping: 0.0
       robot:
-        base_position: [0.0, 0.0, 0.4708]   # pelvis link frame, 2 mm above the seat
+        base_position: [0.0, 0.0, 0.4708]   # pelvis link frame, resting on the seat
         base_rpy: [0.0, 0.0, 0.0]
-        posture:                            # rad, joints not named are 0
-          left_hip_pitch_joint: -1.53
-          right_hip_pitch_joint: -1.53
-          left_knee_joint: 1.20
-          right_knee_joint: 1.20
-          left_ankle_pitch_joint: 0.33
-          right_ankle_pitch_joint: 0.33
+        # rad, joints not named are 0 (primitive_wbc.robot.SEATED_POSTURE); legs: the
+        # thighs on the seat's front edge, the soles flat (hip + knee + ankle pitch = 0)
+        posture:
+          left_hip_pitch_joint: -1.5013
+          right_hip_pitch_joint: -1.5013
+          left_knee_joint: 1.2721
+          right_knee_joint: 1.2721
+          left_ankle_pitch_joint: 0.2292
+          right_ankle_pitch_joint: 0.2292
           waist_pitch_joint: 0.25
           left_shoulder_roll_joint: 0.1
           right_shoulder_roll_joint: -0.1

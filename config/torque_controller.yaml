@@ -38,6 +38,20 @@ torque_controller:
       # a foot moment costs what the force that makes it at the sole's edge costs
       moment_length: 0.05  # m
       base_slack: 1.0e+7  # consistent: per (m/s^2)^2 of base acceleration the QP may give up
+      # Both QP modes: per N^2 of the supports' tangential forces (feet, thighs, pelvis; their
+      # desired value is zero). The paper's quarter-weight split cannot be balanced by normal
+      # forces here (G1's CoM is 0.13 m ahead of the pelvis, the ankles 0.40 m: normal forces
+      # put at most 37 % of the weight on the feet and 50 % on feet and thighs together), and
+      # with w_F(d) alone the QP came closer by friction couples (feet pulled back 27 N, the
+      # pelvis pushed forward 46 N): internal forces of the closed seat-leg-ground chain
+      # (21 support wrench components, J_c^T of rank 18), which no torque sets; the simulator
+      # loaded the feet with 6 N instead of 32, the ankle torques tipped them onto their heels
+      # and the posture drifted 0.06 (consistent) / 0.34 rad (paper) in 1 s. With this weight
+      # the QP keeps to the split the statics allow (QP: feet 24 N each, thighs 51, pelvis
+      # 178; tangential <= 3.2 N) and the posture holds to 5e-4 rad over 10 s in both modes
+      # (bench_wall_contact). 1000 held as well, but pulled the paper QP's pinned hand to
+      # 0.05 N. 0: the weights of Eq. 29 alone.
+      support_tangential: 100.0
     qp:
       eps_abs: 1.0e-7  # N, N m: residual of the equalities (the EoM)
       eps_primal_inf: 1.0e-8  # ProxSuite's 1e-4 default reports feasible QPs infeasible
@@ -78,7 +92,9 @@ torque_controller:
         pelvis_contour_link, right_hand_contact]
       hand: right_hand_contact
       mu: 0.7  # friction coefficient used by the QP (the sim has 1.0)
-      support_weight_share: 0.25  # desired vertical force of each support = share * m g
+      # desired vertical force of each support = share * m g (the paper's quarter; not
+      # reachable in this scene's statics: see weights.support_tangential)
+      support_weight_share: 0.25
       consistency_kv: 20.0  # 1/s, contact-point velocity damping in the consistent projection
       # consistent: also project a_d onto the supports' contact constraints. Off: seat and feet
       # over-constrain base and legs, the projection then removes their posture feedback,
@@ -105,17 +121,18 @@ torque_controller:
         sole_z: -0.035
         sole_x: [-0.02, 0.09]  # the sole spans [-0.05, 0.12] x [-0.03, 0.03]: kept inside
         sole_y: [-0.015, 0.015]
-      # thigh on the seat's front edge: the contact point PyBullet reports, in the link frame
+      # thigh on the seat's front edge: the contact point PyBullet reports at the seated
+      # posture (config/sim_bridge.yaml), in the link frame
       left_hip_yaw_link:
         kind: point
-        offset: [-0.096, -0.0105, -0.096]
+        offset: [-0.0974, -0.0109, -0.0984]
         normal: [0.0, 0.0, 1.0]
         desired: true
         force: [0.0, 0.0, 0.0]
         torque: [0.0, 0.0, 0.0]
       right_hip_yaw_link:
         kind: point
-        offset: [-0.096, 0.0105, -0.096]
+        offset: [-0.0974, 0.0109, -0.0984]
         normal: [0.0, 0.0, 1.0]
         desired: true
         force: [0.0, 0.0, 0.0]

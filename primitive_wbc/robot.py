@@ -137,14 +137,17 @@ def joint_limits(model) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
 
 
 #: The seated posture of the paper's scene (rad; joints not named are 0): hips flexed,
-#: feet flat, leaning forward so the right hand can reach a wall in front of the toes.
+#: feet flat, leaning forward so the right hand can reach a wall in front of the toes. The
+#: legs close the seated contacts at zero joint error (``config/sim_bridge.yaml``, seat top
+#: 0.3175 m, pelvis frame at z = 0.4708 m): the thighs touch the seat's front edge, the soles
+#: lie flat on the ground (hip + knee + ankle pitch = 0).
 SEATED_POSTURE: dict[str, float] = {
-    "left_hip_pitch_joint": -1.53,
-    "right_hip_pitch_joint": -1.53,
-    "left_knee_joint": 1.20,
-    "right_knee_joint": 1.20,
-    "left_ankle_pitch_joint": 0.33,
-    "right_ankle_pitch_joint": 0.33,
+    "left_hip_pitch_joint": -1.5013,
+    "right_hip_pitch_joint": -1.5013,
+    "left_knee_joint": 1.2721,
+    "right_knee_joint": 1.2721,
+    "left_ankle_pitch_joint": 0.2292,
+    "right_ankle_pitch_joint": 0.2292,
     "waist_pitch_joint": 0.25,
     "left_shoulder_roll_joint": 0.1,
     "right_shoulder_roll_joint": -0.1,

@@ -161,7 +161,7 @@ _PARAMS = [
     Param("scene.gui", False, "open PyBullet's GUI (default: DIRECT)"),
     *_surface("scene.ground", "ground"),
     Param("scene.seat.enabled", True, "false: no seat (standing scene)"),
-    Param("scene.seat.top", 0.3155, "m, seat surface height", lo=0.0),
+    Param("scene.seat.top", 0.3175, "m, seat surface height", lo=0.0),
     Param("scene.seat.x_min", -0.25, "m, back edge (world x)"),
     Param("scene.seat.x_max", 0.26, "m, front edge (the thighs rest on it: at most ~0.27)"),
     Param("scene.seat.width", 0.45, "m, seat width along y", lo=0.0, lo_open=True),

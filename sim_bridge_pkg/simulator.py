@@ -903,6 +903,20 @@ class SimWorld:
                 world[i] = a[:6]
         return counts
 
+    def clearance(self, link: str, max_distance: float = 0.1) -> float:
+        """Distance from ``link``'s collision shape to the nearest static object (ground,
+        seat, wall) at the current pose, m; negative: penetration; ``max_distance`` if
+        nothing is nearer. A diagnostic (not for the 1 kHz loop): it runs the collision
+        detection of the current pose."""
+        cid = self._cid
+        idx = self.link_index[link]
+        pb.performCollisionDetection(**cid)
+        best = float(max_distance)
+        for obj in self.object_ids.values():
+            for cp in pb.getClosestPoints(self.body, obj, max_distance, linkIndexA=idx, **cid):
+                best = min(best, float(cp[8]))
+        return best
+
     def all_contacts(self) -> dict[str, tuple[np.ndarray, int]]:
         """Total force (N, world, (3,)) and point count on every robot link in contact.
 

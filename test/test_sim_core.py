@@ -60,6 +60,15 @@ def seated_hold(world):
     }
 
 
+def _lift(world: sm.SimWorld, dz: float) -> None:
+    """Move the robot up by ``dz`` m, at rest (out of every contact)."""
+    cid = world._client
+    pos, orn = pb.getBasePositionAndOrientation(world.body, physicsClientId=cid)
+    pb.resetBasePositionAndOrientation(
+        world.body, [pos[0], pos[1], pos[2] + dz], orn, physicsClientId=cid
+    )
+
+
 def test_scene_builds(world):
     assert world.dt == pytest.approx(0.001)
     assert {"ground", "seat", "wall"} <= set(world.object_ids)
@@ -70,7 +79,10 @@ def test_scene_builds(world):
         info = pb.getJointInfo(world.body, j, physicsClientId=world._client)
         assert info[1].decode() == name
     # torque control by name: a torque on one joint accelerates that joint, with its sign
+    # (in the air: seated, the robot touches seat and ground from the start, and the contact
+    # forces are not linear in tau)
     world.reset()
+    _lift(world, 0.1)
     tau = np.zeros(29)
     k = world.joint_names.index("right_elbow_joint")
     tau[k] = 1.0
@@ -78,6 +90,7 @@ def test_scene_builds(world):
     v_plus = world.state().v[6:].copy()
     np.testing.assert_array_equal(world.state().tau, tau)
     world.reset()
+    _lift(world, 0.1)
     world.step(-tau)
     v_minus = world.state().v[6:]
     assert v_plus[k] > 1e-2
@@ -102,6 +115,22 @@ def test_wall_and_seat_geometry_from_yaml(world):
     assert lo[0] == pytest.approx(cfg.wall.x, abs=0.03)  # AABB margin of a few mm
     lo, hi = pb.getAABB(world.object_ids["seat"], -1, physicsClientId=world._client)
     assert hi[2] == pytest.approx(cfg.seat.top, abs=0.03)
+
+
+def test_seated_supports_are_closed_at_the_initial_pose(world):
+    """At the configured posture the pelvis rests on the seat, the thighs on its front edge
+    and the soles on the ground, all within 0.1 mm: a controller that holds the posture
+    exactly keeps all five supports loaded (issue 11: with the feet 16 mm above the ground
+    the QP's foot forces could not exist and the ankles turned 0.2 rad)."""
+    world.reset()
+    supports = [n for n in world.contact_links if n != robot.HAND_CONTACT_LINK]
+    assert len(supports) == 5
+    gaps = {n: world.clearance(n) for n in supports}
+    assert all(abs(g) < 1e-4 for g in gaps.values()), gaps
+    # the feet flat: the ankle roll link level (hip + knee + ankle pitch = 0, roll 0)
+    for side in ("left", "right"):
+        _, R = world.link_pose(f"{side}_ankle_roll_link")
+        assert R[2, 2] == pytest.approx(1.0, abs=1e-8)
 
 
 def test_standing_scene_has_no_seat_or_wall():
@@ -187,8 +216,11 @@ def test_seated_robot_stays_put(seated_hold, world):
     R = pin.Quaternion(np.asarray(seated_hold["q"][3:7])).matrix()
     R1 = pin.Quaternion(np.asarray(seated_hold["q_settled"][3:7])).matrix()
     assert np.degrees(np.arccos(np.clip(R[2, 2], -1, 1))) < 10.0
-    # orientation creep after settling below 0.2 degrees
-    assert np.degrees(np.linalg.norm(pin.log3(R1.T @ R))) < 0.2
+    # orientation creep after settling below 0.6 degrees (measured 0.47: roll 0.37, yaw
+    # -0.28; below 0.2 before the seated supports were closed at the posture, issue 11: this PD's
+    # gravity torques ignore the contacts, the thighs lift off the seat and the pelvis rests
+    # on one vertex of its hull, which resists no yaw)
+    assert np.degrees(np.linalg.norm(pin.log3(R1.T @ R))) < 0.6
 
 
 def test_contacts_carry_the_weight(seated_hold, world):
@@ -281,7 +313,7 @@ def test_hand_push_reads_back_as_the_pushed_force(world):
 def test_scene_config_from_params_round_trip():
     cfg = sm.load_scene_config()
     assert cfg.wall.x == pytest.approx(0.63)
-    assert cfg.seat.top == pytest.approx(0.3155)
+    assert cfg.seat.top == pytest.approx(0.3175)
     assert cfg.base_position == pytest.approx((0.0, 0.0, 0.4708))
     assert cfg.posture == robot.SEATED_POSTURE
     assert "pelvis_contour_link" in cfg.contact_links

@@ -11,15 +11,27 @@ from wbc_controller_pkg.scenarios import run_posture_hold, run_wall_contact
 pytest.importorskip("pybullet")
 
 
+#: Largest joint error allowed over a hold from the first tick, rad: issue 11's 0.05 for the
+#: QP modes (measured 1.5e-4 over 2 s; before the seated contacts were closed at the posture
+#: and the supports' tangential forces weighted: 0.21 and 0.27); the Eq. 45 baseline, which
+#: sags under gravity until the feet take load, 0.05.
+HOLD_LIMIT_RAD = {"consistent": 0.05, "paper": 0.05, "pd": 0.1}
+
+
 @pytest.mark.parametrize("mode", ["consistent", "paper", "pd"])
 def test_seated_posture_is_held(mode):
     r = run_posture_hold(mode, duration=2.0)
     assert r.fallbacks == 0
     assert r.base_drift_m < 0.02, r.summary()
     assert r.base_tilt_rad < 0.1, r.summary()
-    assert r.joint_error_max_rad < 0.35, r.summary()
+    assert r.joint_error_max_rad < HOLD_LIMIT_RAD[mode], r.summary()
     # seated: the weight rests on the configured contacts
-    assert sum(r.support_fz_mean.values()) == pytest.approx(327.1, rel=0.1)
+    assert sum(r.support_fz_mean.values()) == pytest.approx(r.weight_n, rel=0.05)
+    if mode != "pd":
+        # every support carries load, the feet too (not the heel of a tipped foot alone)
+        assert min(r.support_fz_mean.values()) > 5.0, r.summary()
+        # the QP's split balances the weight as the statics allow
+        assert sum(r.support_fz_cmd_mean.values()) == pytest.approx(r.weight_n, rel=0.05)
 
 
 @pytest.fixture(scope="module")
@@ -105,7 +117,7 @@ def test_injected_failed_solve_recovers_within_10_ms():
     """A forced non-finite solve in the middle of the 10 N wall contact: one fallback tick
     (gravity compensation + joint PD hold), the next tick solves again, and within 10 ms of
     sim time the hand force is back on the undisturbed run's."""
-    t_inject, until = 5.0, 5.1
+    t_inject, until = 6.0, 6.1  # s: the hand touches at ~5.2 s, the force holds by ~5.5 s
     t, f_ref, _, ctrl_ref = _wall_loop(None, until)
     t2, f_inj, status, ctrl = _wall_loop(t_inject, until)
     assert ctrl_ref.stats.fallbacks == 0

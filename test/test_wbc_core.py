@@ -379,6 +379,31 @@ def test_support_desired_forces_are_a_quarter_of_the_weight(cfg):
             assert ctrl.desired_wrench(c.link)[2] == pytest.approx(0.25 * weight)
 
 
+@pytest.mark.parametrize("mode", QP_MODES)
+def test_supports_carry_the_weight_without_friction_couples(cfg, mode):
+    """Seated at rest, the paper's quarter-weight targets: the QP balances the weight with
+    the normal forces the statics allow; the tangential forces stay near zero (issue 11).
+    Without weights.support_tangential (Eq. 29's weights alone) the QP comes closer to the
+    unreachable split by friction couples between feet and seat, internal forces of the closed
+    chain that no torque sets (measured: 27 N per foot, 46 N on the pelvis)."""
+    ns = len(cfg.contacts) - 1  # every contact but the hand (the last)
+
+    def solve(**overrides):
+        ctrl = WholeBodyController(mode_config(cfg, mode, **overrides))
+        ctrl.update(0.0, seated_q(ctrl), np.zeros(ctrl.nv))
+        assert ctrl.stats.fallbacks == 0
+        supports = [ctrl.F_qp[ctrl.dyn.slices[i]][:3] for i in range(ns)]
+        return ctrl, np.array(supports)
+
+    ctrl, F = solve()
+    weight = ctrl.dyn.mass * 9.81
+    assert F[:, 2].sum() == pytest.approx(weight, rel=1e-3)
+    assert np.all(F[:, 2] > 0.05 * weight)  # every support carries load, the feet too
+    assert np.abs(F[:, :2]).max() < 5.0  # N (measured 3.2)
+    _, F_eq29 = solve(w_support_tangential=0.0)
+    assert np.abs(F_eq29[:, :2]).max() > 15.0  # N: the couples the weight removes
+
+
 def test_pd_gains_are_inertia_capped(cfg):
     ctrl = WholeBodyController(cfg.with_mode("pd"))
     assert np.all(ctrl.pd_kp <= cfg.pd_kp_max + 1e-9) and np.all(ctrl.pd_kp > 0)
@@ -444,7 +469,9 @@ def test_active_set_step_gives_the_qp_optimum_on_a_smooth_motion(cfg):
 
 
 def test_active_set_step_refuses_a_wrong_working_set(cfg):
-    ctrl = WholeBodyController(cfg.with_mode("consistent"))
+    # Eq. 29's weights alone on the supports' tangential forces: the feet then push back at
+    # the edge of their friction pyramids (used below)
+    ctrl = WholeBodyController(replace(cfg, mode="consistent", w_support_tangential=0.0))
     qp = ctrl._consistent
     q = seated_q(ctrl)
     v = np.zeros(ctrl.nv)

@@ -49,8 +49,8 @@ def _contact(kind: str, offset, desired: bool, force=(0.0, 0.0, 0.0), normal=(0.
 CONTACTS = {
     "left_ankle_roll_link": _contact("foot", (0.0, 0.0, 0.0), True),
     "right_ankle_roll_link": _contact("foot", (0.0, 0.0, 0.0), True),
-    "left_hip_yaw_link": _contact("point", (-0.096, -0.0105, -0.096), True),
-    "right_hip_yaw_link": _contact("point", (-0.096, 0.0105, -0.096), True),
+    "left_hip_yaw_link": _contact("point", (-0.0974, -0.0109, -0.0984), True),
+    "right_hip_yaw_link": _contact("point", (-0.0974, 0.0109, -0.0984), True),
     "pelvis_contour_link": _contact("point", (0.003, 0.0, -0.153), False),
     "right_hand_contact": _contact(
         "point", (0.0, 0.0, 0.0), True, force=(-10.0, 0.0, 0.0), normal=(-1.0, 0.0, 0.0)
@@ -103,6 +103,12 @@ SCHEMA = Schema(
             lo=0.0,
             lo_open=True,
             hi=10.0,
+        ),
+        Param(
+            "weights.support_tangential",
+            100.0,
+            "per N^2: the supports' tangential forces (both QP modes; 0: Eq. 29's w_F(d), w_F)",
+            **_W,
         ),
         Param("weights.base_slack", 1.0e7, "consistent: per (m/s^2)^2 of base slack", **_W),
         Param("qp.eps_abs", 1.0e-7, "N, N m: residual of the equalities", lo=0.0, lo_open=True),
@@ -252,6 +258,7 @@ class ControllerConfig:
     w_hand_force: float
     w_inactive_force: float
     w_base_slack: float
+    w_support_tangential: float
     moment_length: float
     qp_eps_abs: float
     qp_eps_primal_inf: float
@@ -298,6 +305,14 @@ class ControllerConfig:
             raise ValueError("need 0 <= hand.off_threshold <= hand.on_threshold")
         if self.moment_length <= 0:
             raise ValueError("weights.moment_length must be > 0")
+        if self.w_support_tangential > 0:
+            for c in self.contacts:
+                n = np.abs(np.asarray(c.normal, dtype=float))
+                if c.link != self.hand and not (np.sum(n > 1e-12) == 1 and n.max() > 0):
+                    raise ValueError(
+                        f"{c.link}: weights.support_tangential needs a support normal along a "
+                        f"world axis, got {c.normal}"
+                    )
         if not (self.qp_warm_mu_eq > 0 and self.qp_warm_mu_in > 0):
             raise ValueError("qp.warm_mu_eq and qp.warm_mu_in must be > 0")
         if self.mu <= 0 or self.force_loop_limit < 0 or self.hand_ramp_time < 0:
@@ -370,6 +385,7 @@ class ControllerConfig:
             w_hand_force=f["weights.hand_force"],
             w_inactive_force=f["weights.inactive_force"],
             w_base_slack=f["weights.base_slack"],
+            w_support_tangential=f["weights.support_tangential"],
             moment_length=f["weights.moment_length"],
             qp_eps_abs=f["qp.eps_abs"],
             qp_eps_primal_inf=f["qp.eps_primal_inf"],

@@ -191,6 +191,14 @@ class WholeBodyController:
             self.w_F[s] = config.w_desired_force if c.desired else config.w_other_force
             if c.dim == 6:
                 self.w_F[s.start + 3 : s.stop] /= config.moment_length**2
+            if i != self.hand and config.w_support_tangential > 0:
+                # The supports' tangential forces (axes other than the normal's): their desired
+                # value is zero, and a large weight keeps the QP from balancing a load split
+                # the statics cannot give by friction couples between seat and feet — internal
+                # forces of the closed seat-leg-ground chain, which torques do not set (see
+                # config/torque_controller.yaml, weights.support_tangential).
+                tangential = np.abs(np.asarray(c.normal, dtype=float)) < 0.5
+                self.w_F[s.start : s.start + 3][tangential] = config.w_support_tangential
         # The consistent QP weighs the hand's closed-loop target with w_hand_force instead.
         self.w_F_consistent = self.w_F.copy()
         if self.hand is not None:

@@ -178,6 +178,7 @@ class ClosedLoopLog:
     hand_force_cmd: np.ndarray  # (N, 3) N, the controller's hand force target
     hand_blend: np.ndarray  # (N,)
     support_fz: np.ndarray  # (N, n_support) N, measured vertical force per support
+    support_fz_cmd: np.ndarray  # (N, n_support) N, the QP's vertical force per support (nan: pd)
     tick_us: np.ndarray  # (N,) controller tick cost
     fallbacks: int = 0
     torque_clips: int = 0
@@ -213,6 +214,11 @@ def run_closed_loop(
     log_fc = np.zeros((n, 3))
     log_s = np.zeros(n)
     log_sup = np.zeros((n, len(supports)))
+    log_sup_cmd = np.zeros((n, len(supports)))
+    # rows of each support's vertical force in the QP's stacked wrench (F_qp)
+    sup_z = [
+        controller.dyn.slices[controller.contact_links.index(name)].start + 2 for name in supports
+    ]
     log_tick = np.zeros(n)
     q = np.zeros(world.nq)
     v = np.zeros(world.nv)
@@ -240,6 +246,7 @@ def run_closed_loop(
         for j, name in enumerate(supports):
             w = wrenches.get(name)
             log_sup[k, j] = w.force_world[2] if w is not None else 0.0
+        log_sup_cmd[k] = controller.F_qp[sup_z]
         log_tick[k] = controller.stats.tick_us
     wall = time.perf_counter() - t_wall
     return ClosedLoopLog(
@@ -250,6 +257,7 @@ def run_closed_loop(
         hand_force_cmd=log_fc,
         hand_blend=log_s,
         support_fz=log_sup,
+        support_fz_cmd=log_sup_cmd,
         tick_us=log_tick,
         fallbacks=controller.stats.fallbacks,
         torque_clips=controller.stats.torque_clips,
@@ -269,12 +277,14 @@ class PostureResult:
 
     mode: str
     duration: float
-    joint_error_max_rad: float  # max over joints and the last half of the run
+    joint_error_max_rad: float  # max over joints and every tick of the run
     joint_error_rms_rad: float  # RMS over joints, at the end
     base_drift_m: float  # pelvis displacement from its start, at the end
     base_tilt_rad: float  # pelvis tilt from its start orientation, at the end
     fallbacks: int
-    support_fz_mean: dict[str, float]
+    support_fz_mean: dict[str, float]  # N, measured, mean over the last half of the run
+    support_fz_cmd_mean: dict[str, float]  # N, the QP's (nan: pd), the same mean
+    weight_n: float  # N, the simulated robot's weight
     log: ClosedLoopLog
 
     def summary(self) -> dict[str, Any]:
@@ -282,12 +292,16 @@ class PostureResult:
         return {
             "mode": self.mode,
             "duration_s": self.duration,
-            "joint_error_max_rad": self.joint_error_max_rad,
+            "max_joint_error_rad": self.joint_error_max_rad,
             "joint_error_rms_rad": self.joint_error_rms_rad,
             "base_drift_m": self.base_drift_m,
             "base_tilt_rad": self.base_tilt_rad,
             "fallbacks": self.fallbacks,
             "support_fz_mean_N": self.support_fz_mean,
+            "support_fz_qp_mean_N": (
+                None if self.mode == "pd" else self.support_fz_cmd_mean
+            ),  # pd solves no QP
+            "weight_N": self.weight_n,
             "rtf": self.log.rtf,
         }
 
@@ -303,17 +317,21 @@ def _tilt(q0: np.ndarray, q1: np.ndarray) -> float:
 def run_posture_hold(
     mode: str, duration: float = 10.0, config: ControllerConfig | None = None, **overrides
 ) -> PostureResult:
-    """The seated G1 holds the posture it starts in for ``duration`` s of sim time."""
+    """The seated G1 holds the posture it starts in for ``duration`` s of sim time.
+
+    The joint error is the largest over the joints and the whole run (from the first tick);
+    the support loads are means over its second half (measured, and the QP's)."""
     world = make_world()
     try:
         world.reset()
         ctrl = WholeBodyController(_controller_config(mode, config, **overrides))
         q0 = world.state().q
+        weight = world.total_mass() * abs(world.config.gravity)
         lg = run_closed_loop(ctrl, world, duration)
     finally:
         world.close()
     half = len(lg.t) // 2
-    err = lg.q[half:, 7:] - q0[7:]
+    err = lg.q[:, 7:] - q0[7:]
     qe = lg.q[-1]
     return PostureResult(
         mode=mode,
@@ -326,6 +344,10 @@ def run_posture_hold(
         support_fz_mean={
             n: float(np.mean(lg.support_fz[half:, j])) for j, n in enumerate(lg.support_links)
         },
+        support_fz_cmd_mean={
+            n: float(np.mean(lg.support_fz_cmd[half:, j])) for j, n in enumerate(lg.support_links)
+        },
+        weight_n=weight,
         log=lg,
     )
 
