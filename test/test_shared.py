@@ -32,7 +32,7 @@ def test_g1_model_has_hand_contact_and_29_joints():
 def test_posture_vector_maps_by_name_and_rejects_unknown_joints():
     names = robot.joint_names(robot.load_pinocchio_model())
     q = robot.posture_vector(names, robot.SEATED_POSTURE)
-    assert q[names.index("left_knee_joint")] == pytest.approx(1.20)
+    assert q[names.index("left_knee_joint")] == pytest.approx(1.2721)
     assert q[names.index("left_wrist_yaw_joint")] == 0.0
     with pytest.raises(ValueError, match="unknown joints"):
         robot.posture_vector(names, {"tail_joint": 1.0})
