@@ -79,10 +79,10 @@ def test_seated_posture_held_10_s_across_processes(tmp_path, mode):
     assert t[-1] >= HOLD_S - 0.01
     assert np.allclose(np.diff(t), 1e-3)  # every 1 ms step recorded
     q0, qe = q[0], q[-1]
-    second_half = q[t >= t[-1] / 2]
     assert np.linalg.norm(qe[:3] - q0[:3]) < 0.02  # m, base drift
     assert _tilt(q0, qe) < 0.1  # rad
-    assert np.abs(second_half[:, 7:] - q0[7:]).max() < 0.35  # rad, as in-process
+    # rad, over the whole run, as in-process (issue 11: 0.05 in the QP modes)
+    assert np.abs(q[:, 7:] - q0[7:]).max() < {"consistent": 0.05, "paper": 0.05, "pd": 0.1}[mode]
     assert _diagnostics_fallbacks(graph.bag_path) == 0
     _assert_lockstep(graph.bag_path)
 
