@@ -310,6 +310,16 @@ def _format_confusion(rec: dict) -> str:
     return "\n".join(lines)
 
 
+def _print_clearance(c: dict) -> dict:
+    print("Clearance of the demo's plans (clearance term off / on):")
+    print(f"  {'plan':10s} {'min clearance (m)':>18s} {'pair':>45s} {'ln P / frame':>13s}")
+    for k, v in c["clearance_min_m"].items():
+        pair = " / ".join(c["clearance_pair"][k])
+        ll = c["log_likelihood_per_frame"][k]
+        print(f"  {k:10s} {v:18.4f} {pair:>45s} {ll:13.3f}")
+    return c
+
+
 def main(argv: list[str] | None = None) -> dict:
     """CLI: Fig. 4 + leave-one-out recognition -> results/primitives.json and a PNG."""
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
@@ -321,17 +331,14 @@ def main(argv: list[str] | None = None) -> dict:
         help="only the clearance of the demo's plans (clearance_summary), merged into "
         "primitives.json",
     )
+    parser.add_argument(
+        "--no-clearance", action="store_true", help="leave out the clearance of the plans"
+    )
     ns = parser.parse_args(argv)
     if ns.clearance_only:
         path = Path(ns.out) / "primitives.json"
         summary = json.loads(path.read_text()) if path.is_file() else {}
-        summary["clearance"] = clearance_summary()
-        c = summary["clearance"]
-        print(f"{'plan':10s} {'min clearance (m)':>18s} {'pair':>45s} {'ln P / frame':>13s}")
-        for k, v in c["clearance_min_m"].items():
-            pair = " / ".join(c["clearance_pair"][k])
-            ll = c["log_likelihood_per_frame"][k]
-            print(f"{k:10s} {v:18.4f} {pair:>45s} {ll:13.3f}")
+        summary["clearance"] = _print_clearance(clearance_summary())
         path.parent.mkdir(parents=True, exist_ok=True)
         path.write_text(json.dumps(summary, indent=2))
         return summary
@@ -433,6 +440,8 @@ def main(argv: list[str] | None = None) -> dict:
         print(_format_confusion(rec))
         summary["recognition_accuracy"] = rec["accuracy"]
         summary["recognition"] = rec
+    if not ns.no_clearance:
+        summary["clearance"] = _print_clearance(clearance_summary())
     out.mkdir(parents=True, exist_ok=True)
     path = out / "primitives.json"
     if ns.no_recognition and path.is_file():  # keep the last recognition figures
