@@ -146,6 +146,16 @@ torque_controller:
       # within 2 % in < 0.3 s of the touch (0.1 s: 0.23 s at 3 cm/s, peak 1.05x, rubber tip)
       ramp_time: 0.1
       force_max: 40.0  # N, upper bound of the hand's normal force in the QP
+      # paper: while the hand touches, the QP's hand force is pinned to s F_d (the ramped
+      # desired force) by weights.inactive_force, as it is pinned to zero before the touch:
+      # the wall is taken as giving the desired force, the other contacts balance the base.
+      # false: the hand weighs w_F(d) = 10 like the feet and hips (Eq. 29 as printed); the
+      # QP then uses the hand, the longest lever on the base, to balance the base rows and
+      # asks the wall for what a unilateral, frictional contact cannot give (measured on the
+      # scripted reach, rubber tip: -37 N along the wall and a +11 N pull at the end of the
+      # ramp, the hand slips off, up to 336 N asked of it in the air, the robot thrown off
+      # the seat; bench/bench_paper_conditions.py).
+      paper_pinned: true
     # Closed force loop (consistent): integral of the measured hand force error, bounded.
     force_loop:
       enabled: true

@@ -136,7 +136,10 @@ def contact_statistics(
         "std": std.tolist(),
         "force_mean_error_pct": float(100.0 * abs(mean[0] - desired_normal_n) / desired_normal_n),
         "force_std_pct": float(100.0 * std[0] / desired_normal_n),
-        "first_contact_peak_ratio": float(f[transition, 0].max() / desired_normal_n),
+        # settle_s 0 (statistics from the onset, the first contact included): peak of the hold
+        "first_contact_peak_ratio": float(
+            f[transition if transition.any() else hold, 0].max() / desired_normal_n
+        ),
         "contact_time_s": float(t_c),
         "hold_samples": int(hold.sum()),
         "pre_touch_max_force_n": float(magnitude[:onset].max()) if onset else 0.0,

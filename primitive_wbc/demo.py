@@ -9,7 +9,10 @@
    server for the touch ("touch the wall here"), let the controller execute it and hold the
    contact, stop the graph (the bag is closed), and read the bag back with the independent
    mcap reader.
-4. The report: ``results/paper_experiment.json``, ``results/paper_experiment.md`` with the
+4. For each target, a ``paper_conditions`` run: the preset of ``config/paper_conditions.yaml``
+   (:mod:`primitive_wbc.paper_conditions`: the paper's controller under the conditions of
+   its Table 1 as far as they are known); the runs of step 3 are "same conditions as ours".
+5. The report: ``results/paper_experiment.json``, ``results/paper_experiment.md`` with the
    paper's Table 1 beside ours, Fig. 4 and Fig. 6 (hand force over time) as PNGs.
 """
 
@@ -21,20 +24,35 @@ import logging
 import math
 import sys
 import time
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 
 from primitive_wbc import report, topics
 from primitive_wbc.bringup import Graph, default_specs, with_params
+from primitive_wbc.paper_conditions import (
+    FACTOR,
+    PAPER_FORCE_QP,
+    PaperConditions,
+    load_paper_conditions,
+    within_factor,
+)
 from primitive_wbc.params import load_params
 from primitive_wbc.ros_env import use_isolated_ros_env
 
 log = logging.getLogger("primitive_wbc.demo")
 
 MODES = ("paper", "consistent", "pd")
+#: The run under the paper's conditions (config/paper_conditions.yaml), after the MODES.
+PAPER_CONDITIONS = "paper_conditions"
+RUNS = (*MODES, PAPER_CONDITIONS)
 #: Outward normal of the wall (towards the robot), world: touches end in a guarded approach.
 WALL_NORMAL = (-1.0, 0.0, 0.0)
-MODE_LABELS = {"paper": "force (QP, paper)", "consistent": "force (QP, consistent)", "pd": "PD"}
+MODE_LABELS = {
+    "paper": "force (QP, paper)",
+    "consistent": "force (QP, consistent)",
+    "pd": "PD",
+    PAPER_CONDITIONS: "force (QP, paper), paper's conditions",
+}
 
 
 @dataclass(frozen=True)
@@ -67,15 +85,22 @@ def wall_targets(press_depth: float = 0.01) -> list[Target]:
 
 
 def experiment_specs(
-    bag_dir: Path, bag_name: str, mode: str, extra_mass: float = 0.0, layout: str = "composed"
+    bag_dir: Path,
+    bag_name: str,
+    mode: str,
+    extra_mass: float = 0.0,
+    layout: str = "composed",
+    overrides: dict[str, dict] | None = None,
 ):
     """The graph of one run: :func:`bringup.default_specs` (``layout``) with the controller
-    in ``mode`` and, if ``extra_mass`` (kg), the robot's torso that much heavier in the
-    simulation only."""
+    in ``mode``, if ``extra_mass`` (kg) the robot's torso that much heavier in the
+    simulation only, and ``overrides`` (node -> parameter name -> value) on top."""
     specs = default_specs(bag_dir, bag_name, layout=layout)
     specs = with_params(specs, "torque_controller", mode=mode)
     if extra_mass:
         specs = with_params(specs, "sim_bridge", **{"scene.extra_mass.torso_link": extra_mass})
+    for node, params in (overrides or {}).items():
+        specs = with_params(specs, node, **params)
     return specs
 
 
@@ -90,6 +115,9 @@ def run_touch(
     extra_mass: float = 0.0,
     timeout: float = 120.0,
     layout: str = "composed",
+    overrides: dict[str, dict] | None = None,
+    label: str | None = None,
+    guarded: bool = True,
 ) -> dict:
     """One run of the experiment on the whole graph; returns what the server answered and
     the bag's path."""
@@ -104,8 +132,9 @@ def run_touch(
     from primitive_wbc.msg_yaml import set_message_fields
     from primitive_wbc_interfaces.srv import Synthesize
 
-    bag_name = f"{target.name}_{mode}_{time.strftime('%Y%m%d_%H%M%S', time.gmtime())}"
-    specs = experiment_specs(bag_dir, bag_name, mode, extra_mass, layout)
+    stamp = time.strftime("%Y%m%d_%H%M%S", time.gmtime())
+    bag_name = f"{target.name}_{label or mode}_{stamp}"
+    specs = experiment_specs(bag_dir, bag_name, mode, extra_mass, layout, overrides)
     graph = Graph(specs=specs, bag_dir=bag_dir, bag_name=bag_name, log_dir=log_dir / bag_name)
     wall0 = time.monotonic()
     with graph:
@@ -126,7 +155,10 @@ def run_touch(
                         {
                             "link": "right_hand_contact",
                             "point": {"x": x, "y": y, "z": z},
-                            "normal": dict(zip("xyz", WALL_NORMAL, strict=True)),
+                            # zero: a plain final-frame goal, no guarded approach
+                            "normal": dict(
+                                zip("xyz", WALL_NORMAL if guarded else (0.0,) * 3, strict=True)
+                            ),
                         }
                     ],
                     "execute": True,
@@ -159,6 +191,33 @@ def run_touch(
             "goal_error_rad": float(response.goal_error_rad),
         },
     }
+
+
+def paper_conditions_summary(runs: dict, preset: PaperConditions) -> dict:
+    """The top-level ``paper_conditions`` entry of the report: the preset, and per target
+    our mean error and sigma beside the paper's, with the factor-of-2 check."""
+    out: dict = {
+        "conditions": preset.summary(),
+        "factor": FACTOR,
+        "same_conditions_as_ours": "runs.<target>.paper",
+        "targets": {},
+    }
+    for target, by_mode in runs.items():
+        r = by_mode.get(PAPER_CONDITIONS)
+        if r is None:
+            continue
+        paper = PAPER_FORCE_QP[target]
+        entry = {k: r[k] for k in ("contact", "force_mean_error_pct", "force_std_pct")}
+        entry["paper"] = dict(paper)
+        entry["within_factor"] = {
+            k: within_factor(r[k], paper[k]) for k in ("force_mean_error_pct", "force_std_pct")
+        }
+        if "paper" in by_mode:
+            entry["same_conditions_as_ours"] = {
+                k: by_mode["paper"][k] for k in ("contact", "force_mean_error_pct", "force_std_pct")
+            }
+        out["targets"][target] = entry
+    return out
 
 
 def _fmt(v: float, digits: int = 2) -> str:
@@ -207,6 +266,46 @@ def write_markdown(results: dict, path: Path) -> Path:
         "< 5 % of the desired force, first-contact peak < 2x. The paper: error 7 %,",
         "standard deviation 141 %, an uncontrolled spike at first contact.",
         "",
+    ]
+    pc = results.get(PAPER_CONDITIONS)
+    if pc:
+        c = pc["conditions"]
+        lines += [
+            "## The paper's conditions",
+            "",
+            "The paper's controller (mode `paper`) under the conditions of its Table 1 as far as",
+            "they are known (`config/paper_conditions.yaml`): the touch reference ends "
+            f"{1000 * c['press_depth_m']:.1f} mm past the wall plane (ours: 10 mm), overrides "
+            + ", ".join(
+                f"{node}: " + ", ".join(f"`{k}` = {v}" for k, v in o.items())
+                for node, o in c["overrides"].items()
+            )
+            + ".",
+            "",
+            c["description"],
+            "",
+            "| target | run | err % | σ % | paper err % | paper σ % | within "
+            f"{pc['factor']:g}x (err, σ) |",
+            "|---|---|---|---|---|---|---|",
+        ]
+        for target, e in pc["targets"].items():
+            p = e["paper"]
+            w = e["within_factor"]
+            lines.append(
+                f"| {target} | paper's conditions | {_fmt(e['force_mean_error_pct'])} | "
+                f"{_fmt(e['force_std_pct'])} | {_fmt(p['force_mean_error_pct'])} | "
+                f"{_fmt(p['force_std_pct'])} | {w['force_mean_error_pct']}, "
+                f"{w['force_std_pct']} |"
+            )
+            same = e.get("same_conditions_as_ours")
+            if same:
+                lines.append(
+                    f"| {target} | same conditions as ours | "
+                    f"{_fmt(same['force_mean_error_pct'])} | {_fmt(same['force_std_pct'])} | "
+                    f"{_fmt(p['force_mean_error_pct'])} | {_fmt(p['force_std_pct'])} | |"
+                )
+        lines += [""]
+    lines += [
         "## Fig. 4: shoulder angles of the synthesized touches",
         "",
         f"![Fig. 4]({Path(results['figures']['fig4']).name})"
@@ -231,8 +330,14 @@ def main(args=None) -> int:
     p = argparse.ArgumentParser(prog="primitive_wbc_demo", description=__doc__.split("\n")[0])
     p.add_argument("--results", type=Path, default=Path("results"))
     p.add_argument("--bags", type=Path, default=Path("bags"))
-    p.add_argument("--modes", nargs="+", default=list(MODES), choices=MODES)
+    p.add_argument("--modes", nargs="+", default=list(RUNS), choices=RUNS)
     p.add_argument("--targets", nargs="+", default=["low", "high"], choices=["low", "high"])
+    p.add_argument(
+        "--paper-conditions",
+        type=Path,
+        default=None,
+        help="the preset of the paper_conditions run (default config/paper_conditions.yaml)",
+    )
     p.add_argument("--hold", type=float, default=3.0, help="s of contact after the motion")
     p.add_argument("--skip-fig4", action="store_true")
     p.add_argument(
@@ -261,18 +366,35 @@ def main(args=None) -> int:
     desired = 10.0
     traces = {}
     targets = {t.name: t for t in wall_targets()}
+    preset = load_paper_conditions(ns.paper_conditions) if PAPER_CONDITIONS in ns.modes else None
     for name in ns.targets:
         results["runs"][name] = {}
         for mode in ns.modes:
-            log.info("run %s target %s with the %s controller", name, targets[name].point, mode)
+            target, ctrl_mode, overrides, extra = targets[name], mode, None, {}
+            guarded, win = True, window
+            if mode == PAPER_CONDITIONS:
+                target = {t.name: t for t in wall_targets(preset.press_depth)}[name]
+                overrides = {n: dict(o) for n, o in preset.overrides.items()}
+                ctrl_mode = overrides.get("torque_controller", {}).pop("mode", "paper")
+                extra = {"conditions": preset.summary()}
+                guarded, win = preset.guarded_approach, replace(window, **preset.window)
+            log.info("run %s target %s: %s", name, target.point, MODE_LABELS[mode])
             run = run_touch(
-                targets[name], mode, ns.bags, ns.results / "logs", hold_s=ns.hold, layout=ns.layout
+                target,
+                ctrl_mode,
+                ns.bags,
+                ns.results / "logs",
+                hold_s=ns.hold,
+                layout=ns.layout,
+                overrides=overrides,
+                label=mode,
+                guarded=guarded,
             )
             trace = report.read_run(run["bag"])
             stats = report.contact_statistics(
-                trace.t, trace.force_wall, desired, window, trace.hand_wall
+                trace.t, trace.force_wall, desired, win, trace.hand_wall
             )
-            results["runs"][name][mode] = stats | run
+            results["runs"][name][mode] = stats | run | extra
             traces[f"{name} target, {MODE_LABELS[mode]}"] = trace
             log.info(
                 "  normal force %.2f ± %.2f N (error %.2f %%, σ %.2f %%, peak %.2fx), bag %s",
@@ -283,6 +405,8 @@ def main(args=None) -> int:
                 stats["first_contact_peak_ratio"],
                 run["bag"],
             )
+    if preset is not None:
+        results[PAPER_CONDITIONS] = paper_conditions_summary(results["runs"], preset)
     fig6 = report.plot_hand_force(traces, desired, ns.results / "fig6_hand_force.png")
     results["figures"]["fig6"] = str(fig6)
     (ns.results / "paper_experiment.json").write_text(json.dumps(results, indent=2))

@@ -158,6 +158,12 @@ SCHEMA = Schema(
         Param("hand.off_threshold", 0.1, "N, hand contact lost below", lo=0.0, hi=1e4),
         Param("hand.off_ticks", 30, "ticks below off_threshold before it is dropped", lo=0),
         Param("hand.ramp_time", 0.1, "s, desired force ramp after contact", lo=0.0, hi=60.0),
+        Param(
+            "hand.paper_pinned",
+            True,
+            "paper: the hand's force pinned to s F_d by weights.inactive_force while it "
+            "touches (false: w_F(d), Eq. 29's weight, with which the QP leans on the wall)",
+        ),
         Param("hand.force_max", 40.0, "N, hand normal force bound in the QP", lo=0.0, lo_open=True),
         Param("force_loop.enabled", True, "consistent: integral of the hand force error"),
         Param("force_loop.ki", 30.0, "1/s, integral gain", lo=0.0, hi=1e4),
@@ -273,6 +279,7 @@ class ControllerConfig:
     hand_off_threshold: float
     hand_off_ticks: int
     hand_ramp_time: float
+    hand_paper_pinned: bool
     hand_force_max: float
     force_loop_enabled: bool
     force_loop_ki: float
@@ -391,6 +398,7 @@ class ControllerConfig:
             hand_off_threshold=f["hand.off_threshold"],
             hand_off_ticks=f["hand.off_ticks"],
             hand_ramp_time=f["hand.ramp_time"],
+            hand_paper_pinned=f["hand.paper_pinned"],
             hand_force_max=f["hand.force_max"],
             force_loop_enabled=f["force_loop.enabled"],
             force_loop_ki=f["force_loop.ki"],

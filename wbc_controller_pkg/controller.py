@@ -14,6 +14,16 @@ falls four times faster when not; the blend ``s = smoothstep(p)`` scales the han
 force and (consistent) its row of the consistency projection, so neither the torque nor the
 force command jumps at the switch.
 
+In mode ``paper`` the hand's force in the QP is pinned to ``s F_d`` by
+``weights.inactive_force`` (``hand.paper_pinned``, the default): zero before the touch, the
+desired force while touching, and the other contacts balance the base rows of Eqs. 29-44.
+With the hand at Eq. 29's w_F(d) instead (``hand.paper_pinned: false``; its weight blended
+geometrically from the pin to w_F(d)) the QP's optimum uses the hand, the longest lever on
+the base, to balance the base rows: it asks the wall for tangential and pulling forces a
+unilateral, frictional contact cannot give, the rubber-tipped hand slips off, and during the
+off hysteresis the force it still asks of the hand in the air (up to 336 N measured) throws
+the robot off the seat (bench/bench_paper_conditions.py).
+
 Failed solves and recovery
 --------------------------
 A tick whose QP fails (a status other than solved, or non-finite data) reuses the last
@@ -620,11 +630,16 @@ class WholeBodyController:
             w = self.w_F
             if hs is not None:
                 self._F_cmd_hand *= s
-                # the hand's weight goes from "pinned to zero" to w_F(d) geometrically with
-                # the blend, so the hand's entry into the QP does not make the torque jump
                 w = self._w_paper
                 w[:] = self.w_F
-                w[hs] = math.exp((1.0 - s) * self._log_w_inactive + s * math.log(w[hs][0]))
+                if cfg.hand_paper_pinned:
+                    # pinned to s F_d: zero before the touch, the desired force after (the
+                    # module docstring, "Hand contact")
+                    w[hs] = cfg.w_inactive_force
+                else:
+                    # the hand's weight goes from "pinned to zero" to w_F(d) geometrically
+                    # with the blend, so its entry into the QP does not make the torque jump
+                    w[hs] = math.exp((1.0 - s) * self._log_w_inactive + s * math.log(w[hs][0]))
             res = self._paper.solve(self.a_d, F_cmd, w, self._active)
         else:
             qp = self._consistent

@@ -41,12 +41,13 @@ REACH_JOINTS = (
 )
 
 
-def make_world(extra_mass: dict[str, float] | None = None, scene_path=None):
-    """The sim core's world of ``config/sim_bridge.yaml``, with ``extra_mass`` (kg, per link)
-    added in the simulation only. Imported lazily: the controller core does not need it."""
+def make_world(extra_mass: dict[str, float] | None = None, scene_path=None, scene=None):
+    """The sim core's world of ``config/sim_bridge.yaml`` (or of ``scene``, a SceneConfig),
+    with ``extra_mass`` (kg, per link) added in the simulation only. Imported lazily: the
+    controller core does not need it."""
     from sim_bridge_pkg.simulator import SimWorld, load_scene_config
 
-    cfg = load_scene_config(scene_path)
+    cfg = scene if scene is not None else load_scene_config(scene_path)
     if extra_mass:
         merged = dict(cfg.extra_mass)
         for k, m in extra_mass.items():
@@ -377,6 +378,8 @@ def run_wall_contact(
     press_time: float = 4.0,
     window: ContactWindow | None = None,
     config: ControllerConfig | None = None,
+    scene=None,
+    press_depth: float = 0.003,
     **overrides,
 ) -> WallContactResult:
     """Reach to the wall and press it with the configured hand force (the paper's 10 N).
@@ -394,14 +397,20 @@ def run_wall_contact(
     window : ContactWindow, optional
         How the statistics are taken (:func:`primitive_wbc.contact_stats.contact_statistics`,
         the demo's definition: onset, transition with the peak, hold).
+    scene : sim_bridge_pkg.simulator.SceneConfig, optional
+        The world (default: ``config/sim_bridge.yaml``'s).
+    press_depth : float
+        m the reach's reference ends past the wall plane (:func:`wall_reach`'s ``depth``).
     """
-    world = make_world({"torso_link": extra_torso_mass} if extra_torso_mass else None)
+    world = make_world({"torso_link": extra_torso_mass} if extra_torso_mass else None, None, scene)
     try:
         world.reset()
         cfg = _controller_config(mode, config, **overrides)
         ctrl = WholeBodyController(cfg)
         q0 = world.state().q
-        traj = wall_reach(ctrl.dyn.model, q0, world.config.wall.x, approach_time, press_time)
+        traj = wall_reach(
+            ctrl.dyn.model, q0, world.config.wall.x, approach_time, press_time, depth=press_depth
+        )
         lg = run_closed_loop(ctrl, world, duration, traj, reach_start)
     finally:
         world.close()
