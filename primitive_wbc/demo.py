@@ -280,7 +280,15 @@ def write_markdown(results: dict, path: Path) -> Path:
                 f"{node}: " + ", ".join(f"`{k}` = {v}" for k, v in o.items())
                 for node, o in c["overrides"].items()
             )
-            + ".",
+            + "; statistics from "
+            + f"{c['window'].get('settle_s', results['window']['settle_s'])} s after the touch "
+            + "onset; "
+            + (
+                "the server's guarded approach."
+                if c["guarded_approach"]
+                else "no guarded approach."
+            )
+            + " The runs above are the same conditions as ours.",
             "",
             c["description"],
             "",

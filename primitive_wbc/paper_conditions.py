@@ -56,10 +56,11 @@ class PaperConditions:
 
 
 def _schemas() -> dict:
+    from motion_primitive_pkg.server_config import SCHEMA as SERVER
     from sim_bridge_pkg.bridge_config import SCHEMA as BRIDGE
     from wbc_controller_pkg.config import SCHEMA as CONTROLLER
 
-    return {s.node: s for s in (BRIDGE, CONTROLLER)}
+    return {s.node: s for s in (BRIDGE, CONTROLLER, SERVER)}
 
 
 def load_paper_conditions(path: Path | str | None = None) -> PaperConditions:

@@ -10,6 +10,7 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
+from motion_primitive_pkg.server_config import SCHEMA as SERVER
 from primitive_wbc import demo
 from primitive_wbc.contact_stats import wall_frame
 from primitive_wbc.paper_conditions import (
@@ -52,7 +53,7 @@ def test_paper_conditions_preset_loads_and_differs_from_our_conditions():
     p = load_paper_conditions()
     assert p.description
     # every override names a parameter of its node with a value its schema accepts
-    schemas = {"sim_bridge": BRIDGE, "torque_controller": CONTROLLER}
+    schemas = {"sim_bridge": BRIDGE, "torque_controller": CONTROLLER, "primitive_server": SERVER}
     assert set(p.overrides) <= set(schemas)
     changed = {}
     for node, params in p.overrides.items():

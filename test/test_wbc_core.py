@@ -565,8 +565,11 @@ def _proxsuite_paper(qp) -> np.ndarray:
 @pytest.mark.parametrize("hand", ["off", "on"])
 def test_paper_closed_form_gives_proxsuites_optimum(cfg, posture, hand):
     # real states: the seated or the reach posture held, perturbed postures and velocities,
-    # the hand pinned (no contact) or pressing with its full desired force (ramp done)
-    ctrl = WholeBodyController(cfg.with_mode("paper"))
+    # the hand pinned (no contact) or pressing with its full desired force (ramp done); the
+    # hand at Eq. 29's w_F(d) when on (hand.paper_pinned false: the QP chooses its force;
+    # pinned to F_d by 1e6 against w_tau 1e-3, the reference solve at eps_abs 1e-11 does not
+    # converge, test_paper_conditions checks the pinned force)
+    ctrl = WholeBodyController(replace(cfg.with_mode("paper"), hand_paper_pinned=False))
     qp = ctrl._paper
     assert qp.closed_form and qp.qp is None  # no ProxSuite in this mode
     q0 = seated_q(ctrl) if posture == "seated" else reach_q(ctrl)
