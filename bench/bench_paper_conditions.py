@@ -13,6 +13,15 @@ largest hand force, and how far the pelvis moved.
 
 The paper's force (QP) row: error 7 % (low) / 12 % (high), sigma 141 %.
 
+On the whole graph (the demo's ``paper_conditions`` run, low target, ``--paper-conditions``
+with one field of config/paper_conditions.yaml changed; error / sigma in %, hold statistics
+unless "onset"): reference 10 mm past the wall (ours) 125.9 / 2.5; 1 mm 9.6 / 3.6; 0 mm no
+contact (the hand stops short); 1 mm rigid tip 16.5 / 3.7 (peak 1.28x); no guarded approach
+(a plain final-frame goal) at 1, 5 and 10 mm, rubber or rigid: no contact (the hand stops
+4 mm short); 1 mm, Eq. 29's w_F(d) on the hand, onset: no contact with the 0.1 s ramp, 80.9 /
+17.2 with a 1 s ramp; 1 mm, onset: rubber 6.5 / 12.6, rigid with a 0.3 m/s approach 11.0 /
+13.7 (peak 1.20x).
+
 Writes results/bench/paper_conditions.json. Usage: ``python bench/bench_paper_conditions.py``
 (about 10 s of wall time per condition on a quiet machine).
 """

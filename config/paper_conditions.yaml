@@ -18,6 +18,10 @@ paper_conditions:
   # its limitation included: from the onset (ours: from 0.5 s after it).
   window:
     settle_s: 0.0
+  # s the run goes on after the motion (the demo's --hold: 3): at 1 mm the hand meets the
+  # wall only as the joint PD closes its last millimetre, 2.2 s after the motion ended at the
+  # high target (with 3 s it kept 0.76 s of contact for the statistics)
+  hold_s: 5.0
   description: >-
     The paper's QP (mode paper; the hand's force pinned to s F_d while it touches,
     hand.paper_pinned, the default: with Eq. 29's w_F(d) on the hand the QP leans on the wall

@@ -379,20 +379,21 @@ def main(args=None) -> int:
         results["runs"][name] = {}
         for mode in ns.modes:
             target, ctrl_mode, overrides, extra = targets[name], mode, None, {}
-            guarded, win = True, window
+            guarded, win, hold = True, window, ns.hold
             if mode == PAPER_CONDITIONS:
                 target = {t.name: t for t in wall_targets(preset.press_depth)}[name]
                 overrides = {n: dict(o) for n, o in preset.overrides.items()}
                 ctrl_mode = overrides.get("torque_controller", {}).pop("mode", "paper")
                 extra = {"conditions": preset.summary()}
                 guarded, win = preset.guarded_approach, replace(window, **preset.window)
+                hold = preset.hold_s if preset.hold_s is not None else ns.hold
             log.info("run %s target %s: %s", name, target.point, MODE_LABELS[mode])
             run = run_touch(
                 target,
                 ctrl_mode,
                 ns.bags,
                 ns.results / "logs",
-                hold_s=ns.hold,
+                hold_s=hold,
                 layout=ns.layout,
                 overrides=overrides,
                 label=mode,

@@ -42,6 +42,8 @@ class PaperConditions:
     guarded_approach: bool = True
     #: fields of :class:`primitive_wbc.contact_stats.ContactWindow` the statistics take
     window: dict[str, float] = field(default_factory=dict)
+    #: s of contact after the motion (None: the demo's ``--hold``)
+    hold_s: float | None = None
     description: str = ""
 
     def summary(self) -> dict[str, Any]:
@@ -51,6 +53,7 @@ class PaperConditions:
             "overrides": {n: dict(o) for n, o in self.overrides.items()},
             "guarded_approach": self.guarded_approach,
             "window": dict(self.window),
+            "hold_s": self.hold_s,
             "description": self.description,
         }
 
@@ -98,8 +101,16 @@ def load_paper_conditions(path: Path | str | None = None) -> PaperConditions:
     if set(window) - known:
         raise ParameterError(f"{path}: window: unknown fields {sorted(set(window) - known)}")
     ContactWindow(**window)
+    hold = doc.get("hold_s")
+    if hold is not None and not 0.0 < float(hold) <= 60.0:
+        raise ParameterError(f"{path}: hold_s {hold} s is outside (0, 60]")
     return PaperConditions(
-        depth, overrides, guarded, window, " ".join(str(doc.get("description", "")).split())
+        depth,
+        overrides,
+        guarded,
+        window,
+        None if hold is None else float(hold),
+        " ".join(str(doc.get("description", "")).split()),
     )
 
 

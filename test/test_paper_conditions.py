@@ -112,6 +112,9 @@ def test_a_bad_preset_is_refused(tmp_path):
     bad.write_text("paper_conditions:\n  window:\n    settle: 0.0\n")
     with pytest.raises(ParameterError, match="settle"):
         load_paper_conditions(bad)
+    bad.write_text("paper_conditions:\n  hold_s: -1.0\n")
+    with pytest.raises(ParameterError, match="hold_s"):
+        load_paper_conditions(bad)
 
 
 def test_within_factor():
