@@ -29,11 +29,11 @@ paper_conditions:
     the statistics from the touch onset (the paper's first-contact spike included). The rubber
     fingertip is kept: the paper states no contact model (rigid tip at 1 mm, low target, hold
     statistics: error 16.5 %, peak 1.28x; rubber 9.6 %, 1.02x). The mean error comes within
-    the paper's range (demo: low 6.5 % against its 7 %; high 0.6 %, under its 12 %); its
+    the paper's range (demo: low 11.9 % against its 7 %; high 5.6 %, just under half its 12 %); its
     sigma of 141 % does not: a lasting contact under this controller swings by
-    1-2 N (sigma 13-17 % from the onset, 2-4 % over the hold). A sigma of 14 N at a mean of
+    1-2 N (sigma 10-17 % from the onset, 2-4 % over the hold). A sigma of 14 N at a mean of
     10.7 N in a unilateral contact needs the hand to leave and hit the wall again and again,
-    or a spike of ~640 N^2 s over the 3.2 s from the onset (e.g. 360 N for 5 ms); no condition
+    or a spike of ~1070 N^2 s over the 5.4 s from the onset (e.g. 460 N for 5 ms); no condition
     tried gave either with a lasting contact (bench/bench_paper_conditions.py: sigma at most
     57 %, those above 20 % with mean errors of 60-130 %; the rigid tip with a 0.3 m/s approach:
     error 11.0 %, sigma 13.7 %, peak 1.20x).

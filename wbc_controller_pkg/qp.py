@@ -233,8 +233,9 @@ class PaperQP(_BaseQP):
     """Eqs. 29–44: u = [tau (29); F (nf)], cost Eq. 29, only the 35 EoM equalities.
 
     A contact that is not touching (the hand before contact) stays a variable, pinned to
-    zero by a large weight (``w_inactive_force``, blended in by the controller) — the problem
-    keeps its size, so the solver is built once.
+    zero by a large weight (``w_inactive_force``) — the problem keeps its size, so the solver
+    is built once. While the hand touches the controller pins it to its ramped desired force
+    by the same weight (``hand.paper_pinned``), or blends its weight to w_F(d).
 
     Solved in closed form (``qp.paper_closed_form``, the default) or by ProxSuite. The QP
 
