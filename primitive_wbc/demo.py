@@ -91,12 +91,16 @@ def experiment_specs(
     extra_mass: float = 0.0,
     layout: str = "composed",
     overrides: dict[str, dict] | None = None,
+    clearance: bool = False,
 ):
     """The graph of one run: :func:`bringup.default_specs` (``layout``) with the controller
-    in ``mode``, if ``extra_mass`` (kg) the robot's torso that much heavier in the
-    simulation only, and ``overrides`` (node -> parameter name -> value) on top."""
+    in ``mode``, primitive_server's clearance term on if ``clearance``, if ``extra_mass`` (kg)
+    the robot's torso that much heavier in the simulation only, and ``overrides`` (node ->
+    parameter name -> value) on top."""
     specs = default_specs(bag_dir, bag_name, layout=layout)
     specs = with_params(specs, "torque_controller", mode=mode)
+    if clearance:  # the arms' links kept clear of the seat, the body and the wall (Eq. 27)
+        specs = with_params(specs, "primitive_server", **{"clearance.enabled": "true"})
     if extra_mass:
         specs = with_params(specs, "sim_bridge", **{"scene.extra_mass.torso_link": extra_mass})
     for node, params in (overrides or {}).items():
@@ -118,6 +122,8 @@ def run_touch(
     overrides: dict[str, dict] | None = None,
     label: str | None = None,
     guarded: bool = True,
+    clearance: bool = True,
+    synthesis_timeout: float = 600.0,
 ) -> dict:
     """One run of the experiment on the whole graph; returns what the server answered and
     the bag's path."""
@@ -134,7 +140,7 @@ def run_touch(
 
     stamp = time.strftime("%Y%m%d_%H%M%S", time.gmtime())
     bag_name = f"{target.name}_{label or mode}_{stamp}"
-    specs = experiment_specs(bag_dir, bag_name, mode, extra_mass, layout, overrides)
+    specs = experiment_specs(bag_dir, bag_name, mode, extra_mass, layout, overrides, clearance)
     graph = Graph(specs=specs, bag_dir=bag_dir, bag_name=bag_name, log_dir=log_dir / bag_name)
     wall0 = time.monotonic()
     with graph:
@@ -164,7 +170,8 @@ def run_touch(
                     "execute": True,
                 },
             )
-            response = call_service(node, Synthesize, topics.SYNTHESIZE, request, timeout)
+            # with the clearance term a plan takes seconds of CPU (minutes on a busy machine)
+            response = call_service(node, Synthesize, topics.SYNTHESIZE, request, synthesis_timeout)
             if not response.success:
                 raise RuntimeError(f"synthesis failed: {response.message}")
             until = trajectory_duration_s(response.trajectory) + hold_s
@@ -349,6 +356,11 @@ def main(args=None) -> int:
     p.add_argument("--hold", type=float, default=3.0, help="s of contact after the motion")
     p.add_argument("--skip-fig4", action="store_true")
     p.add_argument(
+        "--no-clearance",
+        action="store_true",
+        help="primitive_server's clearance term off (on by default in the demo)",
+    )
+    p.add_argument(
         "--layout",
         choices=("composed", "separate"),
         default="composed",
@@ -398,6 +410,7 @@ def main(args=None) -> int:
                 overrides=overrides,
                 label=mode,
                 guarded=guarded,
+                clearance=not ns.no_clearance,
             )
             trace = report.read_run(run["bag"])
             stats = report.contact_statistics(
