@@ -14,7 +14,7 @@ largest hand force, and how far the pelvis moved.
 The paper's force (QP) row: error 7 % (low) / 12 % (high), sigma 141 %.
 
 On the whole graph (the demo's ``paper_conditions`` run, low target, ``--paper-conditions``
-with one field of config/paper_conditions.yaml changed; error / sigma in %, hold statistics
+with one field of config/presets/paper_conditions.yaml changed; error / sigma in %, hold statistics
 unless "onset"): reference 10 mm past the wall (ours) 125.9 / 2.5; 1 mm 9.6 / 3.6; 0 mm no
 contact (the hand stops short); 1 mm rigid tip 16.5 / 3.7 (peak 1.28x); no guarded approach
 (a plain final-frame goal) at 1, 5 and 10 mm, rubber or rigid: no contact (the hand stops

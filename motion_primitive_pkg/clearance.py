@@ -31,6 +31,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from primitive_wbc import robot
 from primitive_wbc.robot import HAND_CONTACT_LINK, g1_files, joint_names
 
 #: The arm links the clearance covers, per side (upper arm to hand; the fingertip contact
@@ -48,20 +49,9 @@ ARM_LINKS = {
     + ((HAND_CONTACT_LINK,) if side == "right" else ())
     for side in ("left", "right")
 }
-#: The robot's own body the arms must keep clear of.
-BODY_LINKS = (
-    "pelvis_contour_link",
-    "left_hip_pitch_link",
-    "left_hip_roll_link",
-    "left_hip_yaw_link",
-    "left_knee_link",
-    "right_hip_pitch_link",
-    "right_hip_roll_link",
-    "right_hip_yaw_link",
-    "right_knee_link",
-    "torso_link",
-    "head_link",
-)
+#: The robot's own body the arms must keep clear of: the seated lap
+#: (:data:`primitive_wbc.robot.LAP_LINKS`), the torso and the head.
+BODY_LINKS = (*robot.LAP_LINKS, "torso_link", "head_link")
 #: Links of the touching hand (right): with the wall they make the touch itself, so the
 #: guarded approach (the creep onto the wall) leaves these pairs out.
 TOUCH_HAND_LINKS = ("right_wrist_yaw_link", "right_rubber_hand", HAND_CONTACT_LINK)
@@ -498,22 +488,13 @@ def keep_clear(
     pins = np.full(K, float(w_dev))
     pins[list(pinned)] = pin_weight
     idx = np.arange(d)
-    best = (np.inf, x)
-    for _ in range(iterations):
-        penalty, H, b = term.quadratic(x)
-        if penalty < best[0]:
-            best = (penalty, x)
-        if penalty == 0.0 or not np.any(H):
-            break
+    rhs = pins[:, None] * z0 + w_d * apply_jerk(z0)
+
+    def solve(H: np.ndarray, b: np.ndarray) -> np.ndarray:
         H[:, idx, idx] += pins[:, None]
-        x_new = solve_banded(H, b + pins[:, None] * z0 + w_d * apply_jerk(z0), w_d)
-        step = float(np.max(np.abs(x_new - x)))
-        if step > max_step:  # the linearization holds only nearby
-            x_new = x + (x_new - x) * (max_step / step)
-        x = x_new
-        if step < tol:
-            break
-    return best[1]
+        return solve_banded(H, b + rhs, w_d)
+
+    return _least_penalty_descent(x, term.quadratic, solve, iterations, tol, max_step)
 
 
 def project(
@@ -528,17 +509,32 @@ def project(
     requirement the margin; at most ``max_step`` rad per iteration). For the pinned first
     and last frames of a motion."""
     x0 = np.asarray(frame, float)
-    x = x0.copy()
+
+    def quadratic(x: np.ndarray):
+        penalty, H, b = term.quadratic(x[None], from_rest=False)
+        return penalty, H[0], b[0]
+
+    def solve(H: np.ndarray, b: np.ndarray) -> np.ndarray:
+        return np.linalg.solve(np.eye(len(x0)) + H, x0 + b)
+
+    return _least_penalty_descent(x0.copy(), quadratic, solve, iterations, tol, max_step)
+
+
+def _least_penalty_descent(x, quadratic, solve, iterations: int, tol: float, max_step: float):
+    """Gauss-Newton of :func:`keep_clear` and :func:`project`: ``quadratic(x)`` -> (penalty,
+    H, b) of the clearance term at x, ``solve(H, b)`` -> the next iterate; at most
+    ``max_step`` rad per iteration (the linearization holds only nearby); stops when no pair
+    falls short or a step is below ``tol`` rad; returns the iterate of least penalty."""
     best = (np.inf, x)
     for _ in range(iterations):
-        penalty, H, b = term.quadratic(x[None], from_rest=False)
+        penalty, H, b = quadratic(x)
         if penalty < best[0]:
             best = (penalty, x)
         if penalty == 0.0 or not np.any(H):
             break
-        x_new = np.linalg.solve(np.eye(len(x)) + H[0], x0 + b[0])
+        x_new = solve(H, b)
         step = float(np.max(np.abs(x_new - x)))
-        if step > max_step:  # the linearization holds only nearby
+        if step > max_step:
             x_new = x + (x_new - x) * (max_step / step)
         x = x_new
         if step < tol:

@@ -653,18 +653,6 @@ def mirror_posture(posture: dict[str, float]) -> dict[str, float]:
 
 
 # ----------------------------------------------------------------- self-collision check
-#: Links of the seated body an arm must not pass through (meshes of the URDF).
-_BODY_LINKS = (
-    "pelvis_contour_link",
-    "left_hip_pitch_link",
-    "left_hip_roll_link",
-    "left_hip_yaw_link",
-    "left_knee_link",
-    "right_hip_pitch_link",
-    "right_hip_roll_link",
-    "right_hip_yaw_link",
-    "right_knee_link",
-)
 #: Distal arm links checked against the body (the upper arm is attached to the torso).
 _ARM_LINKS = (
     "elbow_link",
@@ -720,7 +708,7 @@ class ArmClearance:
         arm = [self.link_index[f"{side}_{n}"] for n in _ARM_LINKS]
         if side == "right":
             arm.append(self.link_index[robot.HAND_CONTACT_LINK])
-        lap = [self.link_index[n] for n in _BODY_LINKS]
+        lap = [self.link_index[n] for n in robot.LAP_LINKS]
         idx = [self.joint_index[n] for n in joint_names]
         best = np.inf
         for x in joints[::stride]:

@@ -9,9 +9,10 @@
    server for the touch ("touch the wall here"), let the controller execute it and hold the
    contact, stop the graph (the bag is closed), and read the bag back with the independent
    mcap reader.
-4. For each target, a ``paper_conditions`` run: the preset of ``config/paper_conditions.yaml``
-   (:mod:`primitive_wbc.paper_conditions`: the paper's controller under the conditions of
-   its Table 1 as far as they are known); the runs of step 3 are "same conditions as ours".
+4. For each target, a ``paper_conditions`` run: the preset of
+   ``config/presets/paper_conditions.yaml`` (:mod:`primitive_wbc.paper_conditions`: the
+   paper's controller under the conditions of its Table 1 as far as they are known); the
+   runs of step 3 are "same conditions as ours".
 5. The report: ``results/paper_experiment.json``, ``results/paper_experiment.md`` with the
    paper's Table 1 beside ours, Fig. 4 and Fig. 6 (hand force over time) as PNGs.
 """
@@ -42,7 +43,7 @@ from primitive_wbc.ros_env import use_isolated_ros_env
 log = logging.getLogger("primitive_wbc.demo")
 
 MODES = ("paper", "consistent", "pd")
-#: The run under the paper's conditions (config/paper_conditions.yaml), after the MODES.
+#: The run under the paper's conditions (config/presets/paper_conditions.yaml), after the MODES.
 PAPER_CONDITIONS = "paper_conditions"
 RUNS = (*MODES, PAPER_CONDITIONS)
 #: Outward normal of the wall (towards the robot), world: touches end in a guarded approach.
@@ -281,7 +282,7 @@ def write_markdown(results: dict, path: Path) -> Path:
             "## The paper's conditions",
             "",
             "The paper's controller (mode `paper`) under the conditions of its Table 1 as far as",
-            "they are known (`config/paper_conditions.yaml`): the touch reference ends "
+            "they are known (`config/presets/paper_conditions.yaml`): the touch reference ends "
             f"{1000 * c['press_depth_m']:.1f} mm past the wall plane (ours: 10 mm), overrides "
             + ", ".join(
                 f"{node}: " + ", ".join(f"`{k}` = {v}" for k, v in o.items())
@@ -351,7 +352,8 @@ def main(args=None) -> int:
         "--paper-conditions",
         type=Path,
         default=None,
-        help="the preset of the paper_conditions run (default config/paper_conditions.yaml)",
+        help="the preset of the paper_conditions run "
+        "(default config/presets/paper_conditions.yaml)",
     )
     p.add_argument("--hold", type=float, default=3.0, help="s of contact after the motion")
     p.add_argument("--skip-fig4", action="store_true")

@@ -1,8 +1,8 @@
 """The ``paper_conditions`` preset of the demo (issue 11): the paper's experiment run under
 the conditions of its Table 1 as far as they are known, beside the runs under ours.
 
-The preset lives in ``config/paper_conditions.yaml``: where the touch reference ends relative
-to the wall (``press_depth``, m) and parameter overrides per node (dotted names, as
+The preset lives in ``config/presets/paper_conditions.yaml``: where the touch reference ends
+relative to the wall (``press_depth``, m) and parameter overrides per node (dotted names, as
 ``-p name:=value``), each checked against that node's schema when loaded. What differs from
 our own conditions, and why, is said in the file; the measurements that chose it are
 ``bench/bench_paper_conditions.py``'s.
@@ -67,7 +67,7 @@ def _schemas() -> dict:
 
 
 def load_paper_conditions(path: Path | str | None = None) -> PaperConditions:
-    """Load and check ``config/paper_conditions.yaml`` (or ``path``).
+    """Load and check ``config/presets/paper_conditions.yaml`` (or ``path``).
 
     Raises
     ------
@@ -75,7 +75,7 @@ def load_paper_conditions(path: Path | str | None = None) -> PaperConditions:
         An override names a node without a schema here, a parameter unknown to its node,
         or a value its schema refuses.
     """
-    path = Path(path) if path is not None else config_dir() / "paper_conditions.yaml"
+    path = Path(path) if path is not None else config_dir() / "presets" / "paper_conditions.yaml"
     with open(path) as f:
         doc = (yaml.safe_load(f) or {}).get("paper_conditions")
     if not isinstance(doc, dict):

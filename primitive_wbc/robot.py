@@ -34,6 +34,20 @@ HAND_CONTACT_RADIUS = 0.02
 #: Mass of the added contact link, kg (tiny, and the same in PyBullet and Pinocchio).
 HAND_CONTACT_MASS = 1e-3
 
+#: The seated lap: the links of G1's seated body below the torso that a reaching arm must
+#: not pass through (URDF link names; their collision meshes).
+LAP_LINKS = (
+    "pelvis_contour_link",
+    "left_hip_pitch_link",
+    "left_hip_roll_link",
+    "left_hip_yaw_link",
+    "left_knee_link",
+    "right_hip_pitch_link",
+    "right_hip_roll_link",
+    "right_hip_yaw_link",
+    "right_knee_link",
+)
+
 _G1_RELATIVE = "example-robot-data/robots/g1_description/urdf/g1_29dof_rev_1_0.urdf"
 
 

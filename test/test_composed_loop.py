@@ -67,16 +67,17 @@ class Client(Node):
         return future.result()
 
 
-def _start(tmp_path, *extra: str) -> tuple[subprocess.Popen, object]:
+def _start(
+    tmp_path, *extra: str, nodes=("sim_bridge", "torque_controller")
+) -> tuple[subprocess.Popen, object]:
+    """``primitive_wbc_loop`` paused, with the params files of ``nodes``; ``extra``: its
+    options (``--x``) and ROS arguments (the rest)."""
     config = config_dir()
     command = [
         executable("primitive_wbc_loop"),
         *[x for x in extra if x.startswith("--")],
         "--ros-args",
-        "--params-file",
-        str(config / "sim_bridge.yaml"),
-        "--params-file",
-        str(config / "torque_controller.yaml"),
+        *[x for n in nodes for x in ("--params-file", str(config / f"{n}.yaml"))],
         "-p",
         "sim_bridge:start_paused:=true",
         *[x for x in extra if not x.startswith("--")],
@@ -199,23 +200,9 @@ def test_recorder_in_the_loop_process_writes_the_loop_topics_directly(tmp_path):
 
     from primitive_wbc.recording import read_summary
 
-    config = config_dir()
     bag_args = ["-p", f"recorder:bag_dir:={tmp_path}", "-p", "recorder:bag_name:=inloop"]
-    command = [
-        executable("primitive_wbc_loop"),
-        "--record",
-        "--ros-args",
-        *[
-            x
-            for n in ("sim_bridge", "torque_controller", "recorder")
-            for x in ("--params-file", str(config / f"{n}.yaml"))
-        ],
-        "-p",
-        "sim_bridge:start_paused:=true",
-        *bag_args,
-    ]
-    log = open(tmp_path / "loop.log", "w")  # noqa: SIM115
-    proc = subprocess.Popen(command, env=isolated_ros_env(), stdout=log, stderr=subprocess.STDOUT)
+    nodes = ("sim_bridge", "torque_controller", "recorder")
+    proc, log = _start(tmp_path, "--record", *bag_args, nodes=nodes)
     rclpy.init()
     node = Client()
     marker = node.create_publisher(String, "/test_marker", STREAM_QOS)
@@ -228,7 +215,8 @@ def test_recorder_in_the_loop_process_writes_the_loop_topics_directly(tmp_path):
         assert node.spin_until(lambda: _ns(node.states[-1].header.stamp) >= 300 * MS, 60.0)
         marker.publish(String(data="bye"))
         node.spin_until(lambda: False, 0.5)
-        assert stop_process(proc) == 0, (tmp_path / "loop.log").read_text()[-3000:]
+        # the recorder drains and closes the bag: the bring-up gives it 3x the grace
+        assert stop_process(proc, timeout=30.0) == 0, (tmp_path / "loop.log").read_text()[-3000:]
     finally:
         node.destroy_node()
         rclpy.try_shutdown()

@@ -1,6 +1,6 @@
 """Issue 11, the paper's conditions: the paper's controller (mode ``paper``) on the rubber
 fingertip, in-process (sim core + controller core, no ROS), and the demo's
-``paper_conditions`` preset (config/paper_conditions.yaml) loaded and wired.
+``paper_conditions`` preset (config/presets/paper_conditions.yaml) loaded and wired.
 
 The table of conditions tried is bench/bench_paper_conditions.py's.
 """
@@ -147,6 +147,7 @@ def test_paper_qp_pins_the_hand_to_its_desired_force():
     Unpinned (Eq. 29's w_F(d) on the hand): the QP leans on the wall, its hand force is off
     F_d by newtons (the slip and lift-off of the issue)."""
     F, F_d = _paper_hand_force_in_qp(True)
-    assert np.allclose(F, F_d, atol=1e-3), F
+    # within 0.01 N: the supports' tangential weight (weights.support_tangential) pulls a little
+    assert np.allclose(F, F_d, atol=1e-2), F
     F, F_d = _paper_hand_force_in_qp(False)
     assert np.linalg.norm(F - F_d) > 0.5, F
