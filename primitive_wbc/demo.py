@@ -123,7 +123,7 @@ def run_touch(
     overrides: dict[str, dict] | None = None,
     label: str | None = None,
     guarded: bool = True,
-    clearance: bool = True,
+    clearance: bool = False,
     synthesis_timeout: float = 600.0,
 ) -> dict:
     """One run of the experiment on the whole graph; returns what the server answered and
@@ -358,9 +358,10 @@ def main(args=None) -> int:
     p.add_argument("--hold", type=float, default=3.0, help="s of contact after the motion")
     p.add_argument("--skip-fig4", action="store_true")
     p.add_argument(
-        "--no-clearance",
+        "--clearance",
         action="store_true",
-        help="primitive_server's clearance term off (on by default in the demo)",
+        help="primitive_server's clearance term on (off by default: its plans leave the "
+        "seated rest contacts too abruptly for the controller, see README)",
     )
     p.add_argument(
         "--layout",
@@ -412,7 +413,7 @@ def main(args=None) -> int:
                 overrides=overrides,
                 label=mode,
                 guarded=guarded,
-                clearance=not ns.no_clearance,
+                clearance=ns.clearance,
             )
             trace = report.read_run(run["bag"])
             stats = report.contact_statistics(
