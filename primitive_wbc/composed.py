@@ -123,6 +123,9 @@ class ComposedLoop:
                         continue  # subscribed: the foreign commands are recorded too
                     recorder.record_direct(topic, type_name, qos, node.get_name())
                 node.record = recorder.write_direct
+            # the bridge's first state went out before the recorder was attached: again (an
+            # idle re-publication, as while it waits), so the bag starts with it
+            bridge.publish_state()
         world = bridge.world
         controller.attach_state_source(world.joint_names, world.contact_links)
         bridge.attach_controller(controller.joint_names)
