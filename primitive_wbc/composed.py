@@ -40,9 +40,12 @@ a recorder process, which cost the loop more CPU per step than the physics (meas
 ``bench/bench_graph.py``: ``composed`` against ``composed_recorder_process``). Every other
 topic (the server's trajectories, services' events, ``/rosout``) is subscribed through DDS
 as by the recorder process. A publisher of one of the loop's topics in another process is
-then not recorded (the recorder warns); with ``--foreign-commands`` ``/joint_commands`` is
-subscribed, so foreign commands are recorded too. On a stop the recorder closes last: the
-two nodes are done, what other processes sent is drained, the bag is closed.
+then not recorded (the recorder warns); with ``--foreign-commands`` the bridge hands the
+foreign ``/joint_commands`` it hears to the recorder as well (stamped at the sim time they
+arrive, as the recorder process stamps them): one DDS delivery per command, where a second
+subscription in this process would double the events the executor must take per step (it
+takes one per step). On a stop the recorder closes last: the two nodes are done, what other
+processes sent is drained, the bag is closed.
 
 ``step_mode: realtime``: the bridge steps every ``dt`` of wall time, and the controller
 answers each new state at once; the command for state k is applied in the step after it,
@@ -119,9 +122,9 @@ class ComposedLoop:
         if recorder is not None:  # the loop's own topics straight into the bag
             for node in (bridge, controller):
                 for topic, type_name, qos in node.recorded_publications():
-                    if topic == topics.JOINT_COMMAND and bridge.subscribes_commands:
-                        continue  # subscribed: the foreign commands are recorded too
-                    recorder.record_direct(topic, type_name, qos, node.get_name())
+                    # foreign commands: the bridge, which hears them, hands them over too
+                    others = topic == topics.JOINT_COMMAND and bridge.subscribes_commands
+                    recorder.record_direct(topic, type_name, qos, node.get_name(), others)
                 node.record = recorder.write_direct
             # the bridge's first state went out before the recorder was attached: again (an
             # idle re-publication, as while it waits), so the bag starts with it

@@ -214,10 +214,9 @@ def stray_publisher(graph: Graph, count: int = 1000, rate_hz: float = 500.0) -> 
     names = {s.name: s for s in graph.specs}
     loop = names[LOOP].command if LOOP in names else ()
     bridge = "sim_bridge" in names or "--foreign-commands" in loop
-    # a recorder in the loop's process takes the loop's commands directly, unless foreign
-    # ones are to be heard (primitive_wbc.composed)
-    recorder = RECORDER in names or ("--record" in loop and "--foreign-commands" in loop)
-    subscribers = recorder + bridge
+    # a recorder in the loop's process subscribes to none: the loop's bridge hands it the
+    # foreign commands it hears (primitive_wbc.composed)
+    subscribers = (RECORDER in names) + bridge
     return subprocess.Popen(
         [sys.executable, "-m", "primitive_wbc.graph_runs", "--stray", str(count), str(rate_hz)]
         + [str(subscribers)],

@@ -150,6 +150,7 @@ class RecorderNode(Node):
         #: topics written by :meth:`write_direct` (no subscription) -> their publishers' node
         #: names in this process, and the number of publishers last seen on the topic
         self._direct: dict[str, tuple[frozenset[str], int]] = {}
+        self._direct_others: set[str] = set()  # direct topics whose other publishers we get
         for topic, (type_name, latched) in parse_preset(p["preset"]).items():
             if self._wanted(topic) and self._subscribe(topic, type_name, True, latched):
                 self._unverified.add(topic)
@@ -175,14 +176,16 @@ class RecorderNode(Node):
 
     # ---- publishers in this process (primitive_wbc.composed) -----------------------------
 
-    def record_direct(self, topic: str, type_name: str, qos: QoSProfile, node: str) -> bool:
+    def record_direct(
+        self, topic: str, type_name: str, qos: QoSProfile, node: str, others: bool = False
+    ) -> bool:
         """Take ``topic`` from the publisher of node ``node`` in this process by
         :meth:`write_direct`, without a subscription: no DDS transport, no callback, no copy
         (what rosbag2's composable recorder gains from intra-process messages).
 
-        Publishers of ``topic`` in other processes are then not recorded; discovery warns
-        once if one appears. Returns whether the topic is recorded (``include`` /
-        ``exclude``).
+        Publishers of ``topic`` in other processes are then not recorded (discovery warns
+        once if one appears), unless ``others``: ``node`` hears them and writes them too.
+        Returns whether the topic is recorded (``include`` / ``exclude``).
         """
         if not self._wanted(topic):
             return False
@@ -192,6 +195,8 @@ class RecorderNode(Node):
             self._unverified.discard(topic)
         nodes, _ = self._direct.get(topic, (frozenset(), 0))
         self._direct[topic] = (nodes | {node}, 0)
+        if others:
+            self._direct_others.add(topic)
         if topic not in self.bag.topics:
             self.bag.add_topic(topic, type_name, [offered_profile(qos)])
         self._types[topic] = type_name
@@ -212,6 +217,8 @@ class RecorderNode(Node):
     def _check_direct(self) -> None:
         """Warn once per topic when a direct topic gets a publisher in another process."""
         for topic, (nodes, seen) in self._direct.items():
+            if topic in self._direct_others:
+                continue
             n = self.count_publishers(topic)
             if n <= seen:
                 continue

@@ -175,8 +175,9 @@ class SimBridge(Node):
         self._stats_steps = 0
 
         #: called as ``record(topic, data, t_ns)`` with every serialized message of the
-        #: 1 kHz stream (``/clock``, ``/robot_state``, ``/base_state``, ``/joint_states``) and
-        #: its sim time: an in-process recorder (:mod:`primitive_wbc.composed`)
+        #: 1 kHz stream (``/clock``, ``/robot_state``, ``/base_state``, ``/joint_states``), and
+        #: every foreign ``/joint_commands`` heard, with its sim time: an in-process recorder
+        #: (:mod:`primitive_wbc.composed`)
         self.record = None
 
         reliable, latched = STREAM_QOS, LATCHED_QOS
@@ -440,6 +441,8 @@ class SimBridge(Node):
                     self._own_commands[data] = left
                 return
         self.n_commands += 1
+        if self.record is not None:  # a foreign command: into the bag at the sim time now
+            self.record(topics.JOINT_COMMAND, data, self.world.steps * self._dt_ns)
         try:
             sec, nanosec = read_stamp(data)
         except ValueError as e:
