@@ -87,6 +87,15 @@ def _start(
     return proc, log
 
 
+def _close(node, proc, log) -> None:
+    """The test's client and context down, the loop stopped if still running."""
+    node.destroy_node()
+    rclpy.try_shutdown()
+    if proc.poll() is None:
+        stop_process(proc)
+    log.close()
+
+
 @pytest.fixture(params=[False, True], ids=["default", "foreign_commands"])
 def loop(tmp_path, request):
     proc, log = _start(tmp_path, *(["--foreign-commands"] if request.param else []))
@@ -95,11 +104,7 @@ def loop(tmp_path, request):
     try:
         yield proc, node, tmp_path / "loop.log", request.param
     finally:
-        node.destroy_node()
-        rclpy.try_shutdown()
-        if proc.poll() is None:
-            stop_process(proc)
-        log.close()
+        _close(node, proc, log)
 
 
 def test_composed_loop_is_the_two_nodes_seen_from_outside(loop):
@@ -181,11 +186,7 @@ def test_composed_loop_in_real_time(tmp_path):
         assert all(_ns(s.loop.command_stamp) == _ns(s.header.stamp) - MS for s in moving)
         assert stop_process(proc) == 0, log.read_text()[-3000:]
     finally:
-        node.destroy_node()
-        rclpy.try_shutdown()
-        if proc.poll() is None:
-            stop_process(proc)
-        log.close()
+        _close(node, proc, log)
 
 
 def test_recorder_in_the_loop_process_writes_the_loop_topics_directly(tmp_path):
@@ -218,11 +219,7 @@ def test_recorder_in_the_loop_process_writes_the_loop_topics_directly(tmp_path):
         # the recorder drains and closes the bag: the bring-up gives it 3x the grace
         assert stop_process(proc, timeout=30.0) == 0, (tmp_path / "loop.log").read_text()[-3000:]
     finally:
-        node.destroy_node()
-        rclpy.try_shutdown()
-        if proc.poll() is None:
-            stop_process(proc)
-        log.close()
+        _close(node, proc, log)
     text = (tmp_path / "loop.log").read_text()
     assert "Traceback" not in text
     assert (
