@@ -674,6 +674,9 @@ def test_standard_topics_rate_applies_at_run_time(bridge):
     client.call(client.reset_cli, Trigger.Request())  # lock-step from state 0 (not holding)
 
     def standard_steps(n: int, every: int) -> tuple[set[int], set[int]]:
+        """(steps whose state went out once and on the standard topics, the steps taken that
+        went out once: a state re-published while the bridge waited for the test's answer,
+        which a loaded machine makes late, goes out on every topic and tells nothing)"""
         assert set_bridge_parameter(client, "standard_topics_every", every).successful
         client.settle(0.2)
         first = client.latest_stamp() // 1_000_000 + 1
@@ -689,7 +692,9 @@ def test_standard_topics_rate_applies_at_run_time(bridge):
         for m in client.joint_states[n_all:]:
             k = stamp_ns(m.header.stamp) // 1_000_000
             counts[k] = counts.get(k, 0) + 1
-        return {k for k in got & steps if counts.get(k, 0) == 1}, steps
+        once = {k for k in steps if counts.get(k, 0) == 1}
+        assert len(once) >= len(steps) // 2, counts  # most answered in time: a real check
+        return got & once, once
 
     try:
         got, steps = standard_steps(40, 4)
