@@ -121,10 +121,10 @@ class ComposedLoop:
         self._executor = None
         if recorder is not None:  # the loop's own topics straight into the bag
             for node in (bridge, controller):
-                for topic, type_name, qos in node.recorded_publications():
+                for topic, pub in node.recorded_publishers():
                     # foreign commands: the bridge, which hears them, hands them over too
                     others = topic == topics.JOINT_COMMAND and bridge.subscribes_commands
-                    recorder.record_direct(topic, type_name, qos, node.get_name(), others)
+                    recorder.record_direct(topic, pub, node.get_name(), others)
                 node.record = recorder.write_direct
             # the bridge's first state went out before the recorder was attached: again (an
             # idle re-publication, as while it waits), so the bag starts with it

@@ -176,17 +176,18 @@ class RecorderNode(Node):
 
     # ---- publishers in this process (primitive_wbc.composed) -----------------------------
 
-    def record_direct(
-        self, topic: str, type_name: str, qos: QoSProfile, node: str, others: bool = False
-    ) -> bool:
-        """Take ``topic`` from the publisher of node ``node`` in this process by
-        :meth:`write_direct`, without a subscription: no DDS transport, no callback, no copy
-        (what rosbag2's composable recorder gains from intra-process messages).
+    def record_direct(self, topic: str, publisher, node: str, others: bool = False) -> bool:
+        """Take ``topic``, published by ``publisher`` (an rclpy Publisher of node ``node`` in
+        this process: the type and offered QoS), by :meth:`write_direct`, without a
+        subscription: no DDS transport, no callback, no copy (what rosbag2's composable
+        recorder gains from intra-process messages).
 
-        Publishers of ``topic`` in other processes are then not recorded (discovery warns
+        Publishers of the topic in other processes are then not recorded (discovery warns
         once if one appears), unless ``others``: ``node`` hears them and writes them too.
         Returns whether the topic is recorded (``include`` / ``exclude``).
         """
+        cls = publisher.msg_type
+        type_name = f"{cls.__module__.split('.')[0]}/msg/{cls.__name__}"
         if not self._wanted(topic):
             return False
         sub = self._subs.pop(topic, None)
@@ -198,7 +199,7 @@ class RecorderNode(Node):
         if others:
             self._direct_others.add(topic)
         if topic not in self.bag.topics:
-            self.bag.add_topic(topic, type_name, [offered_profile(qos)])
+            self.bag.add_topic(topic, type_name, [offered_profile(publisher.qos_profile)])
         self._types[topic] = type_name
         self.get_logger().info(f"recording {topic} [{type_name}] from {node} in this process")
         return True

@@ -335,7 +335,8 @@ class SimBridge(Node):
         messages go out back to back (a subscriber woken by the first finds the rest).
         """
         w = self.world
-        sec, nanosec = divmod(w.steps * self._dt_ns, 1_000_000_000)
+        t_ns = w.steps * self._dt_ns
+        sec, nanosec = divmod(t_ns, 1_000_000_000)
         q, v = self._q, self._v
         w.read_state(q, v)
         w.contact_wrenches_into(self._wrench_rows)
@@ -352,7 +353,6 @@ class SimBridge(Node):
         # /clock and the standard topics at their rates, and with every idle re-publication
         idle = w.steps == self._last_published_step
         record = self.record
-        t_ns = w.steps * self._dt_ns
         if w.steps % self.clock_every == 0 or idle:
             self._raw_clock.set_stamp(sec, nanosec)
             data = self._raw_clock.data()
@@ -385,17 +385,13 @@ class SimBridge(Node):
         self._last_published_step = w.steps
         self._last_publish_wall = time.monotonic()
 
-    def recorded_publications(self) -> list[tuple[str, str, object]]:
-        """(topic, type, QoS profile) of each publication passed to :attr:`record`."""
+    def recorded_publishers(self) -> list[tuple[str, object]]:
+        """(topic named to :attr:`record`, its publisher) of each recorded publication."""
         return [
-            (topics.CLOCK, "rosgraph_msgs/msg/Clock", self._pub_clock.qos_profile),
-            (
-                topics.ROBOT_STATE,
-                "primitive_wbc_interfaces/msg/RobotState",
-                self._pub_state.qos_profile,
-            ),
-            (topics.BASE_STATE, "nav_msgs/msg/Odometry", self._pub_base.qos_profile),
-            (topics.JOINT_STATES, "sensor_msgs/msg/JointState", self._pub_joints.qos_profile),
+            (topics.CLOCK, self._pub_clock),
+            (topics.ROBOT_STATE, self._pub_state),
+            (topics.BASE_STATE, self._pub_base),
+            (topics.JOINT_STATES, self._pub_joints),
         ]
 
     def publish_if_idle(self) -> None:

@@ -483,15 +483,11 @@ class TorqueControllerNode(Node):
                 stamp[0] * 1_000_000_000 + stamp[1],
             )
 
-    def recorded_publications(self) -> list[tuple[str, str, object]]:
-        """(topic, type, QoS profile) of each publication passed to :attr:`record`."""
+    def recorded_publishers(self) -> list[tuple[str, object]]:
+        """(topic named to :attr:`record`, its publisher) of each recorded publication."""
         return [
-            (topics.JOINT_COMMAND, "sensor_msgs/msg/JointState", self.pub_cmd.qos_profile),
-            (
-                topics.CONTROLLER_DIAGNOSTICS,
-                "primitive_wbc_interfaces/msg/ControllerDiagnostics",
-                self.pub_diag.qos_profile,
-            ),
+            (topics.JOINT_COMMAND, self.pub_cmd),
+            (topics.CONTROLLER_DIAGNOSTICS, self.pub_diag),
         ]
 
     @staticmethod
