@@ -64,6 +64,9 @@ primitive_server:
     transfer:
       max_speed: 1.5           # rad/s, peak joint speed of the transfer
       min_duration: 0.3        # s
+    # s of wall time an executed request waits for a first /joint_states; then it is refused
+    # (a motion planned from the primitive's own start begins far from the robot)
+    current_state_timeout: 10.0
     # s of sim time: a published /reference_trajectory is stamped with its start, the newest
     # /clock at publication + this lead (before any /clock: zero, the controller's next
     # tick), so a restarted controller never replays one that ended

@@ -10,7 +10,10 @@ Services (names and types from ``primitive_wbc.topics`` and ``primitive_wbc_inte
   accelerations rad/s^2), its ``header.stamp`` the absolute sim time its first point is
   meant for: the newest ``/clock`` at publication plus ``trajectory_lead`` (zero before any
   ``/clock``: "start at the controller's next tick"). A restarted controller, which receives
-  the latched last one, never replays one that has ended.
+  the latched last one, never replays one that has ended. With ``start_from_current`` an
+  executed motion starts from the measured posture: a request waits up to
+  ``current_state_timeout`` s for the first ``/joint_states``, then is refused (MoveIt's
+  "wait for the current state"); one with ``execute = false`` is planned from what is known.
 - ``/primitive_server/recognize`` (Recognize): primitives ranked by log-likelihood per
   frame (:mod:`motion_primitive_pkg.recognition`).
 - ``/primitive_server/list_primitives`` (ListPrimitives).
@@ -225,9 +228,19 @@ class PrimitiveServer(Node):
     # ------------------------------------------------------------------ synthesize
     def _synthesize(self, request: Synthesize.Request, response: Synthesize.Response) -> None:
         """Convert the request, plan it (:mod:`motion_primitive_pkg.plan`), convert back."""
-        base = self._measured_base() if self.start_from_current else None
-        current = self.current_posture() if self.start_from_current else None
         cfg = self.config
+        base = current = None
+        if self.start_from_current:
+            current = self._wait_for_current_posture(
+                cfg.current_state_timeout if request.execute else 0.0
+            )
+            if not current and request.execute:
+                raise ValueError(
+                    f"no /joint_states within {cfg.current_state_timeout:g} s "
+                    "(current_state_timeout): an executed motion starts from the measured "
+                    "posture (start_from_current); is sim_bridge or the robot publishing?"
+                )
+            base = self._measured_base()
         plan_request = PlanRequest(
             primitive=request.primitive,
             duration=float(request.duration),
@@ -285,6 +298,34 @@ class PrimitiveServer(Node):
     def joint_state_callback(self, raw: bytes) -> None:
         """Keep the robot's latest joint state (serialized) for motions that start from it."""
         self._current_raw = raw
+
+    def _take_newest(self, sub) -> bytes | None:
+        """The newest sample waiting in the raw subscription ``sub`` (None: none): a request
+        blocks this node's executor, whose callbacks wait behind it (see
+        :meth:`_sim_time_now_ns`)."""
+        newest = None
+        with sub.handle:
+            while (taken := sub.handle.take_message(sub.msg_type, sub.raw)) is not None:
+                newest = taken[0]
+        return newest
+
+    def _wait_for_current_posture(self, timeout: float) -> dict[str, float]:
+        """The current posture (:meth:`current_posture`) once a joint state has arrived,
+        waiting up to ``timeout`` s of wall time for the first (a request that comes before
+        the bridge's first /joint_states has reached this node, e.g. while discovery is
+        slow on a loaded machine). The base state is brought up to date too."""
+        deadline = time.monotonic() + timeout
+        while True:
+            raw = self._take_newest(self.joint_state_sub)
+            if raw is not None:
+                self._current_raw = raw
+            raw = self._take_newest(self.base_state_sub)
+            if raw is not None:
+                self._base_raw = raw
+            current = self.current_posture()
+            if current or time.monotonic() >= deadline:
+                return current
+            time.sleep(0.01)
 
     def current_posture(self) -> dict[str, float]:
         """The robot's latest joint angles by name, rad (empty before any joint state)."""

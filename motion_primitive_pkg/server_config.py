@@ -281,6 +281,16 @@ SCHEMA = Schema(
         ),
         Param("transfer.min_duration", 0.3, "s, shortest transfer", **_S),
         Param(
+            "current_state_timeout",
+            10.0,
+            "s of wall time an executed request waits for a first /joint_states before it is "
+            "refused (start_from_current: the motion starts from the measured posture; planned "
+            "from the primitive's own start, the controller dropped it after failed solves)",
+            lo=0.0,
+            hi=120.0,
+            **_RT,
+        ),
+        Param(
             "trajectory_lead",
             1.0,
             "s of sim time between the newest /clock at publication and the start stamped on "
@@ -352,6 +362,8 @@ class ServerConfig:
         Clearance of the arms from the seat, the wall and the body (``clearance.*``).
     trajectory_lead : float
         s of sim time from publication to the start stamped on a published trajectory.
+    current_state_timeout : float
+        s of wall time an executed request waits for a first ``/joint_states``.
     """
 
     w_g: float
@@ -369,6 +381,7 @@ class ServerConfig:
     transfer: TransferConfig
     trajectory_lead: float
     clearance: ClearanceConfig = ClearanceConfig()
+    current_state_timeout: float = 10.0
 
     @classmethod
     def from_params(cls, flat: Mapping[str, Any] | None = None) -> ServerConfig:
@@ -408,6 +421,7 @@ class ServerConfig:
                 min_duration=float(flat["transfer.min_duration"]),
             ),
             trajectory_lead=float(flat["trajectory_lead"]),
+            current_state_timeout=float(flat["current_state_timeout"]),
             clearance=ClearanceConfig(
                 enabled=bool(flat["clearance.enabled"]),
                 margin=float(flat["clearance.margin"]),

@@ -21,6 +21,8 @@ from primitive_wbc_interfaces.msg import Goal  # noqa: E402
 from primitive_wbc_interfaces.srv import ListPrimitives, Recognize, Synthesize  # noqa: E402
 
 TIMEOUT = 60.0
+#: s, the server's wait for a first /joint_states (its default, 10 s, would slow the tests)
+CURRENT_STATE_TIMEOUT = 1.0
 
 
 @pytest.fixture(scope="module")
@@ -32,7 +34,14 @@ def server(tmp_path_factory):
     log_path = tmp_path_factory.mktemp("server") / "primitive_server.log"
     with open(log_path, "w") as log:
         proc = subprocess.Popen(
-            [sys.executable, "-m", "motion_primitive_pkg.primitive_server_node"],
+            [
+                sys.executable,
+                "-m",
+                "motion_primitive_pkg.primitive_server_node",
+                "--ros-args",
+                "-p",
+                f"current_state_timeout:={CURRENT_STATE_TIMEOUT}",
+            ],
             env=env,
             stdout=log,
             stderr=subprocess.STDOUT,
@@ -102,9 +111,10 @@ def test_list_primitives_and_introspection(graph):
         assert node.count_publishers(srv + "/_service_event") >= 1
 
 
-def test_synthesize_joint_goal_and_publish(graph):
+def test_synthesize_joint_goal(graph):
     node, clients, received = graph
-    req = Synthesize.Request(primitive="touch_right_hand", duration=1.0)
+    # no /joint_states here yet: planned from the primitive's own start, not executed
+    req = Synthesize.Request(primitive="touch_right_hand", duration=1.0, execute=False)
     req.goals = [Goal(frame=-1, joint_names=["right_shoulder_pitch_joint"], positions=[-1.7])]
     res = call(node, clients["synthesize"], req)
     assert res.success, res.message
@@ -125,20 +135,25 @@ def test_synthesize_joint_goal_and_publish(graph):
     assert t[0] == 0.0 and t[-1] == pytest.approx(1.0)
     assert math.isfinite(res.psi) and res.iterations >= 1
     assert res.log_likelihood_per_frame == pytest.approx(res.log_likelihood / 101)
-    # Published for the controller (transient local), stamp zero = start on reception.
-    end = time.monotonic() + 10
-    while not received and time.monotonic() < end:
-        rclpy.spin_once(node, timeout_sec=0.05)
-    assert received, "no trajectory on /reference_trajectory"
-    pub = received[-1]
-    assert pub.header.stamp.sec == 0 and pub.header.stamp.nanosec == 0
-    assert list(pub.points[-1].positions) == list(last.positions)
     # execute = false: answered, not published.
-    n = len(received)
-    req.execute = False
-    assert call(node, clients["synthesize"], req).success
     spin_for(node, 0.5)
-    assert len(received) == n
+    assert not received
+
+
+def test_an_executed_request_waits_for_the_current_posture(graph):
+    """No /joint_states yet: an executed request is refused after current_state_timeout,
+    nothing is published (a motion planned from the primitive's own start began ~1 rad from
+    the seated robot, and the controller dropped it after failed solves)."""
+    node, clients, received = graph
+    req = Synthesize.Request(primitive="touch_right_hand", duration=1.0, execute=True)
+    t0 = time.monotonic()
+    res = call(node, clients["synthesize"], req)
+    assert not res.success
+    assert "no /joint_states" in res.message and "current_state_timeout" in res.message
+    assert time.monotonic() - t0 >= CURRENT_STATE_TIMEOUT
+    assert len(res.trajectory.points) == 0
+    spin_for(node, 0.5)
+    assert not received
 
 
 def test_synthesize_touch_here(graph):
@@ -222,7 +237,7 @@ def test_motion_starts_at_rest_at_the_current_posture(graph):
     from primitive_wbc.params import load_params
     from primitive_wbc.robot import SEATED_POSTURE, joint_names, load_pinocchio_model
 
-    node, clients, _ = graph
+    node, clients, received = graph
     names = joint_names(load_pinocchio_model())
     current = {n: SEATED_POSTURE.get(n, 0.0) for n in names}
     current["right_shoulder_pitch_joint"] = 0.2  # the demonstrations begin far from this
@@ -252,6 +267,19 @@ def test_motion_starts_at_rest_at_the_current_posture(graph):
         limit = load_params("primitive_server")["transfer"]["max_speed"]
         assert 0.3 * 100 <= n_transfer and speed[:n_transfer].max() <= limit * 1.001
         assert speed.max() < 6.0, speed.max()
+        # executed: published for the controller (transient local) as answered; no /clock,
+        # so stamp zero = start at the controller's next tick
+        req.execute = True
+        res = call(node, clients["synthesize"], req)
+        assert res.success, res.message
+        end = time.monotonic() + 10
+        while not received and time.monotonic() < end:
+            rclpy.spin_once(node, timeout_sec=0.05)
+        assert received, "no trajectory on /reference_trajectory"
+        pub = received[-1]
+        assert pub.header.stamp.sec == 0 and pub.header.stamp.nanosec == 0
+        assert list(pub.points[0].positions) == list(res.trajectory.points[0].positions)
+        assert list(pub.points[-1].positions) == list(res.trajectory.points[-1].positions)
     finally:
         node.destroy_publisher(pub)
         # later tests must not inherit the anchor: publish nothing more; the server keeps
