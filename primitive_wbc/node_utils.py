@@ -210,6 +210,32 @@ def _install_stop_handlers(stop: threading.Event, watchdog: ShutdownWatchdog | N
     return {s: signal.signal(s, handler) for s in (signal.SIGINT, signal.SIGTERM)}
 
 
+#: ns, the timer slack of every node's threads (:func:`set_timer_slack`)
+TIMER_SLACK_NS = 1
+
+#: prctl(2) option that sets the calling thread's timer slack
+_PR_SET_TIMERSLACK = 29
+
+
+def set_timer_slack(ns: int = TIMER_SLACK_NS) -> bool:
+    """Set this thread's timer slack to ``ns`` (Linux; threads created later inherit it).
+
+    Linux lets a timed wait of a normal (SCHED_OTHER) thread end up to its timer slack late,
+    50 us by default (prctl(2) PR_SET_TIMERSLACK), and a wait of no time at all sleeps that
+    long: ``EventsExecutor.spin_once(timeout_sec=0)``, which the composed loop calls between
+    two steps, measured 70 us of wall time for 21 us of CPU here, and 17 us for 17 us at a
+    1 ns slack. Returns False where it cannot be set (not Linux)."""
+    if not sys.platform.startswith("linux"):
+        return False
+    import ctypes
+
+    try:
+        libc = ctypes.CDLL(None, use_errno=True)
+        return libc.prctl(_PR_SET_TIMERSLACK, int(ns), 0, 0, 0) == 0
+    except (OSError, AttributeError):
+        return False
+
+
 def node_name(make_node: Callable) -> str:
     """A readable name for the node ``make_node`` builds (for error lines)."""
     return getattr(make_node, "NODE_NAME", getattr(make_node, "__name__", "node"))
@@ -238,6 +264,8 @@ def spin_node(
     callback`` with a trace, while rclpy's signal thread shut the context down under it.)
     Called from another thread than the main one, rclpy's handlers are kept.
 
+    The thread's timer slack is set to :data:`TIMER_SLACK_NS` first (:func:`set_timer_slack`).
+
     Bounded stop (main thread): from the first SIGINT / SIGTERM, or from the end of the loop,
     the process has ``shutdown_timeout`` s to exit; past that a :class:`ShutdownWatchdog`
     writes every thread's stack to stderr and exits with status 1, even when the main thread
@@ -248,6 +276,7 @@ def spin_node(
     from rclpy.signals import SignalHandlerOptions
 
     own_handlers = threading.current_thread() is threading.main_thread()
+    set_timer_slack()  # before rclpy.init: the middleware's threads inherit it
     stop = threading.Event()
     previous: dict = {}
     watchdog = ShutdownWatchdog(shutdown_timeout)

@@ -42,8 +42,8 @@ from mcap.reader import make_reader
 from mcap.records import Channel, Chunk, ChunkIndex, MessageIndex, Schema
 from mcap.records import Message as McapMessage
 from mcap.stream_reader import CRCValidationError, breakup_chunk
-from mcap.writer import CompressionType, Writer
 
+from primitive_wbc.mcap_writer import McapWriter
 from primitive_wbc.msg_defs import complete_definition, type_hash
 
 _log = logging.getLogger(__name__)
@@ -258,18 +258,16 @@ class BagWriter:
         self.path = Path(path)
         if self.path.exists():
             raise FileExistsError(f"bag directory {self.path} exists already")
-        kinds = {
-            "zstd": CompressionType.ZSTD,
-            "lz4": CompressionType.LZ4,
-            "none": CompressionType.NONE,
-        }
+        kinds = {"zstd": "zstd", "lz4": "lz4", "none": ""}
         if compression not in kinds:
             raise ValueError(f"compression must be one of {sorted(kinds)}, got {compression!r}")
         self.path.mkdir(parents=True)
         self.name = self.path.name
         self.mcap_name = f"{self.name}_0.mcap"
         self._stream = open(self.path / self.mcap_name, "wb")  # noqa: SIM115 (closed in close)
-        self._writer = Writer(self._stream, chunk_size=chunk_size, compression=kinds[compression])
+        self._writer = McapWriter(
+            self._stream, chunk_size=chunk_size, compression=kinds[compression]
+        )
         self._writer.start(profile="ros2", library="primitive_wbc.recording")
         self._schemas: dict[str, int] = {}
         self._channels: dict[str, int] = {}
@@ -355,6 +353,10 @@ class BagWriter:
             self._start_ns = log_time_ns
         if log_time_ns > self._end_ns:
             self._end_ns = log_time_ns
+
+    def flush(self) -> None:
+        """Put every complete chunk on disk (what a crash now would leave readable)."""
+        self._writer.flush()
 
     @property
     def closed(self) -> bool:

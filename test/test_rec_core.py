@@ -212,7 +212,7 @@ def test_unfinished_recording_is_still_readable(tmp_path):
     bag.add_topic("/s", "std_msgs/msg/String")
     for i in range(300):
         bag.write("/s", serialize_message(String(data=f"m{i:04d}" + "x" * 40)), 1000 * (300 - i))
-    bag._stream.flush()  # what is on disk when the process dies now
+    bag.flush()  # what is on disk when the process dies now
     crashed = tmp_path / "crashed"
     crashed.mkdir()
     shutil.copy(tmp_path / "live" / "live_0.mcap", crashed / "crashed_0.mcap")

@@ -159,7 +159,7 @@ def test_replay_cli_plays_the_intact_chunks_with_a_warning(damaged):
 def test_unfinished_recording_with_a_damaged_chunk(tmp_path):
     """No summary (recorder killed), and a damaged chunk: the walk skips it and goes on."""
     live, sent = _write_bag(tmp_path / "live", keep_open=True)
-    live._stream.flush()  # what is on disk when the process dies now
+    live.flush()  # what is on disk when the process dies now
     crashed = tmp_path / "crashed"
     crashed.mkdir()
     copy = crashed / "crashed_0.mcap"
