@@ -14,7 +14,8 @@ lock-step handoff between them a direct call instead of two DDS messages:
    pairing rules as a ``/joint_commands`` message (the first valid answer to the current
    state steps the world; pause holds it), and steps: back to 1.
 
-Between two steps the executor runs once without waiting (services, parameters,
+Every :data:`EXECUTOR_PERIOD_STEPS` steps (every step with ``--foreign-commands``, and
+while the recorder receives) the executor runs once without waiting (services, parameters,
 ``/reference_trajectory``, foreign ``/joint_commands``), so every topic, service and
 parameter of the two nodes works as with separate processes, and bags, replay and
 ``primitive_wbc_loop_check`` see the same stamps: the command answering a state carries its
@@ -76,6 +77,13 @@ from wbc_controller_pkg.torque_controller_node import TorqueControllerNode
 
 #: steps of timing the realtime loop keeps for ``--timing`` (120 s at 1 kHz)
 TIMING_CAPACITY = 120_000
+
+#: lock-step: the executor runs once every this many steps (services, parameters,
+#: trajectories and the recorder's subscriptions wait at most as many ms of sim time), and
+#: at every step while the recorder keeps receiving. An idle ``spin_once`` costs ~30 us of
+#: CPU, a third of it in the kernel (measured in the loop: sys 20-30 us per step with it,
+#: 0 without); with ``--foreign-commands`` it runs every step (an event each step).
+EXECUTOR_PERIOD_STEPS = 5
 
 
 class StepTiming:
@@ -187,11 +195,24 @@ class ComposedLoop:
         else:
             self._run_realtime(executor)
 
+    def _events_seen(self) -> int:
+        """Messages the recorder took from DDS so far (0 without one)."""
+        return self.recorder.received if self.recorder is not None else 0
+
     def _run_lockstep(self, executor) -> None:
         b = self.bridge
+        # with foreign commands, every step brings an event (our own command's DDS copy)
+        period = 1 if b.subscribes_commands else EXECUTOR_PERIOD_STEPS
+        due = 0
         while rclpy.ok():
             if self.answer():  # stepped (unless paused): the next state is out
-                executor.spin_once(timeout_sec=0.0)
+                due += 1
+                if due >= period:
+                    due = 0
+                    seen = self._events_seen()
+                    executor.spin_once(timeout_sec=0.0)
+                    if self._events_seen() != seen:  # recording: more may wait, next step
+                        due = period
                 continue
             executor.spin_once(timeout_sec=b.idle_publish_period)
             b.publish_if_idle()
