@@ -18,9 +18,14 @@ every node is ready it watches each for ``--window`` s of wall time:
 
 The baseline, ``in_process_rtf`` and its tick p99, is the same closed loop without ROS
 (:func:`wbc_controller_pkg.scenarios.run_closed_loop`: PyBullet step + consistent tick, the
-seated hold), run before and after the graphs in the same run (the shared machine's load
-drifts: the figures are compared as ratios). Goals: composed rtf >= 0.9 x, separate rtf >=
-0.6 x the in-process RTF, the composed tick p99 <= 1.2 x the in-process one.
+seated hold), run in the same run (the figures are compared as ratios). Goals: composed rtf
+>= 0.9 x, separate rtf >= 0.6 x the in-process RTF, the composed tick p99 <= 1.2 x the
+in-process one. The same code's speed differs from one process to the next on these
+machines (the in-process loop: 780-1270 us per step in six fresh processes, machine shared
+with other work; the composed loop's CPU per step on an idle one: 1060-1180 or 1450-1660
+us), so ``--rounds`` (3) runs the in-process loop and each goal's layout (``composed``,
+``composed_no_recorder``, ``separate``) in turn, and the medians are
+compared; every round's RTF is in the JSON (``rtf_each_round``).
 
 ``realtime``: the composed graph with sim_bridge in ``step_mode: realtime`` for
 ``--realtime-s`` s (default 60): deadline misses and the command's age at the step, from the
@@ -37,6 +42,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import statistics
 import sys
 import tempfile
@@ -124,8 +130,9 @@ def run(
     pin: bool = True,
     layout: str = "composed",
     recorder: str = "in_loop",
+    tag: str = "",
 ) -> dict:
-    name = f"graph_{layout}_{int(record)}_{int(pin)}_{recorder}"
+    name = f"graph_{layout}_{int(record)}_{int(pin)}_{recorder}{tag}"
     specs = default_specs(
         tmp / "bags", name, record=record, pin=pin, layout=layout, recorder=recorder
     )
@@ -162,9 +169,36 @@ def run(
     return result
 
 
+#: what precedes the in-process child's figures on its stdout
+_CHILD_MARK = "\nin_process figures: "
+
+
 def in_process(seconds: float) -> dict:
-    """The closed loop without ROS (PyBullet step + the consistent tick, one process, the
-    seated hold the graph runs): its RTF and the controller's tick percentiles."""
+    """The closed loop without ROS (PyBullet step + the consistent tick, the seated hold the
+    graph runs) in a fresh process of its own, like each graph's loop (one process's speed
+    is one draw, see the module docstring), on the CPUs the bring-up gives the lock-step loop
+    (``bringup._cpu_placement``): on a machine shared with other work, a loop held to one CPU
+    gets less of it than one the scheduler may move (one such run: in-process RTF 2.0 with
+    the scheduler free, in the bench's own process, against the composed loop's 0.6 on its
+    CPU beside a test run). Its RTF and the controller's tick percentiles."""
+    import subprocess
+
+    from primitive_wbc.bringup import _cpu_placement
+
+    loop_cpus, _ = _cpu_placement()
+    out = subprocess.run(
+        [sys.executable, __file__, "--in-process-child", str(seconds)],
+        check=True,
+        capture_output=True,
+        text=True,
+        preexec_fn=(lambda: os.sched_setaffinity(0, loop_cpus)) if loop_cpus else None,
+    )
+    # PyBullet's loader writes to stdout without a newline: the figures follow a marker
+    return json.loads(out.stdout.rsplit(_CHILD_MARK, 1)[1])
+
+
+def _in_process_child(seconds: float) -> dict:
+    """:func:`in_process`'s run, in the child process."""
     import numpy as np
 
     from wbc_controller_pkg.config import load_controller_config
@@ -260,6 +294,26 @@ def realtime(seconds: float, tmp: Path, domain: int) -> dict:
     }
 
 
+#: the layouts whose figures the goals use, run once per round
+ROUND_LAYOUTS = {
+    "composed": dict(record=True, layout="composed"),
+    "composed_no_recorder": dict(record=False, layout="composed"),
+    "separate": dict(record=True, layout="separate"),
+}
+
+
+def _median_run(results: list[dict]) -> dict:
+    """The run of median RTF among ``results`` (its figures kept together), with the
+    median tick p99 over all of them."""
+    ranked = sorted(results, key=lambda r: r["rtf"])
+    out = dict(ranked[len(ranked) // 2])
+    ticks = [r["tick_us_p99"] for r in results if r.get("tick_us_p99") is not None]
+    if ticks:
+        out["tick_us_p99"] = statistics.median(ticks)
+    out["rtf_each"] = [r["rtf"] for r in results]
+    return out
+
+
 def _goal(value: float, goal: float) -> str:
     return "met" if value >= goal else "MISSED"
 
@@ -270,9 +324,20 @@ def main() -> None:
     parser.add_argument(
         "--realtime-s", type=float, default=60.0, help="wall s of the real-time run (0: none)"
     )
+    parser.add_argument(
+        "--rounds",
+        type=int,
+        default=3,
+        help="runs of the in-process loop and of each goal's "
+        "layout (composed, composed_no_recorder, separate); the medians are compared",
+    )
     parser.add_argument("--controller", choices=("torque_controller", "echo"), default=None)
     parser.add_argument("--skip", action="append", default=[], help="leave this node out")
+    parser.add_argument("--in-process-child", type=float, default=None, help=argparse.SUPPRESS)
     opts = parser.parse_args()
+    if opts.in_process_child is not None:  # in_process()'s child: one JSON line
+        print(_CHILD_MARK + json.dumps(_in_process_child(opts.in_process_child)), flush=True)
+        return
     use_isolated_ros_env()  # this process's DDS as the graph's (its domain is set per run)
     controller = opts.controller
     if controller is None:
@@ -287,24 +352,40 @@ def main() -> None:
                 controller, window=opts.window, tmp=tmp, domain=claim_domain(), skip=opts.skip, **kw
             )
 
-        in_proc = in_process(opts.window / 2)
-        graph("composed", record=True, layout="composed")
+        # the goals' figures, round by round: the in-process loop, then each layout, so
+        # that a drift of the machine's speed (or one process's slow draw, see the module
+        # docstring) weighs on each alike; the medians over the rounds are compared
+        in_procs: list[dict] = []
+        rounds: dict[str, list[dict]] = {k: [] for k in ROUND_LAYOUTS}
+        for k in range(opts.rounds):
+            in_procs.append(in_process(opts.window / 2))
+            for label, kw in ROUND_LAYOUTS.items():
+                graph(label, tag=f"_round{k}", **kw)
+                rounds[label].append(runs[label])
         graph("composed_recorder_process", record=True, layout="composed", recorder="process")
-        graph("composed_no_recorder", record=False, layout="composed")
-        graph("separate", record=True, layout="separate")
         graph("separate_no_recorder", record=False, layout="separate")
-        in_proc_2 = in_process(opts.window / 2)
+        in_procs.append(in_process(opts.window / 2))
         rt = realtime(opts.realtime_s, tmp, claim_domain()) if opts.realtime_s > 0 else None
-    # the in-process baseline: before and after the graphs (the load drifts), pooled
-    in_rtf = 2.0 / (1.0 / in_proc["rtf"] + 1.0 / in_proc_2["rtf"])
-    in_p99 = max(in_proc["tick_us_p99"], in_proc_2["tick_us_p99"])
+    for label, results in rounds.items():
+        runs[label] = _median_run(results)
+    # the in-process baseline: the median over the rounds (and one run after them)
+    in_rtf = statistics.median(r["rtf"] for r in in_procs)
+    in_p99 = statistics.median(r["tick_us_p99"] for r in in_procs)
+    in_proc, in_proc_2 = in_procs[0], in_procs[-1]
     comp, sep = runs["composed"], runs["separate"]
     doc = {
         "controller": controller,
         "skipped": opts.skip,
         "window_s": opts.window,
         "in_process_rtf": in_rtf,
-        "in_process": {"first": in_proc, "last": in_proc_2, "tick_us_p99": in_p99},
+        "in_process": {
+            "first": in_proc,
+            "last": in_proc_2,
+            "tick_us_p99": in_p99,
+            "rtf_each": [r["rtf"] for r in in_procs],
+        },
+        "rounds": opts.rounds,
+        "rtf_each_round": {k: [r["rtf"] for r in v] for k, v in rounds.items()},
         "composed": {
             "rtf": comp["rtf"],
             "rtf_no_recorder": runs["composed_no_recorder"]["rtf"],
@@ -338,7 +419,7 @@ def main() -> None:
         doc["realtime"] = rt
     print(
         f"graph in lock-step at 1 kHz, controller = {controller}, {opts.window:.0f} s each; "
-        "the in-process loop before and after"
+        f"medians over {opts.rounds} rounds of the in-process loop and the goals' layouts"
     )
     print(f"{'':>22} {'rtf':>6} {'x in-proc':>10} {'tick p99 us':>12} {'start s':>8}")
     print(f"{'in process (no ROS)':>22} {in_rtf:6.2f} {1.0:10.2f} {in_p99:12.0f} {'-':>8}")
