@@ -45,6 +45,14 @@ _PROFILE_PREFIX = "primitive_wbc_fastdds_loopback_"
 #: tools and tests, rmw_fastrtps's LOCALHOST mode uses 32).
 MAX_LOCAL_PARTICIPANTS = 32
 
+#: Shared-memory segment of each participant, bytes (Fast DDS's default 512 kB is less than
+#: one 900-point /reference_trajectory, ~630 kB of positions, velocities and accelerations).
+SHM_SEGMENT_BYTES = 4 * 1024 * 1024
+#: Heartbeat period of every reliable writer, ns: a lost fragment is asked for again after
+#: the next heartbeat (Fast DDS's default 3 s: a trajectory whose fragment was lost on a
+#: loaded machine came 3.0-3.1 s after its publication, past its stamped start).
+HEARTBEAT_PERIOD_NS = 100_000_000
+
 LOOPBACK_PROFILE = f"""<?xml version="1.0" encoding="UTF-8" ?>
 <!-- primitive_wbc (primitive_wbc/ros_env.py): DDS on this machine only. UDPv4 bound to
      127.0.0.1 and shared memory; discovery by unicast to 127.0.0.1, no multicast. -->
@@ -61,8 +69,14 @@ LOOPBACK_PROFILE = f"""<?xml version="1.0" encoding="UTF-8" ?>
     <transport_descriptor>
       <transport_id>primitive_wbc_shm</transport_id>
       <type>SHM</type>
+      <segment_size>{SHM_SEGMENT_BYTES}</segment_size>
     </transport_descriptor>
   </transport_descriptors>
+  <data_writer profile_name="primitive_wbc_writer" is_default_profile="true">
+    <times>
+      <heartbeatPeriod><sec>0</sec><nanosec>{HEARTBEAT_PERIOD_NS}</nanosec></heartbeatPeriod>
+    </times>
+  </data_writer>
   <participant profile_name="primitive_wbc_loopback" is_default_profile="true">
     <rtps>
       <builtin>
