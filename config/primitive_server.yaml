@@ -56,7 +56,7 @@ primitive_server:
       tolerance: 0.005         # m a plan may fall short of the margin (tests, report)
       touch_frames: 25         # last frames of a guarded touch without hand-wall pairs
       # m, x_min, x_max, y_min, y_max, z_min, z_max (config/sim_bridge.yaml scene.seat / wall)
-      seat_box: [-0.25, 0.26, -0.225, 0.225, 0.0, 0.3155]
+      seat_box: [-0.25, 0.26, -0.225, 0.225, 0.0, 0.3175]
       wall_box: [0.63, 0.73, -0.75, 0.75, 0.0, 1.5]
     # motions start at rest at the current posture (/joint_states): a minimum-jerk transfer
     # from it to the synthesized motion's first frame (at rest), then the motion
@@ -64,6 +64,9 @@ primitive_server:
     transfer:
       max_speed: 1.5           # rad/s, peak joint speed of the transfer
       min_duration: 0.3        # s
+      # rad/s^2: a transfer bent by the clearance correction is re-timed (its postures kept)
+      # until it keeps max_speed and this (what the plain one reaches at its shortest)
+      max_acceleration: 15.0
     # s of wall time an executed request waits for a first /joint_states; then it is refused
     # (a motion planned from the primitive's own start begins far from the robot)
     current_state_timeout: 10.0

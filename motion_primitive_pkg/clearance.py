@@ -64,6 +64,9 @@ MODEL_BUFFER = 0.005
 BROAD_PHASE = 0.01
 #: Tolerance of coal's GJK / EPA, m.
 GJK_TOLERANCE = 1e-9
+#: m: :func:`keep_clear` and :func:`project` stop once no pair falls shorter than this (the
+#: Gauss-Newton model targets the requirement itself, which it approaches from below).
+CONVERGED_SHORTFALL = 5e-4
 
 
 @dataclass(frozen=True)
@@ -71,7 +74,7 @@ class SceneBoxes:
     """The seat and the wall as world boxes ``(x_min, x_max, y_min, y_max, z_min, z_max)``,
     m (defaults: ``config/sim_bridge.yaml`` scene.seat, scene.wall)."""
 
-    seat: tuple[float, ...] = (-0.25, 0.26, -0.225, 0.225, 0.0, 0.3155)
+    seat: tuple[float, ...] = (-0.25, 0.26, -0.225, 0.225, 0.0, 0.3175)
     wall: tuple[float, ...] = (0.63, 0.73, -0.75, 0.75, 0.0, 1.5)
 
     def __post_init__(self) -> None:
@@ -365,6 +368,14 @@ class ClearanceTerm:
     from_rest : bool
         The first frame is a rest posture: its contacts may be left, not deepened (see
         above); False: the margin everywhere.
+    push_out : bool
+        The Gauss-Newton model's target for a pair in it (within :data:`MODEL_BUFFER` of its
+        requirement): True, requirement + MODEL_BUFFER (an M-step of the synthesis clears
+        it at once); False, the requirement for a pair short of it and its present distance
+        for one that keeps it (:func:`keep_clear`'s corrections: pushing every nearby pair
+        out by up to 5 mm in the first free frame after pinned ones moved the left shoulder
+        roll of a corrected transfer at 7.3 rad/s, and ratcheted the rest contacts out,
+        whose requirement is their own largest distance so far).
     """
 
     def __init__(
@@ -377,9 +388,11 @@ class ClearanceTerm:
         joints,
         skip_touch_from: int | None = None,
         from_rest: bool = False,
+        push_out: bool = True,
     ) -> None:
         self.model = model
         self.from_rest = bool(from_rest)
+        self.push_out = bool(push_out)
         self.order = np.array([model.joint_names.index(n) for n in joint_names])
         self.held = np.asarray(held, float)
         self.margin = float(margin)
@@ -439,13 +452,17 @@ class ClearanceTerm:
                 r[touch] = -np.inf
             short = np.maximum(r - D, 0.0)
             total += float(np.sum(short * short))
-            # the model also holds the pairs within MODEL_BUFFER of their requirement, out at
-            # requirement + MODEL_BUFFER: a step that would bring them in is seen before
+            # the model also holds the pairs within MODEL_BUFFER of their requirement: a step
+            # that would bring them in is seen before
             active = np.flatnonzero(r + MODEL_BUFFER - D > 0.0)
             if not len(active):
                 continue
             G = self.model.gradients(posture, active)[:, self.order] * self.free  # m/rad
-            c = r[active] + MODEL_BUFFER - D[active] + G @ z[t]  # target of g^T x, m
+            if self.push_out:  # out at requirement + MODEL_BUFFER
+                c = r[active] + MODEL_BUFFER - D[active]
+            else:  # at the requirement if short of it, else where it is
+                c = np.maximum(r[active] - D[active], 0.0)
+            c = c + G @ z[t]  # target of g^T x, m
             H[t] = self.weight * G.T @ G
             b[t] = self.weight * G.T @ c
         return 0.5 * self.weight * total, H, b
@@ -476,8 +493,9 @@ def keep_clear(
     directions the distances do not see stay put); ``pinned`` frames held at z with
     ``pin_weight``).
     Used for the transfer and the guarded approach, which are not synthesized from the
-    primitive. At most ``max_step`` rad per iteration; stops when no pair falls short or
-    a step is below ``tol`` rad, and returns the iterate of least penalty."""
+    primitive. At most ``max_step`` rad per iteration; stops when no pair falls short by
+    more than :data:`CONVERGED_SHORTFALL` or a step is below ``tol`` rad, and returns the
+    iterate of least penalty."""
     from motion_primitive_pkg.synthesis import apply_jerk, solve_banded
 
     z0 = np.asarray(z, float)
@@ -494,7 +512,8 @@ def keep_clear(
         H[:, idx, idx] += pins[:, None]
         return solve_banded(H, b + rhs, w_d)
 
-    return _least_penalty_descent(x, term.quadratic, solve, iterations, tol, max_step)
+    done = 0.5 * term.weight * CONVERGED_SHORTFALL**2
+    return _least_penalty_descent(x, term.quadratic, solve, iterations, tol, max_step, done)
 
 
 def project(
@@ -517,20 +536,24 @@ def project(
     def solve(H: np.ndarray, b: np.ndarray) -> np.ndarray:
         return np.linalg.solve(np.eye(len(x0)) + H, x0 + b)
 
-    return _least_penalty_descent(x0.copy(), quadratic, solve, iterations, tol, max_step)
+    done = 0.5 * term.weight * CONVERGED_SHORTFALL**2
+    return _least_penalty_descent(x0.copy(), quadratic, solve, iterations, tol, max_step, done)
 
 
-def _least_penalty_descent(x, quadratic, solve, iterations: int, tol: float, max_step: float):
+def _least_penalty_descent(
+    x, quadratic, solve, iterations: int, tol: float, max_step: float, done: float = 0.0
+):
     """Gauss-Newton of :func:`keep_clear` and :func:`project`: ``quadratic(x)`` -> (penalty,
     H, b) of the clearance term at x, ``solve(H, b)`` -> the next iterate; at most
-    ``max_step`` rad per iteration (the linearization holds only nearby); stops when no pair
-    falls short or a step is below ``tol`` rad; returns the iterate of least penalty."""
+    ``max_step`` rad per iteration (the linearization holds only nearby); stops when the
+    penalty is at most ``done`` (:data:`CONVERGED_SHORTFALL` of the callers: no pair falls
+    shorter than that) or a step is below ``tol`` rad; returns the iterate of least penalty."""
     best = (np.inf, x)
     for _ in range(iterations):
         penalty, H, b = quadratic(x)
         if penalty < best[0]:
             best = (penalty, x)
-        if penalty == 0.0 or not np.any(H):
+        if penalty <= done or not np.any(H):
             break
         x_new = solve(H, b)
         step = float(np.max(np.abs(x_new - x)))

@@ -18,13 +18,17 @@ the :class:`Plan` back. Steps (Takano & Nakamura 2017, Eq. 27 for the synthesis)
    moved clear, and the motion is synthesized again with the clearance term.
 4. Append the guarded approach (:mod:`~.approach`), leave out the joints the motion does not
    move, and prepend the minimum-jerk transfer from the current posture (:mod:`~.transfer`);
-   with ``clearance.enabled`` both are corrected by the same term (:func:`~.clearance.keep_clear`).
+   with ``clearance.enabled`` both are corrected by the same term (:func:`~.clearance.keep_clear`):
+   the corrected transfer re-timed until it keeps ``transfer.max_speed`` and
+   ``transfer.max_acceleration`` (:func:`~.transfer.retime`), the other arm moving with the
+   creep's own progress to a clear end posture.
 
 Angles rad, lengths m, times s.
 """
 
 from __future__ import annotations
 
+import copy
 import math
 from dataclasses import dataclass, field, replace
 
@@ -40,7 +44,7 @@ from motion_primitive_pkg.server_config import (
     ServerConfig,
     request_weight,
 )
-from motion_primitive_pkg.transfer import transfer_frames
+from motion_primitive_pkg.transfer import retime, transfer_frames
 from primitive_wbc.robot import SEATED_POSTURE, joint_limits, posture_vector
 
 #: Frames pinned to the motion's own first posture when it starts from the current one
@@ -396,9 +400,10 @@ class Planner:
             if cfg.clearance.enabled and len(creep):
                 # the creep leans the waist: the other arm keeps clear (its joints only)
                 other = "left" if touch[0].startswith("right_") else "right"
-                term = self.clearance_term(prim.joint_names, cfg, _arm(other), skip_touch_from=0)
-                path = keep_clear(np.vstack([res.z[-1], creep]), term, w_d, pinned=(0, 1, 2))
-                creep = path[1:]
+                term = self.clearance_term(
+                    prim.joint_names, cfg, _arm(other), skip_touch_from=0, push_out=False
+                )
+                creep = self._clear_creep(prim, res.z[-1], creep, term, _arm(other), w_d)
             n_approach = len(creep)
             z = np.vstack([z, creep])
         # The joints the motion does not move (a reach primitive's legs: constant channels,
@@ -419,11 +424,19 @@ class Planner:
                 full[:-1, moving] = transfer
                 full[-1, moving] = z[0]
                 term = self.clearance_term(
-                    prim.joint_names, cfg, (*_arm("left"), *_arm("right")), from_rest=True
+                    prim.joint_names,
+                    cfg,
+                    (*_arm("left"), *_arm("right")),
+                    from_rest=True,
+                    push_out=False,
                 )
                 k = len(full)
                 pins = (0, 1, 2, k - 3, k - 2, k - 1)
-                transfer = keep_clear(full, term, w_d, pinned=pins)[:-1, moving]
+                path = keep_clear(full, term, w_d, pinned=pins)[:, moving]
+                # the correction has no speed bound of its own: the path slowed down until
+                # it keeps transfer.max_speed and max_acceleration, at rest at both ends
+                tc = cfg.transfer
+                transfer = retime(path, tc.max_speed, prim.frame_rate, tc.max_acceleration)[:-1]
             n_transfer = len(transfer)
             z = np.vstack([transfer, z])
         return Plan(
@@ -468,7 +481,13 @@ class Planner:
         return np.array([self.ik.frame_position(self.full_posture(prim, f), link) for f in z])
 
     def clearance_term(
-        self, names, cfg: ServerConfig, joints, skip_touch_from=None, from_rest=False
+        self,
+        names,
+        cfg: ServerConfig,
+        joints,
+        skip_touch_from=None,
+        from_rest=False,
+        push_out=True,
     ) -> ClearanceTerm:
         """The clearance term (:class:`~.clearance.ClearanceTerm`) of frames of the joints
         ``names`` (the others at the seated posture) moving ``joints``."""
@@ -488,6 +507,7 @@ class Planner:
             joints,
             skip_touch_from=skip_touch_from,
             from_rest=from_rest,
+            push_out=push_out,
         )
 
     def plan_clearance(self, plan: Plan, cfg: ServerConfig):
@@ -562,6 +582,31 @@ class Planner:
         if not np.all(np.isfinite(out.z)):
             return res, goals
         return out, goals
+
+    def _clear_creep(self, prim, q_pre, creep, term, arm, w_d) -> np.ndarray:
+        """The creep (k, d) with the other arm (joints ``arm``) kept clear: it moves with the
+        creep's own progress (the smooth, slow profile of :func:`~.approach.creep_frames`)
+        from its pre-contact posture to that of the creep's end moved clear
+        (:func:`~.clearance.project`), both ends held at rest, and what still falls short on
+        the way is corrected by :func:`~.clearance.keep_clear`. (Corrected from the
+        pre-contact posture alone, with a free end, its wrist whipped at 3 rad/s in the last
+        frames.)"""
+        path = np.vstack([q_pre, creep])
+        delta = path[-1] - q_pre
+        if not np.any(delta):
+            return creep
+        progress = (path - q_pre) @ delta / (delta @ delta)  # 0 .. 1, creep_fractions
+        # the end moved out to the requirement + MODEL_BUFFER: the frames on the way keep
+        # clear with room to spare (moved to the requirement only, the correction that
+        # keep_clear still made before the held end bent the shoulder at 16 rad/s^2)
+        pushing = copy.copy(term)
+        pushing.push_out = True
+        end = project(path[-1], pushing)
+        cols = [k for k, n in enumerate(prim.joint_names) if n in arm]
+        path[:, cols] = q_pre[cols] + progress[:, None] * (end[cols] - q_pre[cols])
+        k = len(path)
+        path = keep_clear(path, term, w_d, pinned=(0, 1, 2, k - 3, k - 2, k - 1))
+        return path[1:]
 
     def _keep_clear(self, prim, res, goals, touch, n_frames, run, cfg: ServerConfig):
         """Keep a guarded touch's motion out of the stand-off until its end (Eq. 27 goals,

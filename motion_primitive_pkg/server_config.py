@@ -252,7 +252,7 @@ SCHEMA = Schema(
         ),
         Param(
             "clearance.seat_box",
-            [-0.25, 0.26, -0.225, 0.225, 0.0, 0.3155],
+            [-0.25, 0.26, -0.225, 0.225, 0.0, 0.3175],
             "m, the seat: x_min, x_max, y_min, y_max, z_min, z_max (config/sim_bridge.yaml "
             "scene.seat)",
             length=6,
@@ -280,6 +280,17 @@ SCHEMA = Schema(
             **_RT,
         ),
         Param("transfer.min_duration", 0.3, "s, shortest transfer", **_S),
+        Param(
+            "transfer.max_acceleration",
+            15.0,
+            "rad/s^2, peak joint acceleration of a transfer bent by the clearance correction "
+            "(re-timed until it keeps this and max_speed; 15: what the plain minimum-jerk "
+            "transfer reaches at its shortest, 0.24 rad in 0.3 s)",
+            lo=0.0,
+            lo_open=True,
+            hi=1000.0,
+            **_RT,
+        ),
         Param(
             "current_state_timeout",
             10.0,
@@ -419,6 +430,7 @@ class ServerConfig:
             transfer=TransferConfig(
                 max_speed=float(flat["transfer.max_speed"]),
                 min_duration=float(flat["transfer.min_duration"]),
+                max_acceleration=float(flat["transfer.max_acceleration"]),
             ),
             trajectory_lead=float(flat["trajectory_lead"]),
             current_state_timeout=float(flat["current_state_timeout"]),

@@ -113,16 +113,69 @@ def test_plan_without_the_term_collides(planner, cfg):
     assert clear.distance_m < -0.05
 
 
+@pytest.fixture(scope="module")
+def clear_plans(planner, cfg):
+    """The demo's low and high plans from the seated posture with the clearance term (each
+    ~8 s of CPU: planned once for the tests below)."""
+    return {name: plan_from_seat(planner, cfg, name, enabled=True) for name in ("low", "high")}
+
+
 @pytest.mark.parametrize("name", ["low", "high"])
-def test_demo_plans_keep_clear_and_meet_the_goal(planner, cfg, name):
+def test_demo_plans_keep_clear_and_meet_the_goal(planner, clear_plans, name):
     """With the clearance term every arm link stays >= margin - tolerance from the seat, the
     wall and the body along the whole plan (transfer, motion, approach; rest contacts of the
     seated posture left, the touching hand and the wall excepted at the end), and the touch
     still lands on its point."""
-    target, c, plan = plan_from_seat(planner, cfg, name, enabled=True)
+    target, c, plan = clear_plans[name]
     clear = planner.plan_clearance(plan, c)
     assert clear.distance_m >= c.clearance.margin - c.clearance.tolerance, clear
     last = planner.posture_of(plan.joint_names, plan.z[-1])
     hand = planner.ik.frame_position(last, "right_hand_contact")
     np.testing.assert_allclose(hand, target.point, atol=c.ik_tolerance)
     assert plan.result.goal_error_max <= c.goal_tolerance
+
+
+@pytest.mark.parametrize("name", ["low", "high"])
+def test_corrected_transfer_and_creep_keep_the_transfer_bounds(planner, clear_plans, name):
+    """The clearance-corrected transfer starts at rest at the current posture, keeps every
+    joint <= transfer.max_speed and max_acceleration, and ends at rest at the motion's first
+    frame; the creep corrected for the other arm keeps the same bounds (before: the
+    correction lifted the hands out of their rest contacts at 7.3 rad/s, the creep's free end
+    whipped the left wrist at 3 rad/s)."""
+    from motion_primitive_pkg.transfer import peak_acceleration, peak_speed
+
+    _, c, plan = clear_plans[name]
+    fr, nt, nf = plan.frame_rate, plan.n_transfer, plan.n_frames
+    transfer = plan.z[: nt + 1]  # the motion's first frame follows the transfer
+    assert nt > 0 and plan.n_approach > 0
+    seated = posture_vector(planner.ik.joint_names, SEATED_POSTURE)
+    np.testing.assert_allclose(
+        planner.posture_of(plan.joint_names, transfer[0]), seated, atol=1e-9
+    )
+    prim = planner.primitives["touch_right_hand"].joint_names
+    moving = [prim.index(n) for n in plan.joint_names]
+    np.testing.assert_allclose(transfer[-1], plan.result.z[0, moving], atol=1e-9)
+    assert peak_speed(transfer, fr) <= c.transfer.max_speed
+    assert peak_acceleration(transfer, fr) <= c.transfer.max_acceleration
+    v = np.diff(transfer, axis=0) * fr
+    assert np.abs(v[0]).max() < 0.05 and np.abs(v[-1]).max() < 0.05  # rad/s: at rest
+    creep = plan.z[nt + nf - 1 :]  # from the pre-contact posture on
+    assert peak_speed(creep, fr) <= c.transfer.max_speed
+    assert peak_acceleration(creep, fr) <= c.transfer.max_acceleration
+
+
+def test_server_scene_is_the_simulators(model, cfg):
+    """primitive_server's seat and wall boxes (clearance.seat_box, wall_box) and the model's
+    defaults are those of config/sim_bridge.yaml (its seat top moved 2 mm up once and the
+    server's box stayed behind), and so is the seated pelvis pose."""
+    from motion_primitive_pkg.clearance import SceneBoxes
+    from primitive_wbc.params import load_params
+
+    sim = load_params("sim_bridge")["scene"]
+    scene = SceneBoxes.from_sim_bridge(sim)
+    for boxes in (cfg.clearance.scene, SceneBoxes(), model.scene):
+        np.testing.assert_allclose(boxes.seat, scene.seat, atol=1e-12)
+        np.testing.assert_allclose(boxes.wall, scene.wall, atol=1e-12)
+    base = load_params("primitive_server")["ik"]["base_position"]
+    for b in (base, model.base[:3]):
+        np.testing.assert_allclose(b, sim["robot"]["base_position"], atol=1e-12)
