@@ -47,10 +47,10 @@ primitive_server:
     # meshes, motion_primitive_pkg/clearance.py): a clearance term in the Eq. 27 iteration,
     # the transfer and the approach corrected likewise; the touching hand and the wall only
     # in the last touch_frames of the motion and the approach are left out
-    # (off by default: a touch request then takes ~90 s on a loaded machine, too long for
-    # the demo; on, the demo's plans keep 2.0 cm: results/primitives.json "clearance")
+    # (on by default: a touch request then costs ~10-20 s of CPU, well under 1 s off; the
+    # demo's plans keep 2.0 cm: results/primitives.json "clearance")
     clearance:
-      enabled: false
+      enabled: true
       margin: 0.02             # m, least distance of an arm link from seat, wall, body
       weight: 1.0e+9           # m^-2, w_c of -(w_c / 2) sum max(0, margin - d)^2
       tolerance: 0.005         # m a plan may fall short of the margin (tests, report)

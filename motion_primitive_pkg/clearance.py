@@ -570,7 +570,7 @@ class ClearanceConfig:
     """Clearance of the synthesized motion (the values and their defaults: ``clearance.*``
     of :data:`motion_primitive_pkg.server_config.SCHEMA`)."""
 
-    enabled: bool = False
+    enabled: bool = True
     margin: float = 0.02  # m
     weight: float = 1.0e9  # w_c, m^-2
     tolerance: float = 0.005  # m a checked plan may fall short of the margin

@@ -209,10 +209,10 @@ SCHEMA = Schema(
         ),
         Param(
             "clearance.enabled",
-            False,
+            True,
             "keep both arms clear of the seat, the wall and the body (a clearance term in "
-            "the Eq. 27 iteration; the transfer and the approach corrected likewise). Off by "
-            "default: ~90 s per touch request on a loaded machine (README)",
+            "the Eq. 27 iteration; the transfer and the approach corrected likewise). Costs "
+            "~10-20 s of CPU per touch request (README); false: well under 1 s",
             **_RT,
         ),
         Param(

@@ -92,16 +92,18 @@ def experiment_specs(
     extra_mass: float = 0.0,
     layout: str = "composed",
     overrides: dict[str, dict] | None = None,
-    clearance: bool = False,
+    clearance: bool = True,
 ):
     """The graph of one run: :func:`bringup.default_specs` (``layout``) with the controller
-    in ``mode``, primitive_server's clearance term on if ``clearance``, if ``extra_mass`` (kg)
+    in ``mode``, primitive_server's clearance term on if ``clearance`` (off if not, whatever
+    config/primitive_server.yaml says), if ``extra_mass`` (kg)
     the robot's torso that much heavier in the simulation only, and ``overrides`` (node ->
     parameter name -> value) on top."""
     specs = default_specs(bag_dir, bag_name, layout=layout)
     specs = with_params(specs, "torque_controller", mode=mode)
-    if clearance:  # the arms' links kept clear of the seat, the body and the wall (Eq. 27)
-        specs = with_params(specs, "primitive_server", **{"clearance.enabled": "true"})
+    # the arms' links kept clear of the seat, the body and the wall (Eq. 27)
+    enabled = "true" if clearance else "false"
+    specs = with_params(specs, "primitive_server", **{"clearance.enabled": enabled})
     if extra_mass:
         specs = with_params(specs, "sim_bridge", **{"scene.extra_mass.torso_link": extra_mass})
     for node, params in (overrides or {}).items():
@@ -123,7 +125,7 @@ def run_touch(
     overrides: dict[str, dict] | None = None,
     label: str | None = None,
     guarded: bool = True,
-    clearance: bool = False,
+    clearance: bool = True,
     synthesis_timeout: float = 600.0,
 ) -> dict:
     """One run of the experiment on the whole graph; returns what the server answered and
@@ -359,9 +361,10 @@ def main(args=None) -> int:
     p.add_argument("--skip-fig4", action="store_true")
     p.add_argument(
         "--clearance",
-        action="store_true",
-        help="primitive_server's clearance term on (off by default: its plans leave the "
-        "seated rest contacts too abruptly for the controller, see README)",
+        action=argparse.BooleanOptionalAction,
+        default=True,
+        help="primitive_server's clearance term (on by default; --no-clearance: the plans "
+        "without it, ~0.1 s instead of ~10-20 s of CPU each, see README)",
     )
     p.add_argument(
         "--layout",

@@ -768,7 +768,9 @@ def run_session(cases: list[Case], work: Path, name: str = "faults_session") -> 
     bag_dir, log_dir = work / "bags", work / f"logs_{name}"
     # separate processes: the faults are per node (kill -9 and restart of each, Ctrl-C of
     # each); the composed loop's process is the two nodes at once
-    specs = experiment_specs(bag_dir, name, "consistent", layout="separate")
+    # the clearance term off: the cases are about the graph's recovery, not the motion, and
+    # a plan with it costs seconds of CPU beside the cases' deadlines
+    specs = experiment_specs(bag_dir, name, "consistent", layout="separate", clearance=False)
     graph = Graph(
         specs=specs,
         bag_dir=bag_dir,

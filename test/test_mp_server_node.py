@@ -41,6 +41,10 @@ def server(tmp_path_factory):
                 "--ros-args",
                 "-p",
                 f"current_state_timeout:={CURRENT_STATE_TIMEOUT}",
+                # the service's plumbing, not the motion: a plan with the clearance term costs
+                # seconds of CPU (test_mp_clearance, test_graph_e2e plan with it)
+                "-p",
+                "clearance.enabled:=false",
             ],
             env=env,
             stdout=log,

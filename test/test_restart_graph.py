@@ -161,7 +161,10 @@ def window(states: dict, t0: float, t1: float) -> dict:
 @pytest.fixture
 def graph(tmp_path):
     # separate processes: the controller is killed and restarted alone
-    specs = experiment_specs(tmp_path / "bags", "restart", "consistent", layout="separate")
+    # restarts, not the motion: without the clearance term's seconds of CPU per plan
+    specs = experiment_specs(
+        tmp_path / "bags", "restart", "consistent", layout="separate", clearance=False
+    )
     g = Graph(
         specs=specs,
         bag_dir=tmp_path / "bags",
