@@ -111,6 +111,32 @@ def experiment_specs(
     return specs
 
 
+def _pause(node, pause: bool, timeout: float) -> None:
+    """Hold (True) or release the lock-step world (``/sim_bridge/pause``)."""
+    from std_srvs.srv import SetBool
+
+    from primitive_wbc.goal_cli import call_service
+
+    res = call_service(node, SetBool, topics.SIM_PAUSE, SetBool.Request(data=pause), timeout)
+    if not res.success:
+        raise RuntimeError(f"{topics.SIM_PAUSE} {pause}: {res.message}")
+
+
+def _controller_log_watch(node, prefix: str) -> dict:
+    """Watch ``/rosout`` for torque_controller's log line starting with ``prefix`` (its
+    receipt of a trajectory): ``{"seen": bool, "sub": subscription}``."""
+    from rcl_interfaces.msg import Log
+
+    watch = {"seen": False}
+
+    def rosout_callback(msg: Log) -> None:
+        if msg.name == "torque_controller" and msg.msg.startswith(prefix):
+            watch["seen"] = True
+
+    watch["sub"] = node.create_subscription(Log, "/rosout", rosout_callback, 100)
+    return watch
+
+
 def run_touch(
     target: Target,
     mode: str,
@@ -173,10 +199,24 @@ def run_touch(
                     "execute": True,
                 },
             )
-            # with the clearance term a plan takes seconds of CPU (minutes on a busy machine)
+            # The world is held while the touch is planned and delivered: the server stamps the
+            # motion's start at its /clock + trajectory_lead (1 s), and the controller refuses
+            # to join a motion already under way far from the robot. Free-running, a plan of
+            # seconds (the clearance term: minutes on a busy machine) started it seconds late,
+            # and 2 of 8 demo runs got the ~100 kB trajectory 3.1 s after its publication
+            # (a lost fragment resent at DDS's heartbeat, 3 s), 0.6 s past its start.
+            received = _controller_log_watch(node, "reference trajectory:")
+            _pause(node, True, timeout)
             response = call_service(node, Synthesize, topics.SYNTHESIZE, request, synthesis_timeout)
             if not response.success:
                 raise RuntimeError(f"synthesis failed: {response.message}")
+            deadline = time.monotonic() + timeout
+            while not received["seen"]:
+                if time.monotonic() > deadline:
+                    raise RuntimeError(f"the controller got no trajectory within {timeout} s")
+                rclpy.spin_once(node, timeout_sec=0.05)
+            node.destroy_subscription(received["sub"])
+            _pause(node, False, timeout)
             until = trajectory_duration_s(response.trajectory) + hold_s
             log.info(
                 "%s / %s: synthesized %d frames, ln P/frame %.2f, goal error %.4f rad",

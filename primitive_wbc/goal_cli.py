@@ -124,8 +124,11 @@ def follow_execution(
     """Follow the controller's diagnostics until its trajectory time reaches ``until_s``.
 
     Reports progress (every 0.25 s of trajectory time) through ``progress``. Returns False
-    when no diagnostics arrive for ``timeout`` s of wall time, or when the controller drops
-    the motion (its reference re-anchored at the measured posture after failed solves).
+    when no diagnostics arrive for ``timeout`` s of wall time, when the motion has not
+    started ``timeout`` s after the first of them (the controller refused it: one delivered
+    when it was already under way and far from the robot is held, not joined), or when the
+    controller drops the motion (its reference re-anchored at the measured posture after
+    failed solves).
     """
     import rclpy
 
@@ -142,6 +145,7 @@ def follow_execution(
     )
     try:
         last["wall"] = time.monotonic()
+        first_wall = None
         shown = -1.0
         started = False
         reanchors = None
@@ -153,6 +157,10 @@ def follow_execution(
             msg = last.get("msg")
             if msg is None:
                 continue
+            first_wall = first_wall or last["wall"]
+            if not started and time.monotonic() - first_wall > timeout:
+                progress(f"the controller did not start the motion within {timeout} s")
+                return False
             if reanchors is None:
                 reanchors = msg.reanchors
             elif msg.reanchors > reanchors:
