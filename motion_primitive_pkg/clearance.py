@@ -232,9 +232,43 @@ class ClearanceModel:
         self._boxes = {gid["seat"]: self.scene.seat, gid["wall"]: self.scene.wall}
         self.pairs = tuple((self.names[a], self.names[b]) for a, b in pairs)
         self._pair_index = np.array(pairs)
+        self._lever = self._levers()
+        self._joint_of = [int(o.parentJoint) for o in gm.geometryObjects]
+        # the broad phase's spheres per pair: index of the world box (-1: a link) and the
+        # sum of the radii (a box: the link's radius alone)
+        boxes = list(self._boxes)
+        self._box_of = np.array([boxes.index(b) if b in boxes else -1 for _, b in pairs])
+        self._box_lo = np.array([np.asarray(self._boxes[k][0::2], float) for k in boxes])
+        self._box_hi = np.array([np.asarray(self._boxes[k][1::2], float) for k in boxes])
+        a, b = self._pair_index[:, 0], self._pair_index[:, 1]
+        self._reach = self._radii[a] + np.where(self._box_of >= 0, 0.0, self._radii[b])
         self.touch_pairs = tuple(
             k for k, (a, b) in enumerate(self.pairs) if a in TOUCH_HAND_LINKS and b == "wall"
         )
+
+    def _levers(self) -> np.ndarray:
+        """(n_pairs, 29) m/rad: how far a pair's distance can change per rad of each joint,
+        in any posture (:meth:`distances`' ``references``). A joint above both shapes of a
+        pair moves them together (0); one above a single shape moves its points by at most
+        |Δq| times their farthest reach from the joint's origin: the lengths of the links
+        down to the shape's joint plus the reach of its bounding sphere there."""
+        model, gm = self.model, self.geom_model
+        reach = np.zeros((len(self.names), model.njoints))  # m, shape x joint above it
+        for k, o in enumerate(gm.geometryObjects):
+            chain = list(model.supports[o.parentJoint])
+            tip = np.linalg.norm(o.placement.act(self._centers[k])) + self._radii[k]
+            length = tip
+            for j in reversed(chain):  # from the shape's joint up to the root
+                reach[k, j] = length
+                length += np.linalg.norm(model.jointPlacements[j].translation)
+        col = {j: model.joints[j].idx_q - 7 for j in range(2, model.njoints)}
+        lever = np.zeros((len(self.pairs), model.nq - 7))
+        for row, (a, b) in enumerate(self._pair_index):
+            ja, jb = (set(model.supports[gm.geometryObjects[int(i)].parentJoint]) for i in (a, b))
+            for j in ja ^ jb:
+                if j in col:  # revolute joints of the posture (not the fixed base)
+                    lever[row, col[j]] = reach[a, j] + reach[b, j]
+        return lever
 
     # ------------------------------------------------------------------ distances
     def _q(self, posture: np.ndarray) -> np.ndarray:
@@ -243,36 +277,53 @@ class ClearanceModel:
             raise ValueError(f"posture must be ({self.model.nq - 7},) rad, got {posture.shape}")
         return np.concatenate([self.base, posture])
 
-    def distances(self, posture: np.ndarray, cutoff: float | None = None) -> np.ndarray:
+    def distances(
+        self, posture: np.ndarray, cutoff: float | None = None, references=()
+    ) -> np.ndarray:
         """Signed distance (n_pairs,) m of every pair (:attr:`pairs`) at a joint posture
         (29,) rad (Pinocchio joint order).
 
         With ``cutoff`` (m), pairs whose bounding spheres are farther apart than that get
         that lower bound of their distance instead (> cutoff; exact for the others): the
         broad phase of the clearance term, which needs only the pairs near the margin.
+        ``references``, pairs (posture (29,) rad, its distances (n_pairs,) m: exact or lower
+        bounds, as this returns them), tighten that broad phase: a pair's distance moves by at
+        most ``lever @ |posture - reference|`` (:meth:`_levers`), so a pair that was far
+        enough at a nearby posture (the same frame at the previous iteration, the previous
+        frame) is not computed either.
         """
         pin = self._pin
         q = self._q(posture)
         if cutoff is None:
             pin.computeDistances(self.model, self.data, self.geom_model, self.geom_data, q)
             return np.array([r.min_distance for r in self.geom_data.distanceResults])
+        bound = np.full(len(self.pairs), -np.inf)
+        for q_ref, d_ref in references:
+            np.maximum(bound, d_ref - self._lever @ np.abs(q[7:] - q_ref), out=bound)
+        check = np.flatnonzero(bound < cutoff)
+        if not len(check):  # every pair far enough from its distance at a reference
+            return bound
         pin.forwardKinematics(self.model, self.data, q)
         pin.updateGeometryPlacements(self.model, self.data, self.geom_model, self.geom_data)
         oMg = self.geom_data.oMg
         centers = np.array([oMg[k].act(c) for k, c in enumerate(self._centers)])
-        a, b = self._pair_index[:, 0], self._pair_index[:, 1]
-        bound = np.linalg.norm(centers[a] - centers[b], axis=1) - self._radii[a] - self._radii[b]
-        for k, box in self._boxes.items():  # moving sphere against a world box
-            on = b == k
-            lo, hi = np.asarray(box[0::2]), np.asarray(box[1::2])
+        # bounding spheres: of two links, and of a link against a world box
+        a, b = self._pair_index[check, 0], self._pair_index[check, 1]
+        gap = centers[a] - centers[b]
+        box = self._box_of[check]
+        on = box >= 0
+        if np.any(on):
             c = centers[a[on]]
-            bound[on] = np.linalg.norm(c - np.clip(c, lo, hi), axis=1) - self._radii[a[on]]
-        out = bound.copy()
+            lo, hi = self._box_lo[box[on]], self._box_hi[box[on]]
+            gap[on] = c - np.minimum(np.maximum(c, lo), hi)
+        sphere = np.sqrt(np.einsum("ij,ij->i", gap, gap)) - self._reach[check]
+        bound[check] = np.maximum(bound[check], sphere)
         results = self.geom_data.distanceResults
-        for k in np.flatnonzero(bound < cutoff):
-            pin.computeDistance(self.geom_model, self.geom_data, int(k))
-            out[k] = results[int(k)].min_distance
-        return out
+        gm, gd = self.geom_model, self.geom_data
+        for k in check[bound[check] < cutoff].tolist():
+            pin.computeDistance(gm, gd, k)
+            bound[k] = results[k].min_distance
+        return bound
 
     def linearize(self, posture: np.ndarray, below: float = np.inf) -> Linearization:
         """Distances of the pairs closer than ``below`` m and their gradients (m/rad) in the
@@ -291,27 +342,35 @@ class ClearanceModel:
         if not len(pairs):
             return grad
         pin.computeJointJacobians(self.model, self.data, self._q(posture))
+        results = self.geom_data.distanceResults
+        world = pin.ReferenceFrame.LOCAL_WORLD_ALIGNED
         jacobians: dict[int, np.ndarray] = {}
+        rows, normals, arms, blocks = [], [], [], []
         for row, k in enumerate(pairs):
-            res = self.geom_data.distanceResults[int(k)]
+            res = results[int(k)]
             n = np.asarray(res.normal)  # from shape 1 to shape 2
-            a, b = (int(i) for i in self._pair_index[k])
-            g = np.zeros(self.model.nv)
-            for obj, p, sign in (
-                (a, res.getNearestPoint1(), -1.0),
-                (b, res.getNearestPoint2(), 1.0),
+            a, b = self._pair_index[k]
+            for jid, p, sign in (
+                (self._joint_of[a], res.getNearestPoint1(), -1.0),
+                (self._joint_of[b], res.getNearestPoint2(), 1.0),
             ):
-                jid = self.geom_model.geometryObjects[obj].parentJoint
                 if jid == 0:  # fixed in the world
                     continue
                 if jid not in jacobians:
-                    jacobians[jid] = pin.getJointJacobian(
-                        self.model, self.data, jid, pin.ReferenceFrame.LOCAL_WORLD_ALIGNED
-                    )
-                J = jacobians[jid]
-                r = np.asarray(p) - self.data.oMi[jid].translation
-                g += sign * (n @ (J[:3] - _skew(r) @ J[3:]))
-            grad[row] = g[6:]
+                    jacobians[jid] = pin.getJointJacobian(self.model, self.data, jid, world)
+                rows.append(row)
+                normals.append(sign * n)
+                arms.append(np.asarray(p) - self.data.oMi[jid].translation)
+                blocks.append(jacobians[jid])
+        # n^T (J_v - [r]x J_w) = n^T J_v + (r x n)^T J_w, per shape
+        n, r = np.array(normals), np.array(arms)
+        weights = np.empty((len(n), 6))
+        weights[:, :3] = n
+        weights[:, 3] = r[:, 1] * n[:, 2] - r[:, 2] * n[:, 1]  # r x n
+        weights[:, 4] = r[:, 2] * n[:, 0] - r[:, 0] * n[:, 2]
+        weights[:, 5] = r[:, 0] * n[:, 1] - r[:, 1] * n[:, 0]
+        contrib = np.einsum("ij,ijk->ik", weights, np.array(blocks))
+        np.add.at(grad, np.array(rows), contrib[:, 6:])
         return grad
 
     def clearance(self, postures: np.ndarray, skip_touch_from: int | None = None) -> Clearance:
@@ -334,10 +393,6 @@ class ClearanceModel:
             pair=self.pairs[best[2]] if best[2] >= 0 else ("", ""),
             per_frame_m=per_frame,
         )
-
-
-def _skew(r: np.ndarray) -> np.ndarray:
-    return np.array([[0.0, -r[2], r[1]], [r[2], 0.0, -r[0]], [-r[1], r[0], 0.0]])
 
 
 class ClearanceTerm:
@@ -399,6 +454,9 @@ class ClearanceTerm:
         self.weight = float(weight)
         self.free = np.array([n in set(joints) for n in joint_names])
         self.skip_touch_from = skip_touch_from
+        #: per frame of the last :meth:`quadratic` (posture, distances): the references of
+        #: the next one's broad phase
+        self._last: list = []
 
     def _distances(self, z: np.ndarray, beyond: float) -> np.ndarray:
         """Distances (K, n_pairs) m along z, exact up to ``beyond`` m past the margin."""
@@ -437,9 +495,13 @@ class ClearanceTerm:
         b = np.zeros((K, d))
         total = 0.0
         first = run = None
+        last = self._last if len(self._last) == K else [None] * K
+        prev = None
         for t in range(K):
             posture = self.posture(z[t])
-            D = self.model.distances(posture, cutoff=self.margin + BROAD_PHASE)
+            refs = [r for r in (last[t], prev) if r is not None]
+            D = self.model.distances(posture, cutoff=self.margin + BROAD_PHASE, references=refs)
+            last[t] = prev = (posture, D)
             # the requirement of _required, frame by frame (running max of rest contacts)
             if first is None:
                 first, run = D < self.margin, D.copy()
@@ -465,6 +527,7 @@ class ClearanceTerm:
             c = c + G @ z[t]  # target of g^T x, m
             H[t] = self.weight * G.T @ G
             b[t] = self.weight * G.T @ c
+        self._last = last
         return 0.5 * self.weight * total, H, b
 
     def clearance(self, z: np.ndarray) -> Clearance:

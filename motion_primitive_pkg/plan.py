@@ -198,7 +198,7 @@ class Planner:
         self.ik = ik
         self.rng = rng
         #: motion_primitive_pkg.clearance.ClearanceModel (built on the first request with
-        #: ``clearance.enabled``: ~6 s, the convex hulls of G1's meshes)
+        #: ``clearance.enabled``: ~2.5 s of CPU, the convex hulls of G1's meshes)
         self.clearance_model = clearance_model
         lower, upper, _ = joint_limits(ik.model)
         self.resolvers: dict[str, GoalResolver] = {}

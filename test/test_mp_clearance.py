@@ -65,6 +65,22 @@ def test_broad_phase_is_exact_near_and_a_bound_far(model, seated):
     assert np.all(broad[~near] >= 0.05)
 
 
+def test_references_skip_only_pairs_that_stay_far(model, seated):
+    """A pair far at a nearby reference posture is not computed (its distance moves by at
+    most lever @ |dq|): the near pairs come out as without references, the others stay
+    lower bounds beyond the cutoff; and that bound holds between random nearby postures."""
+    rng = np.random.default_rng(5)
+    for _ in range(20):
+        q_ref = seated + rng.normal(0.0, 0.2, seated.shape)
+        q = q_ref + rng.normal(0.0, 0.02, seated.shape)
+        exact_ref, exact = model.distances(q_ref), model.distances(q)
+        assert np.all(np.abs(exact - exact_ref) <= model._lever @ np.abs(q - q_ref) + 1e-9)
+        d = model.distances(q, cutoff=0.03, references=[(q_ref, exact_ref)])
+        near = exact < 0.03
+        np.testing.assert_allclose(d[near], exact[near], atol=1e-8)
+        assert np.all(d[~near] >= 0.03) and np.all(d[~near] <= exact[~near] + 1e-9)
+
+
 # ---------------------------------------------------------------------- plans
 @pytest.fixture(scope="module")
 def planner(model):
@@ -149,9 +165,7 @@ def test_corrected_transfer_and_creep_keep_the_transfer_bounds(planner, clear_pl
     transfer = plan.z[: nt + 1]  # the motion's first frame follows the transfer
     assert nt > 0 and plan.n_approach > 0
     seated = posture_vector(planner.ik.joint_names, SEATED_POSTURE)
-    np.testing.assert_allclose(
-        planner.posture_of(plan.joint_names, transfer[0]), seated, atol=1e-9
-    )
+    np.testing.assert_allclose(planner.posture_of(plan.joint_names, transfer[0]), seated, atol=1e-9)
     prim = planner.primitives["touch_right_hand"].joint_names
     moving = [prim.index(n) for n in plan.joint_names]
     np.testing.assert_allclose(transfer[-1], plan.result.z[0, moving], atol=1e-9)
