@@ -9,7 +9,8 @@ largest hand force before the touch; goal <= 1 N), with every contact that is no
 support.
 
 Writes results/bench/planned_touch.json. Usage:
-``python bench/bench_planned_touch.py [--mode consistent] [--targets low high] [--clearance on off]``
+``python bench/bench_planned_touch.py [--mode consistent] [--targets low high]
+[--clearance on off]``
 """
 
 from __future__ import annotations
