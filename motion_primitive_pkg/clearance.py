@@ -64,6 +64,9 @@ MODEL_BUFFER = 0.005
 BROAD_PHASE = 0.01
 #: Tolerance of coal's GJK / EPA, m.
 GJK_TOLERANCE = 1e-9
+#: rad^-2: weight of the joint-limit penalty ``(w / 2) sum (q - limit)^2`` of the joints
+#: beyond their limits that :class:`ClearanceTerm` with ``bounds`` adds to its own
+LIMIT_WEIGHT = 1.0e9
 #: m: :func:`keep_clear` and :func:`project` stop once no pair falls shorter than this (the
 #: Gauss-Newton model targets the requirement itself, which it approaches from below).
 CONVERGED_SHORTFALL = 5e-4
@@ -431,6 +434,15 @@ class ClearanceTerm:
         out by up to 5 mm in the first free frame after pinned ones moved the left shoulder
         roll of a corrected transfer at 7.3 rad/s, and ratcheted the rest contacts out,
         whose requirement is their own largest distance so far).
+    bounds : (lower, upper), optional
+        Joint limits (d,) rad in the trajectory's column order: :func:`keep_clear` and
+        :func:`project` keep their iterates within them (or within where a joint already
+        was, if it started beyond), and :meth:`quadratic` adds ``(LIMIT_WEIGHT / 2) sum
+        (q - limit)^2`` over the joints beyond them, linearized alike (exactly: it is
+        quadratic), so that the synthesis's halved M-steps do not trade a limit for
+        clearance. Without them the free arm's rest posture moved out of the seat pocket
+        put the left wrist pitch 0.39 rad past its limit, and a synthesis of a 1.1 s motion
+        with a free last frame the left wrist roll 3.8 rad past its own.
     """
 
     def __init__(
@@ -444,8 +456,10 @@ class ClearanceTerm:
         skip_touch_from: int | None = None,
         from_rest: bool = False,
         push_out: bool = True,
+        bounds=None,
     ) -> None:
         self.model = model
+        self.bounds = None if bounds is None else tuple(np.asarray(b, float) for b in bounds)
         self.from_rest = bool(from_rest)
         self.push_out = bool(push_out)
         self.order = np.array([model.joint_names.index(n) for n in joint_names])
@@ -454,6 +468,8 @@ class ClearanceTerm:
         self.weight = float(weight)
         self.free = np.array([n in set(joints) for n in joint_names])
         self.skip_touch_from = skip_touch_from
+        if self.bounds is not None and any(b.shape != (len(self.order),) for b in self.bounds):
+            raise ValueError(f"bounds must be two ({len(self.order)},) arrays of rad")
         #: per frame of the last :meth:`quadratic` (posture, distances): the references of
         #: the next one's broad phase
         self._last: list = []
@@ -487,7 +503,8 @@ class ClearanceTerm:
 
     def quadratic(self, z: np.ndarray, from_rest: bool | None = None):
         """Penalty at z (K, d) and its Gauss-Newton model: blocks H (K, d, d) m^-2 rad^-2
-        and b (K, d) such that the linearized penalty is ``(1/2) x^T H x - b^T x + c``."""
+        and b (K, d) such that the linearized penalty is ``(1/2) x^T H x - b^T x + c``
+        (with ``bounds``, the joint-limit penalty included)."""
         K, d = z.shape
         rest = self.from_rest if from_rest is None else from_rest
         touch = list(self.model.touch_pairs)
@@ -528,7 +545,16 @@ class ClearanceTerm:
             H[t] = self.weight * G.T @ G
             b[t] = self.weight * G.T @ c
         self._last = last
-        return 0.5 * self.weight * total, H, b
+        penalty = 0.5 * self.weight * total
+        if self.bounds is not None:
+            lower, upper = self.bounds
+            limit = np.clip(z, lower, upper)  # the nearest posture within the limits
+            t_on, j_on = np.nonzero(limit != z)
+            if len(t_on):
+                H[t_on, j_on, j_on] += LIMIT_WEIGHT
+                b[t_on, j_on] += LIMIT_WEIGHT * limit[t_on, j_on]
+                penalty += 0.5 * LIMIT_WEIGHT * float(np.sum((z - limit) ** 2))
+        return penalty, H, b
 
     def clearance(self, z: np.ndarray) -> Clearance:
         """:meth:`ClearanceModel.clearance` of z (K, d) with this term's requirements:
@@ -576,7 +602,18 @@ def keep_clear(
         return solve_banded(H, b + rhs, w_d)
 
     done = 0.5 * term.weight * CONVERGED_SHORTFALL**2
-    return _least_penalty_descent(x, term.quadratic, solve, iterations, tol, max_step, done)
+    return _least_penalty_descent(
+        x, term.quadratic, solve, iterations, tol, max_step, done, _bounds(term, z0)
+    )
+
+
+def _bounds(term: ClearanceTerm, start: np.ndarray):
+    """The box the iterates of :func:`keep_clear` / :func:`project` stay in: the term's
+    joint limits, widened to ``start`` where it lies beyond them (None: no limits)."""
+    if term.bounds is None:
+        return None
+    lower, upper = term.bounds
+    return np.minimum(lower, start), np.maximum(upper, start)
 
 
 def project(
@@ -600,17 +637,28 @@ def project(
         return np.linalg.solve(np.eye(len(x0)) + H, x0 + b)
 
     done = 0.5 * term.weight * CONVERGED_SHORTFALL**2
-    return _least_penalty_descent(x0.copy(), quadratic, solve, iterations, tol, max_step, done)
+    return _least_penalty_descent(
+        x0.copy(), quadratic, solve, iterations, tol, max_step, done, _bounds(term, x0)
+    )
 
 
 def _least_penalty_descent(
-    x, quadratic, solve, iterations: int, tol: float, max_step: float, done: float = 0.0
+    x,
+    quadratic,
+    solve,
+    iterations: int,
+    tol: float,
+    max_step: float,
+    done: float = 0.0,
+    bounds=None,
 ):
     """Gauss-Newton of :func:`keep_clear` and :func:`project`: ``quadratic(x)`` -> (penalty,
     H, b) of the clearance term at x, ``solve(H, b)`` -> the next iterate; at most
     ``max_step`` rad per iteration (the linearization holds only nearby); stops when the
     penalty is at most ``done`` (:data:`CONVERGED_SHORTFALL` of the callers: no pair falls
-    shorter than that) or a step is below ``tol`` rad; returns the iterate of least penalty."""
+    shorter than that) or a step is below ``tol`` rad; returns the iterate of least penalty.
+    With ``bounds`` (lower, upper) every iterate is clipped into them (projected
+    Gauss-Newton)."""
     best = (np.inf, x)
     for _ in range(iterations):
         penalty, H, b = quadratic(x)
@@ -622,6 +670,8 @@ def _least_penalty_descent(
         step = float(np.max(np.abs(x_new - x)))
         if step > max_step:
             x_new = x + (x_new - x) * (max_step / step)
+        if bounds is not None:
+            x_new = np.clip(x_new, *bounds)
         x = x_new
         if step < tol:
             break

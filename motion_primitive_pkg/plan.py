@@ -498,6 +498,8 @@ class Planner:
                 self.ik.model, cfg.clearance.scene, base=self.ik.base
             )
         self.clearance_model.base[:] = self.ik.base
+        lower, upper, _ = joint_limits(self.ik.model)
+        idx = [self.ik.joint_names.index(n) for n in names]
         return ClearanceTerm(
             self.clearance_model,
             names,
@@ -508,6 +510,7 @@ class Planner:
             skip_touch_from=skip_touch_from,
             from_rest=from_rest,
             push_out=push_out,
+            bounds=(lower[idx], upper[idx]),
         )
 
     def plan_clearance(self, plan: Plan, cfg: ServerConfig):

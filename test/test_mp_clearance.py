@@ -193,3 +193,23 @@ def test_server_scene_is_the_simulators(model, cfg):
     base = load_params("primitive_server")["ik"]["base_position"]
     for b in (base, model.base[:3]):
         np.testing.assert_allclose(b, sim["robot"]["base_position"], atol=1e-12)
+
+
+@pytest.mark.parametrize("duration, elbow", [(1.75, 1.0), (1.125, 0.5)])
+def test_plans_with_the_term_keep_the_joint_limits(planner, cfg, duration, elbow):
+    """The free arm's rest posture moved out of the seat pocket (clearance.project), the
+    corrections and the synthesis with the term stay within the joint limits:
+    test_properties' requests (an elbow goal, from the primitive's own start) once put the
+    left wrist pitch 0.39 rad past its limit (the projected rest posture), and the left wrist
+    roll 3.8 rad past its own (the synthesis, at the free last frame)."""
+    from motion_primitive_pkg.plan import PlanRequest, RequestGoal
+    from primitive_wbc.robot import joint_limits
+
+    goal = RequestGoal(frame=-1, joint_names=("right_elbow_joint",), positions=(elbow,))
+    request = PlanRequest(primitive="touch_right_hand", duration=duration, goals=(goal,))
+    c = replace(cfg, clearance=replace(cfg.clearance, enabled=True))
+    plan = planner.plan(request, c)
+    lower, upper, _ = joint_limits(planner.ik.model)
+    idx = [planner.ik.joint_names.index(n) for n in plan.joint_names]
+    # rad: the limits are a penalty (LIMIT_WEIGHT) beside the clearance term's
+    assert np.all(plan.z >= lower[idx] - 1e-3) and np.all(plan.z <= upper[idx] + 1e-3)
