@@ -111,15 +111,16 @@ def experiment_specs(
     return specs
 
 
-def _pause(node, pause: bool, timeout: float) -> None:
-    """Hold (True) or release the lock-step world (``/sim_bridge/pause``)."""
+def _pause(node, client, pause: bool, timeout: float) -> None:
+    """Hold (True) or release the lock-step world through ``client`` (``/sim_bridge/pause``,
+    std_srvs/SetBool, already discovered: the call is one round trip)."""
+    import rclpy
     from std_srvs.srv import SetBool
 
-    from primitive_wbc.goal_cli import call_service
-
-    res = call_service(node, SetBool, topics.SIM_PAUSE, SetBool.Request(data=pause), timeout)
-    if not res.success:
-        raise RuntimeError(f"{topics.SIM_PAUSE} {pause}: {res.message}")
+    future = client.call_async(SetBool.Request(data=pause))
+    rclpy.spin_until_future_complete(node, future, timeout_sec=timeout)
+    if not future.done() or not future.result().success:
+        raise RuntimeError(f"{topics.SIM_PAUSE} {pause} failed")
 
 
 def _controller_log_watch(node, prefix: str) -> dict:
@@ -170,13 +171,31 @@ def run_touch(
     stamp = time.strftime("%Y%m%d_%H%M%S", time.gmtime())
     bag_name = f"{target.name}_{label or mode}_{stamp}"
     specs = experiment_specs(bag_dir, bag_name, mode, extra_mass, layout, overrides, clearance)
-    graph = Graph(specs=specs, bag_dir=bag_dir, bag_name=bag_name, log_dir=log_dir / bag_name)
+    # held after the bring-up (release=False): released below once this node has found the
+    # pause service, so that the settling starts at t = 0 and the world is held at settle_s
+    graph = Graph(
+        specs=specs,
+        bag_dir=bag_dir,
+        bag_name=bag_name,
+        log_dir=log_dir / bag_name,
+        release=False,
+    )
     wall0 = time.monotonic()
     with graph:
         use_isolated_ros_env(graph.domain_id)  # this process's client: as the graph's
         rclpy.init()
         node = rclpy.create_node("primitive_wbc_demo")
         try:
+            # the pause service found, then the world released: it is held again at settle_s
+            # (released at the bring-up, it ran on while this node started and found the
+            # services: held at 0.5-13 s of sim time)
+            from std_srvs.srv import SetBool
+
+            pause = node.create_client(SetBool, topics.SIM_PAUSE)
+            if not pause.wait_for_service(timeout_sec=timeout):
+                raise RuntimeError(f"no service {topics.SIM_PAUSE} within {timeout} s")
+            received = _controller_log_watch(node, "reference trajectory:")
+            graph.release_world()
             # let the seated robot settle under the controller before the goal
             if not wait_for_sim_time(node, settle_s, timeout):
                 raise RuntimeError(f"no /clock reaching {settle_s} s within {timeout} s")
@@ -205,8 +224,7 @@ def run_touch(
             # seconds (the clearance term: minutes on a busy machine) started it seconds late,
             # and 2 of 8 demo runs got the ~100 kB trajectory 3.1 s after its publication
             # (a lost fragment resent at DDS's heartbeat, 3 s), 0.6 s past its start.
-            received = _controller_log_watch(node, "reference trajectory:")
-            _pause(node, True, timeout)
+            _pause(node, pause, True, timeout)
             response = call_service(node, Synthesize, topics.SYNTHESIZE, request, synthesis_timeout)
             if not response.success:
                 raise RuntimeError(f"synthesis failed: {response.message}")
@@ -216,7 +234,7 @@ def run_touch(
                     raise RuntimeError(f"the controller got no trajectory within {timeout} s")
                 rclpy.spin_once(node, timeout_sec=0.05)
             node.destroy_subscription(received["sub"])
-            _pause(node, False, timeout)
+            _pause(node, pause, False, timeout)
             until = trajectory_duration_s(response.trajectory) + hold_s
             log.info(
                 "%s / %s: synthesized %d frames, ln P/frame %.2f, goal error %.4f rad",
