@@ -64,6 +64,12 @@ MODEL_BUFFER = 0.005
 BROAD_PHASE = 0.01
 #: Tolerance of coal's GJK / EPA, m.
 GJK_TOLERANCE = 1e-9
+#: rad^-2: weight of the joint-limit penalty ``(w / 2) sum (q - limit)^2`` of the joints
+#: beyond their limits that :class:`ClearanceTerm` with ``bounds`` adds to its own
+LIMIT_WEIGHT = 1.0e9
+#: m: :func:`keep_clear` and :func:`project` stop once no pair falls shorter than this (the
+#: Gauss-Newton model targets the requirement itself, which it approaches from below).
+CONVERGED_SHORTFALL = 5e-4
 
 
 @dataclass(frozen=True)
@@ -71,7 +77,7 @@ class SceneBoxes:
     """The seat and the wall as world boxes ``(x_min, x_max, y_min, y_max, z_min, z_max)``,
     m (defaults: ``config/sim_bridge.yaml`` scene.seat, scene.wall)."""
 
-    seat: tuple[float, ...] = (-0.25, 0.26, -0.225, 0.225, 0.0, 0.3155)
+    seat: tuple[float, ...] = (-0.25, 0.26, -0.225, 0.225, 0.0, 0.3175)
     wall: tuple[float, ...] = (0.63, 0.73, -0.75, 0.75, 0.0, 1.5)
 
     def __post_init__(self) -> None:
@@ -229,9 +235,43 @@ class ClearanceModel:
         self._boxes = {gid["seat"]: self.scene.seat, gid["wall"]: self.scene.wall}
         self.pairs = tuple((self.names[a], self.names[b]) for a, b in pairs)
         self._pair_index = np.array(pairs)
+        self._lever = self._levers()
+        self._joint_of = [int(o.parentJoint) for o in gm.geometryObjects]
+        # the broad phase's spheres per pair: index of the world box (-1: a link) and the
+        # sum of the radii (a box: the link's radius alone)
+        boxes = list(self._boxes)
+        self._box_of = np.array([boxes.index(b) if b in boxes else -1 for _, b in pairs])
+        self._box_lo = np.array([np.asarray(self._boxes[k][0::2], float) for k in boxes])
+        self._box_hi = np.array([np.asarray(self._boxes[k][1::2], float) for k in boxes])
+        a, b = self._pair_index[:, 0], self._pair_index[:, 1]
+        self._reach = self._radii[a] + np.where(self._box_of >= 0, 0.0, self._radii[b])
         self.touch_pairs = tuple(
             k for k, (a, b) in enumerate(self.pairs) if a in TOUCH_HAND_LINKS and b == "wall"
         )
+
+    def _levers(self) -> np.ndarray:
+        """(n_pairs, 29) m/rad: how far a pair's distance can change per rad of each joint,
+        in any posture (:meth:`distances`' ``references``). A joint above both shapes of a
+        pair moves them together (0); one above a single shape moves its points by at most
+        |Δq| times their farthest reach from the joint's origin: the lengths of the links
+        down to the shape's joint plus the reach of its bounding sphere there."""
+        model, gm = self.model, self.geom_model
+        reach = np.zeros((len(self.names), model.njoints))  # m, shape x joint above it
+        for k, o in enumerate(gm.geometryObjects):
+            chain = list(model.supports[o.parentJoint])
+            tip = np.linalg.norm(o.placement.act(self._centers[k])) + self._radii[k]
+            length = tip
+            for j in reversed(chain):  # from the shape's joint up to the root
+                reach[k, j] = length
+                length += np.linalg.norm(model.jointPlacements[j].translation)
+        col = {j: model.joints[j].idx_q - 7 for j in range(2, model.njoints)}
+        lever = np.zeros((len(self.pairs), model.nq - 7))
+        for row, (a, b) in enumerate(self._pair_index):
+            ja, jb = (set(model.supports[gm.geometryObjects[int(i)].parentJoint]) for i in (a, b))
+            for j in ja ^ jb:
+                if j in col:  # revolute joints of the posture (not the fixed base)
+                    lever[row, col[j]] = reach[a, j] + reach[b, j]
+        return lever
 
     # ------------------------------------------------------------------ distances
     def _q(self, posture: np.ndarray) -> np.ndarray:
@@ -240,36 +280,53 @@ class ClearanceModel:
             raise ValueError(f"posture must be ({self.model.nq - 7},) rad, got {posture.shape}")
         return np.concatenate([self.base, posture])
 
-    def distances(self, posture: np.ndarray, cutoff: float | None = None) -> np.ndarray:
+    def distances(
+        self, posture: np.ndarray, cutoff: float | None = None, references=()
+    ) -> np.ndarray:
         """Signed distance (n_pairs,) m of every pair (:attr:`pairs`) at a joint posture
         (29,) rad (Pinocchio joint order).
 
         With ``cutoff`` (m), pairs whose bounding spheres are farther apart than that get
         that lower bound of their distance instead (> cutoff; exact for the others): the
         broad phase of the clearance term, which needs only the pairs near the margin.
+        ``references``, pairs (posture (29,) rad, its distances (n_pairs,) m: exact or lower
+        bounds, as this returns them), tighten that broad phase: a pair's distance moves by at
+        most ``lever @ |posture - reference|`` (:meth:`_levers`), so a pair that was far
+        enough at a nearby posture (the same frame at the previous iteration, the previous
+        frame) is not computed either.
         """
         pin = self._pin
         q = self._q(posture)
         if cutoff is None:
             pin.computeDistances(self.model, self.data, self.geom_model, self.geom_data, q)
             return np.array([r.min_distance for r in self.geom_data.distanceResults])
+        bound = np.full(len(self.pairs), -np.inf)
+        for q_ref, d_ref in references:
+            np.maximum(bound, d_ref - self._lever @ np.abs(q[7:] - q_ref), out=bound)
+        check = np.flatnonzero(bound < cutoff)
+        if not len(check):  # every pair far enough from its distance at a reference
+            return bound
         pin.forwardKinematics(self.model, self.data, q)
         pin.updateGeometryPlacements(self.model, self.data, self.geom_model, self.geom_data)
         oMg = self.geom_data.oMg
         centers = np.array([oMg[k].act(c) for k, c in enumerate(self._centers)])
-        a, b = self._pair_index[:, 0], self._pair_index[:, 1]
-        bound = np.linalg.norm(centers[a] - centers[b], axis=1) - self._radii[a] - self._radii[b]
-        for k, box in self._boxes.items():  # moving sphere against a world box
-            on = b == k
-            lo, hi = np.asarray(box[0::2]), np.asarray(box[1::2])
+        # bounding spheres: of two links, and of a link against a world box
+        a, b = self._pair_index[check, 0], self._pair_index[check, 1]
+        gap = centers[a] - centers[b]
+        box = self._box_of[check]
+        on = box >= 0
+        if np.any(on):
             c = centers[a[on]]
-            bound[on] = np.linalg.norm(c - np.clip(c, lo, hi), axis=1) - self._radii[a[on]]
-        out = bound.copy()
+            lo, hi = self._box_lo[box[on]], self._box_hi[box[on]]
+            gap[on] = c - np.minimum(np.maximum(c, lo), hi)
+        sphere = np.sqrt(np.einsum("ij,ij->i", gap, gap)) - self._reach[check]
+        bound[check] = np.maximum(bound[check], sphere)
         results = self.geom_data.distanceResults
-        for k in np.flatnonzero(bound < cutoff):
-            pin.computeDistance(self.geom_model, self.geom_data, int(k))
-            out[k] = results[int(k)].min_distance
-        return out
+        gm, gd = self.geom_model, self.geom_data
+        for k in check[bound[check] < cutoff].tolist():
+            pin.computeDistance(gm, gd, k)
+            bound[k] = results[k].min_distance
+        return bound
 
     def linearize(self, posture: np.ndarray, below: float = np.inf) -> Linearization:
         """Distances of the pairs closer than ``below`` m and their gradients (m/rad) in the
@@ -288,27 +345,35 @@ class ClearanceModel:
         if not len(pairs):
             return grad
         pin.computeJointJacobians(self.model, self.data, self._q(posture))
+        results = self.geom_data.distanceResults
+        world = pin.ReferenceFrame.LOCAL_WORLD_ALIGNED
         jacobians: dict[int, np.ndarray] = {}
+        rows, normals, arms, blocks = [], [], [], []
         for row, k in enumerate(pairs):
-            res = self.geom_data.distanceResults[int(k)]
+            res = results[int(k)]
             n = np.asarray(res.normal)  # from shape 1 to shape 2
-            a, b = (int(i) for i in self._pair_index[k])
-            g = np.zeros(self.model.nv)
-            for obj, p, sign in (
-                (a, res.getNearestPoint1(), -1.0),
-                (b, res.getNearestPoint2(), 1.0),
+            a, b = self._pair_index[k]
+            for jid, p, sign in (
+                (self._joint_of[a], res.getNearestPoint1(), -1.0),
+                (self._joint_of[b], res.getNearestPoint2(), 1.0),
             ):
-                jid = self.geom_model.geometryObjects[obj].parentJoint
                 if jid == 0:  # fixed in the world
                     continue
                 if jid not in jacobians:
-                    jacobians[jid] = pin.getJointJacobian(
-                        self.model, self.data, jid, pin.ReferenceFrame.LOCAL_WORLD_ALIGNED
-                    )
-                J = jacobians[jid]
-                r = np.asarray(p) - self.data.oMi[jid].translation
-                g += sign * (n @ (J[:3] - _skew(r) @ J[3:]))
-            grad[row] = g[6:]
+                    jacobians[jid] = pin.getJointJacobian(self.model, self.data, jid, world)
+                rows.append(row)
+                normals.append(sign * n)
+                arms.append(np.asarray(p) - self.data.oMi[jid].translation)
+                blocks.append(jacobians[jid])
+        # n^T (J_v - [r]x J_w) = n^T J_v + (r x n)^T J_w, per shape
+        n, r = np.array(normals), np.array(arms)
+        weights = np.empty((len(n), 6))
+        weights[:, :3] = n
+        weights[:, 3] = r[:, 1] * n[:, 2] - r[:, 2] * n[:, 1]  # r x n
+        weights[:, 4] = r[:, 2] * n[:, 0] - r[:, 0] * n[:, 2]
+        weights[:, 5] = r[:, 0] * n[:, 1] - r[:, 1] * n[:, 0]
+        contrib = np.einsum("ij,ijk->ik", weights, np.array(blocks))
+        np.add.at(grad, np.array(rows), contrib[:, 6:])
         return grad
 
     def clearance(self, postures: np.ndarray, skip_touch_from: int | None = None) -> Clearance:
@@ -331,10 +396,6 @@ class ClearanceModel:
             pair=self.pairs[best[2]] if best[2] >= 0 else ("", ""),
             per_frame_m=per_frame,
         )
-
-
-def _skew(r: np.ndarray) -> np.ndarray:
-    return np.array([[0.0, -r[2], r[1]], [r[2], 0.0, -r[0]], [-r[1], r[0], 0.0]])
 
 
 class ClearanceTerm:
@@ -365,6 +426,23 @@ class ClearanceTerm:
     from_rest : bool
         The first frame is a rest posture: its contacts may be left, not deepened (see
         above); False: the margin everywhere.
+    push_out : bool
+        The Gauss-Newton model's target for a pair in it (within :data:`MODEL_BUFFER` of its
+        requirement): True, requirement + MODEL_BUFFER (an M-step of the synthesis clears
+        it at once); False, the requirement for a pair short of it and its present distance
+        for one that keeps it (:func:`keep_clear`'s corrections: pushing every nearby pair
+        out by up to 5 mm in the first free frame after pinned ones moved the left shoulder
+        roll of a corrected transfer at 7.3 rad/s, and ratcheted the rest contacts out,
+        whose requirement is their own largest distance so far).
+    bounds : (lower, upper), optional
+        Joint limits (d,) rad in the trajectory's column order: :func:`keep_clear` and
+        :func:`project` keep their iterates within them (or within where a joint already
+        was, if it started beyond), and :meth:`quadratic` adds ``(LIMIT_WEIGHT / 2) sum
+        (q - limit)^2`` over the joints beyond them, linearized alike (exactly: it is
+        quadratic), so that the synthesis's halved M-steps do not trade a limit for
+        clearance. Without them the free arm's rest posture moved out of the seat pocket
+        put the left wrist pitch 0.39 rad past its limit, and a synthesis of a 1.1 s motion
+        with a free last frame the left wrist roll 3.8 rad past its own.
     """
 
     def __init__(
@@ -377,15 +455,24 @@ class ClearanceTerm:
         joints,
         skip_touch_from: int | None = None,
         from_rest: bool = False,
+        push_out: bool = True,
+        bounds=None,
     ) -> None:
         self.model = model
+        self.bounds = None if bounds is None else tuple(np.asarray(b, float) for b in bounds)
         self.from_rest = bool(from_rest)
+        self.push_out = bool(push_out)
         self.order = np.array([model.joint_names.index(n) for n in joint_names])
         self.held = np.asarray(held, float)
         self.margin = float(margin)
         self.weight = float(weight)
         self.free = np.array([n in set(joints) for n in joint_names])
         self.skip_touch_from = skip_touch_from
+        if self.bounds is not None and any(b.shape != (len(self.order),) for b in self.bounds):
+            raise ValueError(f"bounds must be two ({len(self.order)},) arrays of rad")
+        #: per frame of the last :meth:`quadratic` (posture, distances): the references of
+        #: the next one's broad phase
+        self._last: list = []
 
     def _distances(self, z: np.ndarray, beyond: float) -> np.ndarray:
         """Distances (K, n_pairs) m along z, exact up to ``beyond`` m past the margin."""
@@ -416,7 +503,8 @@ class ClearanceTerm:
 
     def quadratic(self, z: np.ndarray, from_rest: bool | None = None):
         """Penalty at z (K, d) and its Gauss-Newton model: blocks H (K, d, d) m^-2 rad^-2
-        and b (K, d) such that the linearized penalty is ``(1/2) x^T H x - b^T x + c``."""
+        and b (K, d) such that the linearized penalty is ``(1/2) x^T H x - b^T x + c``
+        (with ``bounds``, the joint-limit penalty included)."""
         K, d = z.shape
         rest = self.from_rest if from_rest is None else from_rest
         touch = list(self.model.touch_pairs)
@@ -424,9 +512,13 @@ class ClearanceTerm:
         b = np.zeros((K, d))
         total = 0.0
         first = run = None
+        last = self._last if len(self._last) == K else [None] * K
+        prev = None
         for t in range(K):
             posture = self.posture(z[t])
-            D = self.model.distances(posture, cutoff=self.margin + BROAD_PHASE)
+            refs = [r for r in (last[t], prev) if r is not None]
+            D = self.model.distances(posture, cutoff=self.margin + BROAD_PHASE, references=refs)
+            last[t] = prev = (posture, D)
             # the requirement of _required, frame by frame (running max of rest contacts)
             if first is None:
                 first, run = D < self.margin, D.copy()
@@ -439,16 +531,30 @@ class ClearanceTerm:
                 r[touch] = -np.inf
             short = np.maximum(r - D, 0.0)
             total += float(np.sum(short * short))
-            # the model also holds the pairs within MODEL_BUFFER of their requirement, out at
-            # requirement + MODEL_BUFFER: a step that would bring them in is seen before
+            # the model also holds the pairs within MODEL_BUFFER of their requirement: a step
+            # that would bring them in is seen before
             active = np.flatnonzero(r + MODEL_BUFFER - D > 0.0)
             if not len(active):
                 continue
             G = self.model.gradients(posture, active)[:, self.order] * self.free  # m/rad
-            c = r[active] + MODEL_BUFFER - D[active] + G @ z[t]  # target of g^T x, m
+            if self.push_out:  # out at requirement + MODEL_BUFFER
+                c = r[active] + MODEL_BUFFER - D[active]
+            else:  # at the requirement if short of it, else where it is
+                c = np.maximum(r[active] - D[active], 0.0)
+            c = c + G @ z[t]  # target of g^T x, m
             H[t] = self.weight * G.T @ G
             b[t] = self.weight * G.T @ c
-        return 0.5 * self.weight * total, H, b
+        self._last = last
+        penalty = 0.5 * self.weight * total
+        if self.bounds is not None:
+            lower, upper = self.bounds
+            limit = np.clip(z, lower, upper)  # the nearest posture within the limits
+            t_on, j_on = np.nonzero(limit != z)
+            if len(t_on):
+                H[t_on, j_on, j_on] += LIMIT_WEIGHT
+                b[t_on, j_on] += LIMIT_WEIGHT * limit[t_on, j_on]
+                penalty += 0.5 * LIMIT_WEIGHT * float(np.sum((z - limit) ** 2))
+        return penalty, H, b
 
     def clearance(self, z: np.ndarray) -> Clearance:
         """:meth:`ClearanceModel.clearance` of z (K, d) with this term's requirements:
@@ -476,8 +582,9 @@ def keep_clear(
     directions the distances do not see stay put); ``pinned`` frames held at z with
     ``pin_weight``).
     Used for the transfer and the guarded approach, which are not synthesized from the
-    primitive. At most ``max_step`` rad per iteration; stops when no pair falls short or
-    a step is below ``tol`` rad, and returns the iterate of least penalty."""
+    primitive. At most ``max_step`` rad per iteration; stops when no pair falls short by
+    more than :data:`CONVERGED_SHORTFALL` or a step is below ``tol`` rad, and returns the
+    iterate of least penalty."""
     from motion_primitive_pkg.synthesis import apply_jerk, solve_banded
 
     z0 = np.asarray(z, float)
@@ -494,7 +601,19 @@ def keep_clear(
         H[:, idx, idx] += pins[:, None]
         return solve_banded(H, b + rhs, w_d)
 
-    return _least_penalty_descent(x, term.quadratic, solve, iterations, tol, max_step)
+    done = 0.5 * term.weight * CONVERGED_SHORTFALL**2
+    return _least_penalty_descent(
+        x, term.quadratic, solve, iterations, tol, max_step, done, _bounds(term, z0)
+    )
+
+
+def _bounds(term: ClearanceTerm, start: np.ndarray):
+    """The box the iterates of :func:`keep_clear` / :func:`project` stay in: the term's
+    joint limits, widened to ``start`` where it lies beyond them (None: no limits)."""
+    if term.bounds is None:
+        return None
+    lower, upper = term.bounds
+    return np.minimum(lower, start), np.maximum(upper, start)
 
 
 def project(
@@ -517,25 +636,42 @@ def project(
     def solve(H: np.ndarray, b: np.ndarray) -> np.ndarray:
         return np.linalg.solve(np.eye(len(x0)) + H, x0 + b)
 
-    return _least_penalty_descent(x0.copy(), quadratic, solve, iterations, tol, max_step)
+    done = 0.5 * term.weight * CONVERGED_SHORTFALL**2
+    return _least_penalty_descent(
+        x0.copy(), quadratic, solve, iterations, tol, max_step, done, _bounds(term, x0)
+    )
 
 
-def _least_penalty_descent(x, quadratic, solve, iterations: int, tol: float, max_step: float):
+def _least_penalty_descent(
+    x,
+    quadratic,
+    solve,
+    iterations: int,
+    tol: float,
+    max_step: float,
+    done: float = 0.0,
+    bounds=None,
+):
     """Gauss-Newton of :func:`keep_clear` and :func:`project`: ``quadratic(x)`` -> (penalty,
     H, b) of the clearance term at x, ``solve(H, b)`` -> the next iterate; at most
-    ``max_step`` rad per iteration (the linearization holds only nearby); stops when no pair
-    falls short or a step is below ``tol`` rad; returns the iterate of least penalty."""
+    ``max_step`` rad per iteration (the linearization holds only nearby); stops when the
+    penalty is at most ``done`` (:data:`CONVERGED_SHORTFALL` of the callers: no pair falls
+    shorter than that) or a step is below ``tol`` rad; returns the iterate of least penalty.
+    With ``bounds`` (lower, upper) every iterate is clipped into them (projected
+    Gauss-Newton)."""
     best = (np.inf, x)
     for _ in range(iterations):
         penalty, H, b = quadratic(x)
         if penalty < best[0]:
             best = (penalty, x)
-        if penalty == 0.0 or not np.any(H):
+        if penalty <= done or not np.any(H):
             break
         x_new = solve(H, b)
         step = float(np.max(np.abs(x_new - x)))
         if step > max_step:
             x_new = x + (x_new - x) * (max_step / step)
+        if bounds is not None:
+            x_new = np.clip(x_new, *bounds)
         x = x_new
         if step < tol:
             break
@@ -547,7 +683,7 @@ class ClearanceConfig:
     """Clearance of the synthesized motion (the values and their defaults: ``clearance.*``
     of :data:`motion_primitive_pkg.server_config.SCHEMA`)."""
 
-    enabled: bool = False
+    enabled: bool = True
     margin: float = 0.02  # m
     weight: float = 1.0e9  # w_c, m^-2
     tolerance: float = 0.005  # m a checked plan may fall short of the margin

@@ -92,21 +92,50 @@ def experiment_specs(
     extra_mass: float = 0.0,
     layout: str = "composed",
     overrides: dict[str, dict] | None = None,
-    clearance: bool = False,
+    clearance: bool = True,
 ):
     """The graph of one run: :func:`bringup.default_specs` (``layout``) with the controller
-    in ``mode``, primitive_server's clearance term on if ``clearance``, if ``extra_mass`` (kg)
+    in ``mode``, primitive_server's clearance term on if ``clearance`` (off if not, whatever
+    config/primitive_server.yaml says), if ``extra_mass`` (kg)
     the robot's torso that much heavier in the simulation only, and ``overrides`` (node ->
     parameter name -> value) on top."""
     specs = default_specs(bag_dir, bag_name, layout=layout)
     specs = with_params(specs, "torque_controller", mode=mode)
-    if clearance:  # the arms' links kept clear of the seat, the body and the wall (Eq. 27)
-        specs = with_params(specs, "primitive_server", **{"clearance.enabled": "true"})
+    # the arms' links kept clear of the seat, the body and the wall (Eq. 27)
+    enabled = "true" if clearance else "false"
+    specs = with_params(specs, "primitive_server", **{"clearance.enabled": enabled})
     if extra_mass:
         specs = with_params(specs, "sim_bridge", **{"scene.extra_mass.torso_link": extra_mass})
     for node, params in (overrides or {}).items():
         specs = with_params(specs, node, **params)
     return specs
+
+
+def _pause(node, client, pause: bool, timeout: float) -> None:
+    """Hold (True) or release the lock-step world through ``client`` (``/sim_bridge/pause``,
+    std_srvs/SetBool, already discovered: the call is one round trip)."""
+    import rclpy
+    from std_srvs.srv import SetBool
+
+    future = client.call_async(SetBool.Request(data=pause))
+    rclpy.spin_until_future_complete(node, future, timeout_sec=timeout)
+    if not future.done() or not future.result().success:
+        raise RuntimeError(f"{topics.SIM_PAUSE} {pause} failed")
+
+
+def _controller_log_watch(node, prefix: str) -> dict:
+    """Watch ``/rosout`` for torque_controller's log line starting with ``prefix`` (its
+    receipt of a trajectory): ``{"seen": bool, "sub": subscription}``."""
+    from rcl_interfaces.msg import Log
+
+    watch = {"seen": False}
+
+    def rosout_callback(msg: Log) -> None:
+        if msg.name == "torque_controller" and msg.msg.startswith(prefix):
+            watch["seen"] = True
+
+    watch["sub"] = node.create_subscription(Log, "/rosout", rosout_callback, 100)
+    return watch
 
 
 def run_touch(
@@ -123,7 +152,7 @@ def run_touch(
     overrides: dict[str, dict] | None = None,
     label: str | None = None,
     guarded: bool = True,
-    clearance: bool = False,
+    clearance: bool = True,
     synthesis_timeout: float = 600.0,
 ) -> dict:
     """One run of the experiment on the whole graph; returns what the server answered and
@@ -142,13 +171,31 @@ def run_touch(
     stamp = time.strftime("%Y%m%d_%H%M%S", time.gmtime())
     bag_name = f"{target.name}_{label or mode}_{stamp}"
     specs = experiment_specs(bag_dir, bag_name, mode, extra_mass, layout, overrides, clearance)
-    graph = Graph(specs=specs, bag_dir=bag_dir, bag_name=bag_name, log_dir=log_dir / bag_name)
+    # held after the bring-up (release=False): released below once this node has found the
+    # pause service, so that the settling starts at t = 0 and the world is held at settle_s
+    graph = Graph(
+        specs=specs,
+        bag_dir=bag_dir,
+        bag_name=bag_name,
+        log_dir=log_dir / bag_name,
+        release=False,
+    )
     wall0 = time.monotonic()
     with graph:
         use_isolated_ros_env(graph.domain_id)  # this process's client: as the graph's
         rclpy.init()
         node = rclpy.create_node("primitive_wbc_demo")
         try:
+            # the pause service found, then the world released: it is held again at settle_s
+            # (released at the bring-up, it ran on while this node started and found the
+            # services: held at 0.5-13 s of sim time)
+            from std_srvs.srv import SetBool
+
+            pause = node.create_client(SetBool, topics.SIM_PAUSE)
+            if not pause.wait_for_service(timeout_sec=timeout):
+                raise RuntimeError(f"no service {topics.SIM_PAUSE} within {timeout} s")
+            received = _controller_log_watch(node, "reference trajectory:")
+            graph.release_world()
             # let the seated robot settle under the controller before the goal
             if not wait_for_sim_time(node, settle_s, timeout):
                 raise RuntimeError(f"no /clock reaching {settle_s} s within {timeout} s")
@@ -171,10 +218,23 @@ def run_touch(
                     "execute": True,
                 },
             )
-            # with the clearance term a plan takes seconds of CPU (minutes on a busy machine)
+            # The world is held while the touch is planned and delivered: the server stamps the
+            # motion's start at its /clock + trajectory_lead (1 s), and the controller refuses
+            # to join a motion already under way far from the robot. Free-running, a plan of
+            # seconds (the clearance term: minutes on a busy machine) started it seconds late,
+            # and 2 of 8 demo runs got the ~100 kB trajectory 3.1 s after its publication
+            # (a lost fragment resent at DDS's heartbeat, 3 s), 0.6 s past its start.
+            _pause(node, pause, True, timeout)
             response = call_service(node, Synthesize, topics.SYNTHESIZE, request, synthesis_timeout)
             if not response.success:
                 raise RuntimeError(f"synthesis failed: {response.message}")
+            deadline = time.monotonic() + timeout
+            while not received["seen"]:
+                if time.monotonic() > deadline:
+                    raise RuntimeError(f"the controller got no trajectory within {timeout} s")
+                rclpy.spin_once(node, timeout_sec=0.05)
+            node.destroy_subscription(received["sub"])
+            _pause(node, pause, False, timeout)
             until = trajectory_duration_s(response.trajectory) + hold_s
             log.info(
                 "%s / %s: synthesized %d frames, ln P/frame %.2f, goal error %.4f rad",
@@ -359,9 +419,10 @@ def main(args=None) -> int:
     p.add_argument("--skip-fig4", action="store_true")
     p.add_argument(
         "--clearance",
-        action="store_true",
-        help="primitive_server's clearance term on (off by default: its plans leave the "
-        "seated rest contacts too abruptly for the controller, see README)",
+        action=argparse.BooleanOptionalAction,
+        default=True,
+        help="primitive_server's clearance term (on by default; --no-clearance: the plans "
+        "without it, ~0.1 s instead of ~10-20 s of CPU each, see README)",
     )
     p.add_argument(
         "--layout",
