@@ -1,6 +1,7 @@
 """primitive_wbc.mcap_writer read back by the independent ``mcap`` reader, CRCs checked."""
 
 import io
+import os
 import zlib
 
 import pytest
@@ -96,3 +97,25 @@ def test_a_failing_stream_is_raised_by_finish():
         w.add_message(c, k, bytes(200), k)
     with pytest.raises(OSError, match="No space"):
         w.finish()
+
+
+@pytest.mark.skipif(len(os.sched_getaffinity(0)) < 2, reason="needs two CPUs")
+def test_the_writer_thread_leaves_the_loops_cpu():
+    """Started by a thread held to one CPU (the bring-up's loop), the writer thread runs on
+    the others: the compression of a full chunk does not preempt the 1 kHz step."""
+    before = os.sched_getaffinity(0)
+    loop_cpu = min(before)
+    try:
+        os.sched_setaffinity(0, {loop_cpu})
+        w = McapWriter(io.BytesIO(), chunk_size=1024, compression="zstd")
+        w.start("ros2", "test")
+        c = w.register_channel("/a", "cdr", 0, {})
+        for k in range(20):  # chunks for the thread: it placed itself before the first
+            w.add_message(c, k, bytes(200), k)
+        w.flush()
+        placed = os.sched_getaffinity(w._thread.native_id)
+        w.finish()
+    finally:
+        os.sched_setaffinity(0, before)
+    assert loop_cpu not in placed and placed <= set(range(os.cpu_count()))
+    assert os.sched_getaffinity(0) == before
