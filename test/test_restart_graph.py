@@ -196,8 +196,11 @@ def test_controller_killed_and_restarted_robot_stays_seated(graph, tmp_path):
         graph.kill("torque_controller")
         phases["seated hold"] = (t_kill, probe.wait_sim(t_kill + HOLD_S))
         graph.restart("torque_controller")  # .2
-        # 3. a slower touch: killed mid-reach (5 s of hold), restarted while it is under way
-        _, start, end = probe.synthesize(6.0)
+        # 3. a slower touch: killed mid-reach (2 s of hold), restarted while it is under way;
+        # the hold runs in real time until the new process answers, so the touch is slow
+        # enough for a restart that takes seconds on a loaded machine (with 6 s it ended
+        # 0.3 s before the restarted controller's first 2 s, twice in three loaded runs)
+        _, start, end = probe.synthesize(9.0)
         t_kill = probe.wait_sim(start + 1.5, graph)
         graph.kill("torque_controller")
         phases["mid-reach hold"] = (t_kill, probe.wait_sim(t_kill + MID_REACH_HOLD_S))
