@@ -46,7 +46,8 @@ _PROFILE_PREFIX = "primitive_wbc_fastdds_loopback_"
 MAX_LOCAL_PARTICIPANTS = 32
 
 #: Shared-memory segment of each participant, bytes (Fast DDS's default 512 kB is less than
-#: one 900-point /reference_trajectory, ~630 kB of positions, velocities and accelerations).
+#: one 900-point /reference_trajectory of all 29 joints: ~630 kB of positions, velocities
+#: and accelerations; the demo's touch sends the moving joints only, ~100 kB).
 SHM_SEGMENT_BYTES = 4 * 1024 * 1024
 #: Heartbeat period of every reliable writer, ns: a lost fragment is asked for again after
 #: the next heartbeat (Fast DDS's default 3 s: a trajectory whose fragment was lost on a
