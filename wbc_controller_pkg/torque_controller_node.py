@@ -59,6 +59,12 @@ from wbc_controller_pkg.reference import QuinticTrajectory
 RESEND_AFTER_S = 0.05
 #: Seconds (wall) a stopping node waits for its reliable subscribers to acknowledge.
 ACK_WAIT_S = 0.5
+#: s of sim time: a state stamped further than this past the last one answered is answered
+#: only when it comes again or the next state continues from it (the bridge's
+#: re-publication while it waits, its states after a hold). One seen once is a peer's: a
+#: state stamped 117 901 063 s, answered, made the real next state go "back in time", and
+#: the reset that follows took the controller 275 ms of sim time to recover from under load.
+FORWARD_JUMP_S = 1.0
 
 
 def _stamp_s(stamp) -> float:
@@ -178,6 +184,9 @@ class TorqueControllerNode(Node):
         self._wrench = np.zeros((len(self.cfg.contacts), 6))
         self._rows_msg = self._rows_ours = np.zeros(0, dtype=int)
         self._last_key = None
+        self._far_ahead: tuple[int, int] | None = None  # a state past FORWARD_JUMP_S, held
+        #: states held once for a stamp past FORWARD_JUMP_S (counted as not answered)
+        self.far_ahead_states = 0
         self._last_sent_wall = 0.0
         #: the bridge's loop status of the last state (LoopStatus), the largest delay seen
         self.command_delay_steps = -1
@@ -292,6 +301,8 @@ class TorqueControllerNode(Node):
                 self.get_logger().error(f"/robot_state: {error}", throttle_duration_sec=1.0)
                 return
             self._layout = strings
+        if self._far_ahead_once(key):  # a well-formed state, stamped far past the last
+            return
         self.control_step(
             key,
             views["base.pose"],
@@ -303,6 +314,33 @@ class TorqueControllerNode(Node):
             views["loop.ignored_commands"][0],
             views["loop.rejected_commands"][0],
         )
+
+    def _far_ahead_once(self, key: tuple[int, int]) -> bool:
+        """True (the state is held, not answered) for a state stamped more than
+        :data:`FORWARD_JUMP_S` past the last one answered, unless it is the one held before
+        (re-published) or continues from it by at most as much (a loop that went on)."""
+        last = self._last_key
+        if last is None or key <= last:
+            return False
+        jump_ns = int(FORWARD_JUMP_S * 1e9)
+        ns = key[0] * 1_000_000_000 + key[1]
+        if ns - (last[0] * 1_000_000_000 + last[1]) <= jump_ns:
+            self._far_ahead = None
+            return False
+        far = self._far_ahead
+        if far is not None and 0 <= ns - (far[0] * 1_000_000_000 + far[1]) <= jump_ns:
+            self._far_ahead = None
+            return False
+        self._far_ahead = key
+        self.far_ahead_states += 1
+        self.states_not_answered += 1
+        self.get_logger().warning(
+            f"/robot_state stamped {key[0]}.{key[1]:09d} s, more than {FORWARD_JUMP_S} s past "
+            f"the last answered ({last[0]}.{last[1]:09d} s): held until it comes again or "
+            "the next state continues from it (a peer's state is seen once)",
+            throttle_duration_sec=1.0,
+        )
+        return True
 
     def attach_state_source(self, joints: list[str], links: list[str]) -> None:
         """Take states by :meth:`control_step` from an in-process source (the composed loop,
