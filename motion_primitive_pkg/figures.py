@@ -256,17 +256,14 @@ def clearance_summary(duration_s: float = 3.0) -> dict[str, Any]:
     from dataclasses import replace
 
     from motion_primitive_pkg.library import default_library
-    from motion_primitive_pkg.plan import Planner, PlanRequest, Primitive, RequestGoal
+    from motion_primitive_pkg.plan import Planner, PlanRequest, RequestGoal, primitives_from_library
     from motion_primitive_pkg.server_config import ServerConfig
     from primitive_wbc.demo import WALL_NORMAL, wall_targets
     from primitive_wbc.params import flatten, load_params
     from primitive_wbc.robot import SEATED_POSTURE, posture_vector
 
     lib = default_library()
-    prims = {
-        n: Primitive(n, p.hmm, tuple(p.joint_names), float(p.frame_rate))
-        for n, p in lib.primitives.items()
-    }
+    prims = primitives_from_library(lib)
     planner = Planner(prims, ReachIK(), np.random.default_rng(0))
     cfg = ServerConfig.from_params(flatten(load_params("primitive_server")))
     names = planner.ik.joint_names

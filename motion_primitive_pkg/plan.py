@@ -31,6 +31,7 @@ from __future__ import annotations
 import copy
 import math
 from dataclasses import dataclass, field, replace
+from typing import Any
 
 import numpy as np
 
@@ -75,6 +76,36 @@ class Primitive:
     def mean_duration(self) -> float:
         """Expected duration of the motion, s."""
         return (self.hmm.expected_duration_frames() - 1.0) / self.frame_rate
+
+
+def _field(obj: Any, name: str, default: Any = None) -> Any:
+    if isinstance(obj, dict):
+        return obj.get(name, default)
+    return getattr(obj, name, default)
+
+
+def primitives_from_library(library: Any) -> dict[str, Primitive]:
+    """Adapt a library (``motion_primitive_pkg.library``) to ``{name: Primitive}``.
+
+    Accepts a mapping name -> primitive, or an object with a ``primitives`` mapping or list;
+    each primitive exposes ``hmm``, ``joint_names``, ``frame_rate`` and optionally ``name``
+    and ``description``.
+    """
+    items = _field(library, "primitives", library)
+    if isinstance(items, dict):
+        pairs = list(items.items())
+    else:
+        pairs = [(_field(p, "name"), p) for p in items]
+    out = {}
+    for name, p in pairs:
+        out[str(name)] = Primitive(
+            name=str(name),
+            hmm=_field(p, "hmm"),
+            joint_names=tuple(_field(p, "joint_names")),
+            frame_rate=float(_field(p, "frame_rate")),
+            description=str(_field(p, "description", "") or ""),
+        )
+    return out
 
 
 @dataclass(frozen=True)

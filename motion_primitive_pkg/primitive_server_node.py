@@ -30,7 +30,6 @@ from __future__ import annotations
 import struct
 import sys
 import time
-from typing import Any
 
 import numpy as np
 from builtin_interfaces.msg import Duration
@@ -46,7 +45,14 @@ from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
 
 from motion_primitive_pkg import recognition, synthesis
 from motion_primitive_pkg.goals import ReachIK
-from motion_primitive_pkg.plan import PlanError, Planner, PlanRequest, Primitive, RequestGoal
+from motion_primitive_pkg.plan import (
+    PlanError,
+    Planner,
+    PlanRequest,
+    Primitive,
+    RequestGoal,
+    primitives_from_library,
+)
 from motion_primitive_pkg.server_config import (
     SCHEMA,
     ServerConfig,
@@ -62,36 +68,6 @@ from primitive_wbc.robot import (
 from primitive_wbc_interfaces.srv import ListPrimitives, Recognize, Synthesize
 
 NODE_NAME = "primitive_server"
-
-
-def _field(obj: Any, name: str, default: Any = None) -> Any:
-    if isinstance(obj, dict):
-        return obj.get(name, default)
-    return getattr(obj, name, default)
-
-
-def primitives_from_library(library: Any) -> dict[str, Primitive]:
-    """Adapt a library (``motion_primitive_pkg.library``) to ``{name: Primitive}``.
-
-    Accepts a mapping name -> primitive, or an object with a ``primitives`` mapping or list;
-    each primitive exposes ``hmm``, ``joint_names``, ``frame_rate`` and optionally ``name``
-    and ``description``.
-    """
-    items = _field(library, "primitives", library)
-    if isinstance(items, dict):
-        pairs = list(items.items())
-    else:
-        pairs = [(_field(p, "name"), p) for p in items]
-    out = {}
-    for name, p in pairs:
-        out[str(name)] = Primitive(
-            name=str(name),
-            hmm=_field(p, "hmm"),
-            joint_names=tuple(_field(p, "joint_names")),
-            frame_rate=float(_field(p, "frame_rate")),
-            description=str(_field(p, "description", "") or ""),
-        )
-    return out
 
 
 def load_primitives(path: str) -> dict[str, Primitive]:

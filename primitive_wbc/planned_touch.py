@@ -85,13 +85,10 @@ def default_planner():
     """The planner of primitive_server with the embedded default library."""
     from motion_primitive_pkg.goals import ReachIK
     from motion_primitive_pkg.library import default_library
-    from motion_primitive_pkg.plan import Planner, Primitive
+    from motion_primitive_pkg.plan import Planner, primitives_from_library
 
     lib = default_library()
-    prims = {
-        n: Primitive(n, p.hmm, tuple(p.joint_names), float(p.frame_rate))
-        for n, p in lib.primitives.items()
-    }
+    prims = primitives_from_library(lib)
     return Planner(prims, ReachIK(), np.random.default_rng(0))
 
 

@@ -86,13 +86,10 @@ def test_references_skip_only_pairs_that_stay_far(model, seated):
 def planner(model):
     from motion_primitive_pkg.goals import ReachIK
     from motion_primitive_pkg.library import default_library
-    from motion_primitive_pkg.plan import Planner, Primitive
+    from motion_primitive_pkg.plan import Planner, primitives_from_library
 
     lib = default_library()
-    prims = {
-        n: Primitive(n, p.hmm, tuple(p.joint_names), float(p.frame_rate))
-        for n, p in lib.primitives.items()
-    }
+    prims = primitives_from_library(lib)
     return Planner(prims, ReachIK(), np.random.default_rng(0), clearance_model=model)
 
 

@@ -7,7 +7,13 @@ import numpy as np
 import pytest
 
 from motion_primitive_pkg.goals import ReachIK
-from motion_primitive_pkg.plan import PlanError, Planner, PlanRequest, Primitive, RequestGoal
+from motion_primitive_pkg.plan import (
+    PlanError,
+    Planner,
+    PlanRequest,
+    RequestGoal,
+    primitives_from_library,
+)
 from motion_primitive_pkg.server_config import ServerConfig
 from primitive_wbc.params import flatten, load_params
 from primitive_wbc.robot import SEATED_POSTURE, posture_vector
@@ -21,10 +27,7 @@ def planner():
     from motion_primitive_pkg.library import default_library
 
     lib = default_library()
-    prims = {
-        n: Primitive(n, p.hmm, tuple(p.joint_names), float(p.frame_rate))
-        for n, p in lib.primitives.items()
-    }
+    prims = primitives_from_library(lib)
     return Planner(prims, ReachIK(), np.random.default_rng(0))
 
 
