@@ -508,16 +508,13 @@ def _wild_stamp_state(inj: Injector, graph) -> dict:
     inj.state_pub.publish(seated_robot_state(117_901_063))
     inj.spin_for(0.3)
     log = _controller_log(graph).read_text()
-    held = "held until it comes again" in log  # FORWARD_JUMP_S: a peer's is seen once
-    reset = "went back in time" in log
-    return {
-        "refused": held and not reset,
-        "happened": "controller held the far-ahead state (seen once) and went on"
-        if held and not reset
-        else "controller took it as a later state, then held after the reset"
-        if reset
-        else "no visible effect on the controller",
-    }
+    if "went back in time" in log:
+        happened = "controller took it as a later state, then held after the reset"
+    elif "held until it comes again" in log:  # FORWARD_JUMP_S: a peer's is seen once
+        happened = "controller held the far-ahead state (seen once) and went on"
+    else:
+        happened = "no visible effect on the controller"
+    return {"refused": happened.startswith("controller held"), "happened": happened}
 
 
 def _stray_peer(inj: Injector, graph) -> dict:
