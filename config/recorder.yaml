@@ -13,5 +13,5 @@ recorder:
     drain_quiet: 0.3         # s without messages before the bag closes after SIGINT
     drain_max: 5.0           # s at most of draining (for publishers that keep going)
     executor: events         # events (rclpy EventsExecutor) or single
-    stamp_topics: /robot_state  # header stamps that advance the sim time (with /clock)
+    stamp_topics: /robot_state,/joint_states,/base_state  # recorded at their header stamp (sim_bridge's)
     stamp_max_ahead: 1.0     # s a header stamp may lead /clock to count as sim time

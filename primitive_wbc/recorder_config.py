@@ -56,9 +56,10 @@ SCHEMA = Schema(
         ),
         Param(
             "stamp_topics",
-            "/robot_state",
+            "/robot_state,/joint_states,/base_state",
             "topics (comma-separated) whose header stamp is the sim time they were published "
-            "at: it advances the sim time of the stamps as /clock does",
+            "at (sim_bridge's state topics): such a message is recorded at its own stamp, and "
+            "it advances the sim time of the stamps as /clock does",
         ),
         Param(
             "stamp_max_ahead",

@@ -20,11 +20,15 @@ install without rosbag2:
   reader's queue instead of being dropped.
 - Stamps each message with the latest sim time received (ns) as ``log_time`` (0 before the
   first, as rosbag2 with ``--use-sim-time``): that of ``/clock``, or the header stamp of a
-  ``stamp_topics`` message (``/robot_state``: sim_bridge publishes it every step at the sim
-  time of its stamp, ``/clock`` only every 10th step); such a message and a ``/clock``
-  message are stamped with their own time. A header stamp counts only if it is plausible
-  (:class:`primitive_wbc.recording.SimClock`: at most ``stamp_max_ahead`` s after the latest
-  ``/clock``, and not before the topic's last one): a stray publisher's stamp of 1e8 s
+  ``stamp_topics`` message (sim_bridge's state topics, ``/robot_state`` every step,
+  ``/joint_states`` and ``/base_state`` every 10th, each at the sim time of its stamp,
+  ``/clock`` only every 10th step); such a message and a ``/clock`` message are stamped with
+  their own time, whatever order they are taken in (each topic is a DDS reader of its own:
+  beside two busy loops, a ``/joint_states`` of 1 ms was taken after the ``/clock`` of 4 ms,
+  and recorded at 4 ms when only ``/robot_state`` was a stamp topic). A header stamp counts
+  only if it is plausible (:class:`primitive_wbc.recording.SimClock`: at most
+  ``stamp_max_ahead`` s after the latest ``/clock``, and not before the topic's last one):
+  a stray publisher's stamp of 1e8 s
   does not stretch the bag to 3 years; such a message is recorded at the current sim time,
   warned about once, and counted at the close. "Received" means taken by the executor: when
   the recorder is behind (2 busy cores), rclpy's EventsExecutor takes a burst of one topic

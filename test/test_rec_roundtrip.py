@@ -208,10 +208,12 @@ def test_independent_reader_decodes_what_was_published(recording):
     forces = [w.wrench.force.z for _, w in got["/contact_wrench/left_ankle_roll_link"]]
     assert forces == sent["wrench_z"]
     assert got["/robot_description"][0][1].data == "<robot name='g1'/>"
-    # log_time is the latest /clock when received: never after the message's own stamp + lag
+    # /joint_states is a stamp topic (sim_bridge's): recorded at its own stamp, whatever the
+    # order the recorder took the topics in (beside two busy loops, one stamped 1 ms came
+    # after the /clock of 4 ms); the wrench, a plain topic, at the latest sim time received
     for t, js in got["/joint_states"]:
-        stamp = js.header.stamp.sec * 1_000_000_000 + js.header.stamp.nanosec
-        assert stamp - 50_000_000 <= t <= stamp
+        assert t == js.header.stamp.sec * 1_000_000_000 + js.header.stamp.nanosec
+    assert all(t > 0 for t, _ in got["/contact_wrench/left_ankle_roll_link"])
 
 
 def test_service_events_recorded(recording):

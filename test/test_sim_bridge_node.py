@@ -24,7 +24,7 @@ import rclpy.executors
 from nav_msgs.msg import Odometry
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
-from rclpy.serialization import serialize_message
+from rclpy.serialization import deserialize_message, serialize_message
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
 from std_msgs.msg import String
@@ -32,6 +32,7 @@ from std_srvs.srv import SetBool, Trigger
 
 from primitive_wbc import robot, topics
 from primitive_wbc.params import load_params
+from primitive_wbc.recording import clock_stamp_ns
 from primitive_wbc.ros_env import isolated_ros_env, stop_process
 from primitive_wbc_interfaces.msg import ContactWrenches, RobotState
 from sim_bridge_pkg.simulator import load_scene_config
@@ -66,17 +67,24 @@ class Client(Node):
     def __init__(self, name: str, context=None):
         super().__init__(name, context=context)
         qos = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE)
-        # from /robot_state, every step: its joint state, base odometry and contact wrenches
-        self.joint_states: list[JointState] = []
-        self.loop: list = []  # LoopStatus of every state
-        self.base: list[Odometry] = []
-        self.base_by_stamp: dict[int, Odometry] = {}
-        self.wrenches: list[ContactWrenches] = []
+        # from /robot_state, every step: its joint state, base odometry and contact wrenches,
+        # taken raw (the stamp read off the CDR) and deserialized when a test reads them: a
+        # client deserializing each 1 kHz state as it came fell behind the real-time bridge
+        # beside two busy loops, and all its answers came older than command_timeout
+        self._raw_states: list[bytes] = []
+        self._latest_ns = -1
+        self._joint_states: list[JointState] = []
+        self._loop: list = []  # LoopStatus of every state
+        self._base: list[Odometry] = []
+        self._base_by_stamp: dict[int, Odometry] = {}
+        self._wrenches: list[ContactWrenches] = []
         self.clock: list[int] = []
         # the standard topics (every standard_topics_every steps)
         self.standard_js: list[JointState] = []
         self.standard_base: list[Odometry] = []
-        self.create_subscription(RobotState, topics.ROBOT_STATE, self.state_callback, qos)
+        self.create_subscription(
+            RobotState, topics.ROBOT_STATE, self.state_callback, qos, raw=True
+        )
         self.create_subscription(Clock, topics.CLOCK, self.clock_callback, qos)
         self.create_subscription(JointState, topics.JOINT_STATES, self.standard_js.append, qos)
         self.create_subscription(Odometry, topics.BASE_STATE, self.standard_base.append, qos)
@@ -86,12 +94,44 @@ class Client(Node):
         self.exe = rclpy.executors.SingleThreadedExecutor(context=context)
         self.exe.add_node(self)
 
-    def state_callback(self, m: RobotState):
-        self.joint_states.append(m.joint_state)
-        self.loop.append(m.loop)
-        self.base.append(m.base)
-        self.base_by_stamp[stamp_ns(m.header.stamp)] = m.base
-        self.wrenches.append(m.contacts)
+    def state_callback(self, data: bytes):
+        self._raw_states.append(data)
+        self._latest_ns = clock_stamp_ns(data)  # the Header's stamp leads the CDR
+
+    def _decoded(self) -> None:
+        """Deserialize the states taken since the last read."""
+        for data in self._raw_states[len(self._joint_states):]:
+            m = deserialize_message(data, RobotState)
+            self._joint_states.append(m.joint_state)
+            self._loop.append(m.loop)
+            self._base.append(m.base)
+            self._base_by_stamp[stamp_ns(m.header.stamp)] = m.base
+            self._wrenches.append(m.contacts)
+
+    @property
+    def joint_states(self) -> list[JointState]:
+        self._decoded()
+        return self._joint_states
+
+    @property
+    def loop(self) -> list:
+        self._decoded()
+        return self._loop
+
+    @property
+    def base(self) -> list[Odometry]:
+        self._decoded()
+        return self._base
+
+    @property
+    def base_by_stamp(self) -> dict[int, Odometry]:
+        self._decoded()
+        return self._base_by_stamp
+
+    @property
+    def wrenches(self) -> list[ContactWrenches]:
+        self._decoded()
+        return self._wrenches
 
     def clock_callback(self, m):
         self.clock.append(stamp_ns(m.clock))
@@ -105,7 +145,9 @@ class Client(Node):
         return pred()
 
     def latest_stamp(self) -> int:
-        return stamp_ns(self.joint_states[-1].header.stamp)
+        if self._latest_ns < 0:
+            raise IndexError("no /robot_state taken yet")
+        return self._latest_ns
 
     def command(self, effort, names=None, stamp_ns: int | None = None) -> None:
         """Publish a command answering the state ``stamp_ns`` (default: the latest one)."""
