@@ -19,7 +19,11 @@ while the recorder receives) the executor runs once without waiting (services, p
 ``/reference_trajectory``, foreign ``/joint_commands``), so every topic, service and
 parameter of the two nodes works as with separate processes, and bags, replay and
 ``primitive_wbc_loop_check`` see the same stamps: the command answering a state carries its
-stamp, and the step that applies it reports delay 0.
+stamp, and the step that applies it reports delay 0. ``/robot_state`` and ``/joint_commands``
+go out only while a reader in another process matches them
+(:class:`~primitive_wbc.node_utils.LazyPublisher`, its count re-read at each executor pass):
+their consumers here take them by direct call, and handing a message nobody reads to DDS cost
+the loop ~5 us each per step.
 
 Foreign commands: by default the bridge does not subscribe to ``/joint_commands`` (its
 commands are the in-process controller's; a peer publishing there can never step the world,
@@ -71,6 +75,7 @@ import numpy as np
 import rclpy
 
 from primitive_wbc import topics
+from primitive_wbc.node_utils import LazyPublisher
 from primitive_wbc.recorder_node import RecorderNode, format_counts
 from sim_bridge_pkg.sim_bridge_node import SimBridge
 from wbc_controller_pkg.torque_controller_node import TorqueControllerNode
@@ -137,6 +142,11 @@ class ComposedLoop:
             # the bridge's first state went out before the recorder was attached: again (an
             # idle re-publication, as while it waits), so the bag starts with it
             bridge.publish_state()
+        # the 1 kHz topics whose consumers here take them by direct call: published only
+        # while a reader in another process (or a foreign-command subscription) matches
+        bridge._pub_state = LazyPublisher(bridge._pub_state)
+        controller.pub_cmd = LazyPublisher(controller.pub_cmd)
+        self._lazy = (bridge._pub_state, controller.pub_cmd)
         world = bridge.world
         controller.attach_state_source(world.joint_names, world.contact_links)
         bridge.attach_controller(controller.joint_names)
@@ -211,11 +221,18 @@ class ComposedLoop:
                     due = 0
                     seen = self._events_seen()
                     executor.spin_once(timeout_sec=0.0)
+                    self.refresh_publishers()
                     if self._events_seen() != seen:  # recording: more may wait, next step
                         due = period
                 continue
             executor.spin_once(timeout_sec=b.idle_publish_period)
+            self.refresh_publishers()
             b.publish_if_idle()
+
+    def refresh_publishers(self) -> None:
+        """Re-read the lazy publishers' reader counts (after an executor pass: discovery)."""
+        for pub in self._lazy:
+            pub.refresh()
 
     def _run_realtime(self, executor) -> None:
         b, timing = self.bridge, self.timing
@@ -226,13 +243,16 @@ class ComposedLoop:
             now = time.perf_counter()
             if now < next_tick:
                 executor.spin_once(timeout_sec=next_tick - now)
+                self.refresh_publishers()
                 continue
             if b.paused:  # the state re-published as in lock-step (the recorder hears it)
                 next_tick = now + dt
                 executor.spin_once(timeout_sec=dt)
+                self.refresh_publishers()
                 b.publish_if_idle()
                 continue
             executor.spin_once(timeout_sec=0.0)
+            self.refresh_publishers()
             stepped = time.perf_counter()
             b.tick()
             published = time.perf_counter()

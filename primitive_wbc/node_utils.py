@@ -236,6 +236,77 @@ def set_timer_slack(ns: int = TIMER_SLACK_NS) -> bool:
         return False
 
 
+class LazyPublisher:
+    """A publisher that publishes only while it has subscribers: a "lazy" publisher.
+
+    For the composed loop's 1 kHz topics (``/robot_state``, ``/joint_commands``), whose
+    in-process consumers (the controller, the recorder) take them by direct call: a message
+    no reader matches is dropped by DDS anyway, but handing it over still costs the loop
+    ~5 us of CPU per message here. The reader count is re-read by :meth:`refresh`, which the
+    loop calls at each pass of its executor (every few ms), so a reader that joins (a
+    ``ros2 topic echo``, a recorder process) gets the messages from at most that much
+    later than its DDS matching. Everything else (``qos_profile``, ``wait_for_all_acked``,
+    ...) is the wrapped publisher's.
+    """
+
+    __slots__ = ("publisher", "subscribed")
+
+    def __init__(self, publisher) -> None:
+        self.publisher = publisher
+        #: whether the last :meth:`refresh` saw a subscriber
+        self.subscribed = publisher.get_subscription_count() > 0
+
+    def refresh(self) -> bool:
+        self.subscribed = self.publisher.get_subscription_count() > 0
+        return self.subscribed
+
+    def publish(self, msg) -> None:
+        if self.subscribed:
+            self.publisher.publish(msg)
+
+    def __getattr__(self, name: str):
+        return getattr(self.publisher, name)
+
+
+def isolate_calling_thread() -> tuple[set[int], set[int], int]:
+    """Leave the calling thread's CPUs to it: move every other thread of this process (DDS's
+    receive, event and discovery threads, rclpy's, the executor's) to the machine's other
+    CPUs, when the process is placed on some and others exist (Linux).
+
+    What a real-time process does for its control thread: the composed loop's lock-step
+    never waits for DDS, so those threads' wake-ups (a message of another process for the
+    recorder, a heartbeat, discovery) only preempt the loop mid-step. Threads created later
+    inherit their creator's CPUs (a DDS thread's, the others). Nothing changes where the
+    system refuses.
+
+    Returns
+    -------
+    (the caller's CPUs, the CPUs the others went to, how many threads were moved); the
+    second empty and 0 moved when there is nowhere to move them.
+    """
+    if not sys.platform.startswith("linux"):
+        return set(), set(), 0
+    import threading
+
+    try:
+        mine = os.sched_getaffinity(0)
+    except OSError:
+        return set(), set(), 0
+    others = set(range(os.cpu_count() or 0)) - mine
+    moved = 0
+    if others:
+        me = threading.get_native_id()
+        for tid in os.listdir("/proc/self/task"):
+            if int(tid) == me:
+                continue
+            try:
+                os.sched_setaffinity(int(tid), others)
+                moved += 1
+            except OSError:  # ended meanwhile, or not allowed
+                pass
+    return mine, others, moved
+
+
 def node_name(make_node: Callable) -> str:
     """A readable name for the node ``make_node`` builds (for error lines)."""
     return getattr(make_node, "NODE_NAME", getattr(make_node, "__name__", "node"))

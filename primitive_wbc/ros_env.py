@@ -45,6 +45,12 @@ _PROFILE_PREFIX = "primitive_wbc_fastdds_loopback_"
 #: tools and tests, rmw_fastrtps's LOCALHOST mode uses 32).
 MAX_LOCAL_PARTICIPANTS = 32
 
+#: User data between this machine's participants goes through shared memory (Fast DDS
+#: prefers it to UDP for a reader on the same host). Until the profile stopped naming a
+#: UDP-only ``defaultUnicastLocatorList`` it went through UDP on 127.0.0.1: each 1 kHz
+#: message cost its writer 13 us of CPU in the publishing thread and a UDP receive thread
+#: on the reader's side, against 5 us with shared memory (2.7 kB, one reader in another
+#: process; ``dds.shm.<port>`` receive threads appear only now).
 #: Shared-memory segment of each participant, bytes (Fast DDS's default 512 kB is less than
 #: one 900-point /reference_trajectory of all 29 joints: ~630 kB of positions, velocities
 #: and accelerations; the demo's touch sends the moving joints only, ~100 kB).
@@ -88,9 +94,9 @@ LOOPBACK_PROFILE = f"""<?xml version="1.0" encoding="UTF-8" ?>
           <locator><udpv4><address>127.0.0.1</address></udpv4></locator>
         </initialPeersList>
       </builtin>
-      <defaultUnicastLocatorList>
-        <locator><udpv4><address>127.0.0.1</address></udpv4></locator>
-      </defaultUnicastLocatorList>
+      <!-- no defaultUnicastLocatorList: each user transport offers its own (UDPv4 on the
+           white-listed 127.0.0.1, and shared memory); a list of the UDP locator alone
+           made every message between our processes go through UDP -->
       <userTransports>
         <transport_id>primitive_wbc_udp_loopback</transport_id>
         <transport_id>primitive_wbc_shm</transport_id>

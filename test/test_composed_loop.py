@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import subprocess
 import time
+from pathlib import Path
 
 import pytest
 import rclpy
@@ -87,6 +88,12 @@ def _start(
     return proc, log
 
 
+def _tail(log, n: int = 3000) -> str:
+    """The last ``n`` characters of the loop's log so far (all of it for 0); ``log``: its
+    path or the file the loop writes."""
+    return (log if isinstance(log, Path) else Path(log.name)).read_text()[-n:]
+
+
 def _close(node, proc, log) -> None:
     """The test's client and context down, the loop stopped if still running."""
     node.destroy_node()
@@ -109,7 +116,7 @@ def loop(tmp_path, request):
 
 def test_composed_loop_is_the_two_nodes_seen_from_outside(loop):
     proc, node, log, foreign = loop
-    assert node.spin_until(lambda: node.states, 60.0), log.read_text()[-3000:]
+    assert node.spin_until(lambda: node.states, 60.0), _tail(log)
     # paused from the start: only the initial state, re-published while it waits
     assert {_ns(s.header.stamp) for s in node.states} == {0}
     # a foreign command answering the current state: our controller answered it already
@@ -160,8 +167,8 @@ def test_composed_loop_is_the_two_nodes_seen_from_outside(loop):
     assert node.spin_until(lambda: len(after_reset()) > 50, 30.0), after_reset()[:5]
     assert after_reset()[:51] == [k * MS for k in range(51)]  # from sim time 0, every step
     assert all(s.loop.delay_steps == 0 for s in node.states[-10:])
-    assert stop_process(proc) == 0, log.read_text()[-3000:]
-    assert "Traceback" not in log.read_text()
+    assert stop_process(proc) == 0, _tail(log)
+    assert "Traceback" not in _tail(log, 0)
 
 
 def test_composed_loop_in_real_time(tmp_path):
@@ -172,7 +179,7 @@ def test_composed_loop_in_real_time(tmp_path):
     node = Client()
     try:
         # paused: the state is re-published (and answered) while it waits
-        assert node.spin_until(lambda: len(node.states) >= 2, 60.0), log.read_text()[-3000:]
+        assert node.spin_until(lambda: len(node.states) >= 2, 60.0), _tail(log)
         assert node.spin_until(lambda: node.commands, 10.0)
         assert node.call(SetBool, topics.SIM_PAUSE, SetBool.Request(data=False)).success
         t0 = time.monotonic()
@@ -184,7 +191,7 @@ def test_composed_loop_in_real_time(tmp_path):
         assert wall >= 0.95 * stamps[-1] * 1e-9  # s: not faster than real time
         assert all(s.loop.delay_steps == 0 for s in moving)
         assert all(_ns(s.loop.command_stamp) == _ns(s.header.stamp) - MS for s in moving)
-        assert stop_process(proc) == 0, log.read_text()[-3000:]
+        assert stop_process(proc) == 0, _tail(log)
     finally:
         _close(node, proc, log)
 

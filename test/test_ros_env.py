@@ -23,6 +23,7 @@ import sys
 import textwrap
 import time
 import xml.etree.ElementTree as ET
+from pathlib import Path
 
 import pytest
 import rclpy
@@ -183,6 +184,10 @@ def test_real_node_binds_loopback_only(tmp_path):
             executor.spin_once(timeout_sec=0.05)
         assert clocks, f"no /clock from sim_bridge\n{log.read_text()[-3000:]}"
         sockets = udp_sockets(proc.pid)
+        threads = [
+            Path(f"/proc/{proc.pid}/task/{t}/comm").read_text().strip()
+            for t in os.listdir(f"/proc/{proc.pid}/task")
+        ]
     finally:
         rclpy.try_shutdown(context=context)
         status = stop_process(proc)
@@ -190,6 +195,10 @@ def test_real_node_binds_loopback_only(tmp_path):
     assert len(sockets) >= 2, sockets  # discovery and user traffic at least
     exposed = [(a, p) for a, p in sockets if not ipaddress.ip_address(a).is_loopback]
     assert not exposed, f"sim_bridge has UDP sockets on {exposed} (all: {sockets})"
+    # and it receives user data through shared memory: Fast DDS's receive thread of a
+    # shared-memory port is dds.shm.<port> (dds.shm.wdog alone: the segments are made, and
+    # every message goes through UDP)
+    assert any(t.startswith("dds.shm.") and t != "dds.shm.wdog" for t in threads), threads
 
 
 # ---- two hosts: network namespaces joined by a veth pair ----------------------------------

@@ -82,9 +82,7 @@ class Client(Node):
         # the standard topics (every standard_topics_every steps)
         self.standard_js: list[JointState] = []
         self.standard_base: list[Odometry] = []
-        self.create_subscription(
-            RobotState, topics.ROBOT_STATE, self.state_callback, qos, raw=True
-        )
+        self.create_subscription(RobotState, topics.ROBOT_STATE, self.state_callback, qos, raw=True)
         self.create_subscription(Clock, topics.CLOCK, self.clock_callback, qos)
         self.create_subscription(JointState, topics.JOINT_STATES, self.standard_js.append, qos)
         self.create_subscription(Odometry, topics.BASE_STATE, self.standard_base.append, qos)
@@ -100,7 +98,7 @@ class Client(Node):
 
     def _decoded(self) -> None:
         """Deserialize the states taken since the last read."""
-        for data in self._raw_states[len(self._joint_states):]:
+        for data in self._raw_states[len(self._joint_states) :]:
             m = deserialize_message(data, RobotState)
             self._joint_states.append(m.joint_state)
             self._loop.append(m.loop)

@@ -152,8 +152,16 @@ class ControllerStats:
         n = min(self.ticks, TIMING_WINDOW)
         if n == 0:
             return 0.0, 0.0
-        h = self.tick_history_us[:n]
-        return float(np.median(h)), float(np.percentile(h, 99))
+        # np.median and np.percentile(h, 99) (linear), from one partial sort (a report is
+        # made on the loop's thread: ~10 us instead of ~50 us for the two)
+        ranks = sorted(
+            {(n - 1) // 2, n // 2, math.floor(0.99 * (n - 1)), math.ceil(0.99 * (n - 1))}
+        )
+        part = np.partition(self.tick_history_us[:n], ranks)
+        median = 0.5 * (part[(n - 1) // 2] + part[n // 2])
+        x = 0.99 * (n - 1)
+        lo, hi = part[math.floor(x)], part[math.ceil(x)]
+        return float(median), float(lo + (hi - lo) * (x - math.floor(x)))
 
 
 class WholeBodyController:

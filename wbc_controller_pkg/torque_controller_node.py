@@ -43,7 +43,7 @@ import time
 
 import numpy as np
 from rclpy.node import Node
-from rclpy.serialization import deserialize_message, serialize_message
+from rclpy.serialization import deserialize_message
 from sensor_msgs.msg import JointState
 from trajectory_msgs.msg import JointTrajectory
 
@@ -156,6 +156,118 @@ def trajectory_from_msg(msg: JointTrajectory, max_points: int | None = None) -> 
     )
 
 
+class DiagnosticsWriter:
+    """``ControllerDiagnostics`` serialized from a template (:class:`primitive_wbc.cdr.
+    RawMessage`), one per mode string: per report the numbers are written into the bytes.
+
+    Building the message field by field and serializing it (twice with an in-process
+    recorder) cost ~1 ms per report, 13 us per 1 ms step at the default 20 Hz, on the loop's
+    thread; written into the template, ~0.1 ms.
+    """
+
+    def __init__(self, contact_names: list[str]) -> None:
+        self.contact_names = list(contact_names)
+        self._templates: dict[str, tuple[cdr.RawMessage, list[int]]] = {}
+
+    def _template(self, mode: str) -> tuple[cdr.RawMessage, list[int]]:
+        found = self._templates.get(mode)
+        if found is not None:
+            return found
+        d = ControllerDiagnostics()
+        d.header.frame_id = "world"
+        d.mode = mode
+        for name in self.contact_names:
+            d.contacts.append(ContactDiagnostics(name=name))
+        blocks = {
+            "counts": (_setter(d, "ticks"), _getter(d, "ticks", "fallbacks"), 2, "<u8"),
+            "qp_status": (_setter(d, "qp_status"), _getter(d, "qp_status"), 1, "<i4"),
+            "floats": (_setter(d, "tick_us"), _getter(d, *_DIAG_FLOATS), len(_DIAG_FLOATS)),
+            "delay": (
+                _setter(d, "command_delay_steps"),
+                _getter(d, "command_delay_steps", "command_delay_steps_max"),
+                2,
+                "<i4",
+            ),
+            "loop": (_setter(d, "ignored_commands"), _getter(d, *_DIAG_LOOP), 4, "<u8"),
+            "streak": (
+                _setter(d, "fallback_streak_max"),
+                _getter(d, "fallback_streak_max"),
+                1,
+                "<u4",
+            ),
+            "reanchors": (_setter(d, "reanchors"), _getter(d, "reanchors"), 1, "<u8"),
+        }
+        for i in range(len(d.contacts)):
+            blocks[f"contact{i}"] = (
+                lambda m, x, i=i: setattr(m.contacts[i].desired.force, "x", x),
+                lambda m, i=i: [
+                    getattr(getattr(getattr(m.contacts[i], w), part), axis)
+                    for w in ("desired", "measured", "commanded")
+                    for part in ("force", "torque")
+                    for axis in "xyz"
+                ],
+                18,
+            )
+        raw = cdr.RawMessage(d, "header.stamp", blocks)
+        # each contact's bool `active` is the byte right after its name (CDR: a string is a
+        # uint32 length with the NUL, the bytes, the NUL; a bool is one unaligned byte)
+        active = []
+        for name in self.contact_names:
+            pattern = struct.pack("<I", len(name) + 1) + name.encode() + b"\x00"
+            at = bytes(raw.buffer).find(pattern)
+            if at < 0 or bytes(raw.buffer).find(pattern, at + 1) >= 0:
+                raise RuntimeError(f"diagnostics template: contact name {name!r} not unique")
+            active.append(at + len(pattern))
+        self._templates[mode] = raw, active
+        return raw, active
+
+    def serialize(self, stamp: tuple[int, int], mode: str, values: dict, contacts) -> bytes:
+        """The serialized message; ``values``: the scalar fields by name, ``contacts``: the
+        controller's :meth:`~WholeBodyController.contact_report` (in ``contact_names``'
+        order)."""
+        raw, active = self._template(mode)
+        raw.set_stamp(*stamp)
+        v = raw.views
+        v["counts"][:] = (values["ticks"], values["fallbacks"])
+        v["qp_status"][0] = values["qp_status"]
+        v["floats"][:] = [values[k] for k in _DIAG_FLOATS]
+        v["delay"][:] = (values["command_delay_steps"], values["command_delay_steps_max"])
+        v["loop"][:] = [values[k] for k in _DIAG_LOOP]
+        v["streak"][0] = values["fallback_streak_max"]
+        v["reanchors"][0] = values["reanchors"]
+        for i, c in enumerate(contacts):
+            block = v[f"contact{i}"]
+            block[0:6] = c["desired"]
+            block[6:12] = c["measured"]
+            commanded = block[12:18]
+            commanded[:] = c["commanded"]
+            commanded[np.isnan(commanded)] = 0.0  # pd mode: no QP wrench
+            raw.buffer[active[i]] = 1 if c["active"] else 0
+        return raw.data()
+
+
+#: ControllerDiagnostics' consecutive float64 fields, in message order
+_DIAG_FLOATS = (
+    "tick_us",
+    "tick_us_median",
+    "tick_us_p99",
+    "solve_us",
+    "tracking_error_rms_rad",
+    "tracking_error_max_rad",
+    "trajectory_time_s",
+)
+#: its consecutive uint64 loop counts
+_DIAG_LOOP = ("ignored_commands", "rejected_commands", "states_not_answered", "recoveries")
+
+
+def _setter(msg, field: str):
+    return lambda m, x: setattr(m, field, type(getattr(msg, field))(x))
+
+
+def _getter(msg, *fields: str):
+    return lambda m: [getattr(m, f) for f in fields]
+
+
 class TorqueControllerNode(Node):
     """ROS 2 wrapper of :class:`WholeBodyController` (see the module docstring)."""
 
@@ -207,6 +319,7 @@ class TorqueControllerNode(Node):
         self.pub_diag = self.create_publisher(
             ControllerDiagnostics, topics.CONTROLLER_DIAGNOSTICS, 10
         )
+        self._diagnostics = DiagnosticsWriter([c.link for c in self.cfg.contacts])
         # raw: a trajectory's size is checked from its counts before it is deserialized
         self.create_subscription(
             JointTrajectory,
@@ -484,42 +597,33 @@ class TorqueControllerNode(Node):
     # ---- diagnostics --------------------------------------------------------------------
     def publish_diagnostics(self, stamp) -> None:
         st = self.ctrl.stats
-        d = ControllerDiagnostics()
-        d.header.stamp.sec, d.header.stamp.nanosec = stamp
-        d.header.frame_id = "world"
-        d.mode = self.ctrl.mode
-        d.ticks = int(st.ticks)
-        d.fallbacks = int(st.fallbacks)
-        d.qp_status = int(st.qp_status)
-        d.tick_us = float(st.tick_us)
-        d.tick_us_median, d.tick_us_p99 = st.tick_percentiles()
-        d.solve_us = float(st.solve_us)
-        d.tracking_error_rms_rad = float(st.tracking_error_rms_rad)
-        d.tracking_error_max_rad = float(st.tracking_error_max_rad)
-        d.trajectory_time_s = float(st.trajectory_time_s)
-        d.command_delay_steps = self.command_delay_steps
-        d.command_delay_steps_max = self.command_delay_steps_max
-        d.ignored_commands = self.ignored_commands
-        d.rejected_commands = self.rejected_commands
-        d.states_not_answered = self.states_not_answered
-        d.recoveries = int(st.recoveries)
-        d.fallback_streak_max = int(st.fallback_streak_max)
-        d.reanchors = int(st.reanchors)
-        for c in self.ctrl.contact_report():
-            cd = ContactDiagnostics()
-            cd.name = c["name"]
-            cd.active = bool(c["active"])
-            for field, w in (("desired", c["desired"]), ("measured", c["measured"])):
-                self._fill_wrench(getattr(cd, field), w)
-            self._fill_wrench(cd.commanded, np.nan_to_num(c["commanded"]))
-            d.contacts.append(cd)
-        self.pub_diag.publish(d)
+        median, p99 = st.tick_percentiles()
+        values = {
+            "ticks": int(st.ticks),
+            "fallbacks": int(st.fallbacks),
+            "qp_status": int(st.qp_status),
+            "tick_us": float(st.tick_us),
+            "tick_us_median": median,
+            "tick_us_p99": p99,
+            "solve_us": float(st.solve_us),
+            "tracking_error_rms_rad": float(st.tracking_error_rms_rad),
+            "tracking_error_max_rad": float(st.tracking_error_max_rad),
+            "trajectory_time_s": float(st.trajectory_time_s),
+            "command_delay_steps": self.command_delay_steps,
+            "command_delay_steps_max": self.command_delay_steps_max,
+            "ignored_commands": self.ignored_commands,
+            "rejected_commands": self.rejected_commands,
+            "states_not_answered": self.states_not_answered,
+            "recoveries": int(st.recoveries),
+            "fallback_streak_max": int(st.fallback_streak_max),
+            "reanchors": int(st.reanchors),
+        }
+        data = self._diagnostics.serialize(
+            stamp, self.ctrl.mode, values, self.ctrl.contact_report()
+        )
+        self.pub_diag.publish(data)
         if self.record is not None:
-            self.record(
-                topics.CONTROLLER_DIAGNOSTICS,
-                serialize_message(d),
-                stamp[0] * 1_000_000_000 + stamp[1],
-            )
+            self.record(topics.CONTROLLER_DIAGNOSTICS, data, stamp[0] * 1_000_000_000 + stamp[1])
 
     def recorded_publishers(self) -> list[tuple[str, object]]:
         """(topic named to :attr:`record`, its publisher) of each recorded publication."""
