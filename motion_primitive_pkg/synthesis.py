@@ -62,8 +62,12 @@ DEFAULT_W_G = 1.0e7
 DEFAULT_W_D = 1.0e6
 
 
-#: Halvings of an M-step that lowered Psi with a clearance term (its linearization).
-CLEARANCE_HALVINGS = 4
+#: Halvings of an M-step that lowered Psi with a clearance term (its linearization holds
+#: only the pairs near their requirement at the current iterate). 4 (1/16 of the step) left
+#: the high touch's synthesis from the paper QP's settled posture at its initial trajectory
+#: (0 iterations, the free arm still at its rest posture: test_mp_clearance); 5 sufficed
+#: there, 8 leaves room (a halving costs one pass of distance queries, only when needed).
+CLEARANCE_HALVINGS = 8
 
 
 @dataclass(frozen=True)

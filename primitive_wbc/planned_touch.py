@@ -50,6 +50,10 @@ class PlannedTouch:
     first_fallback_s: float  # from the trajectory's start (nan: none)
     stats: dict  # contact_statistics of the hand force (times from the run's start)
     contacts: dict = field(default_factory=dict)  # "link/body" -> largest normal force, N
+    #: per tick: "t" (K,) s, "hand_force" (K, 3) N world, "hand_position" (K, 3) m world,
+    #: "q" and "q_ref" (K, nq) measured and referenced configuration, "contact_forces"
+    #: (K, n_links, 3) N world of every contact link ("contact_links"), "plan" the Plan
+    trace: dict = field(default_factory=dict, repr=False)
 
     def summary(self) -> dict[str, Any]:
         """JSON-friendly summary."""
@@ -100,6 +104,8 @@ def run_planned_touch(
     until_s: float | None = None,
     planner=None,
     duration_s: float = 3.0,
+    press_depth: float = 0.01,
+    window=None,
 ) -> PlannedTouch:
     """Plan the demo's touch of ``target`` ("low", "high") from the settled seated posture
     and track it with the controller in ``mode`` (see module doc).
@@ -114,6 +120,11 @@ def run_planned_touch(
         Stop this many s after the trajectory's start instead (e.g. before the touch).
     planner : motion_primitive_pkg.plan.Planner, optional
         Reused across runs (its clearance model takes seconds to build).
+    press_depth : float
+        m the target's sphere centre lies past the wall plane (:func:`primitive_wbc.demo.
+        wall_targets`; the demo's 0.01, its ``paper_conditions`` preset's ``press_depth``).
+    window : primitive_wbc.contact_stats.ContactWindow, optional
+        How the statistics are taken (None: the demo's default).
     """
     import pybullet as pb
 
@@ -134,7 +145,7 @@ def run_planned_touch(
     cfg = ServerConfig.from_params(flatten(load_params("primitive_server")))
     if clearance is not None:
         cfg = replace(cfg, clearance=replace(cfg.clearance, enabled=bool(clearance)))
-    point = {t.name: t for t in wall_targets()}[target].point
+    point = {t.name: t for t in wall_targets(press_depth)}[target].point
     goal = RequestGoal(frame=-1, link=HAND_CONTACT_LINK, point=point, normal=WALL_NORMAL)
     request = PlanRequest(primitive="touch_right_hand", duration=duration_s, goals=(goal,))
     ccfg = replace(load_controller_config(), mode=mode)
@@ -152,7 +163,7 @@ def run_planned_touch(
         model = ctrl.dyn.model
         data = model.createData()
         fid = model.getFrameId(hand)
-        t_log, f_log, p_log = [], [], []
+        t_log, f_log, p_log, q_log, r_log, w_log = [], [], [], [], [], []
         contacts: dict[str, float] = {}
         fallback_at = [float("nan")]
 
@@ -173,6 +184,9 @@ def run_planned_touch(
             t_log.append(t)
             f_log.append(wrenches[hand].force_world.copy())
             p_log.append(data.oMf[fid].translation.copy())
+            q_log.append(q.copy())
+            r_log.append(ctrl._q_ref.copy())
+            w_log.append([w.force_world for w in wrenches.values()])
             if k % CONTACT_EVERY == 0:
                 here: dict[str, float] = {}
                 for cp in pb.getContactPoints(bodyA=world.body, **cid):
@@ -210,7 +224,7 @@ def run_planned_touch(
         np.asarray(t_log),
         np.asarray(f_log) @ R.T,
         desired,
-        ContactWindow(),
+        ContactWindow() if window is None else window,
         hand_position_wall=np.asarray(p_log) @ R.T,
     )
     nt = plan.n_transfer
@@ -229,4 +243,14 @@ def run_planned_touch(
         first_fallback_s=fallback_at[0] - start,
         stats=stats,
         contacts=contacts,
+        trace={
+            "t": np.asarray(t_log),
+            "hand_force": np.asarray(f_log),
+            "hand_position": np.asarray(p_log),
+            "q": np.asarray(q_log),
+            "q_ref": np.asarray(r_log),
+            "contact_links": list(world.contact_links),
+            "contact_forces": np.asarray(w_log),
+            "plan": plan,
+        },
     )

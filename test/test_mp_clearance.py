@@ -210,3 +210,46 @@ def test_plans_with_the_term_keep_the_joint_limits(planner, cfg, duration, elbow
     idx = [planner.ik.joint_names.index(n) for n in plan.joint_names]
     # rad: the limits are a penalty (LIMIT_WEIGHT) beside the clearance term's
     assert np.all(plan.z >= lower[idx] - 1e-3) and np.all(plan.z <= upper[idx] + 1e-3)
+
+
+#: The seated G1 after the demo's 0.5 s of settling under the paper's QP (mode paper): q
+#: (36,) of the free flyer (pelvis position m, quaternion x, y, z, w) and the 29 joints, rad,
+#: as the in-process run (primitive_wbc.planned_touch) measured it. Within 8.1e-5 rad of the
+#: seated posture, and the plan of the high touch from here is the one that stalled.
+PAPER_SETTLED_Q = (
+    -2.813804258039454e-06, -1.0620825378282461e-05, 0.47079843282699585,
+    3.409624330308764e-05, -1.0354793623697178e-05, -7.20893376161414e-06, 0.999999999339128,
+    -1.5012186262715335, 4.623782816433012e-05, 6.420165869256725e-05, 1.2720388541269336,
+    0.22920628989003933, -6.635506367829376e-05, -1.5012810821424922, 5.048694252835288e-05,
+    7.269342087783186e-05, 1.2721022891486196, 0.22913609183547778, 9.109862087593222e-06,
+    5.924883685481906e-06, -2.8021042233626723e-05, 0.2500100435903041,
+    -1.182849538369146e-06, 0.10001769363917508, -2.7750212141194086e-06,
+    0.2999786797502044, -7.406096986964132e-06, 2.233404252290456e-05,
+    2.590537071389379e-06, -2.41667174396705e-06, -0.09998350496352491,
+    -3.7519047453941064e-06, 0.30000710136836656, 4.0007430724390723e-07,
+    -3.0647087477823704e-05, 2.0744330987825542e-06,
+)  # fmt: skip
+
+
+def test_synthesis_with_the_term_moves_the_free_arm_from_its_rest(planner, cfg):
+    """From the paper QP's settled posture the high touch's synthesis with the clearance term
+    iterates and the free left arm moves with the primitive. Its first M-step (from the free
+    arm's clear rest posture, constant) drove the arm into pairs the linearization did not
+    hold; with at most 4 halvings (1/16 of the step) no step gained Psi, the synthesis kept
+    its initial trajectory (0 iterations, -30 nats per frame, the left arm still), and the
+    right arm's swing alone then lifted the right thigh off the seat under the paper's QP
+    (twice, 48 ms): the pelvis re-seated 3.6 mrad pitched back and the hand stopped 0.5 mm
+    short of the wall (the demo's paper_conditions run at the high target)."""
+    names = planner.ik.joint_names
+    q = np.asarray(PAPER_SETTLED_Q)
+    current = dict(zip(names, q[7:], strict=True))
+    target, request = demo_request("high")
+    c = replace(cfg, clearance=replace(cfg.clearance, enabled=True))
+    plan = planner.plan(request, c, current=current, base=q[:7].copy())
+    assert plan.result.iterations > 0
+    left = [k for k, n in enumerate(plan.joint_names) if n.startswith("left_")]
+    motion = plan.z[plan.n_transfer : plan.n_transfer + plan.n_frames]
+    assert np.ptp(motion[:, left], axis=0).max() > 0.1  # rad (the primitive's: 0.3-0.9)
+    assert plan.result.log_likelihood / plan.n_frames > 0.0  # nats per frame (stalled: -30)
+    clear = planner.plan_clearance(plan, c)
+    assert clear.distance_m >= c.clearance.margin - c.clearance.tolerance, clear
