@@ -107,7 +107,7 @@ def touch_after_seated(duration_s: float, seated_s: float, work: Path) -> dict:
     )
     trace = report.read_run(run["bag"])
     stats = report.contact_statistics(
-        trace.t, trace.force_wall, 10.0, report.ContactWindow(), trace.hand_wall
+        trace.t, trace.force_wall, 10.0, report.ContactWindow(), trace.hand_wall, trace.wall_share
     )
     diag = last_diagnostics(Path(run["bag"]))
     loop = check_bag(run["bag"])

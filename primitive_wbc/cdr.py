@@ -203,7 +203,14 @@ JOINT_STATE = (
 )
 #: pose = position (3) + orientation (4); twist = linear (3) + angular (3)
 ODOMETRY = (header(), string(), f64("pose", 7), f64(None, 36), f64("twist", 6), f64(None, 36))
-CONTACT_WRENCHES = (header(), strings("names"), f64seq("wrenches", 6))
+#: wrenches, then the instrumented object's name (force_plate) and its share of each
+CONTACT_WRENCHES = (
+    header(),
+    strings("names"),
+    f64seq("wrenches", 6),
+    string(),
+    f64seq("plate_wrenches", 6),
+)
 #: primitive_wbc_interfaces/LoopStatus: command_stamp (sec, nanosec), delay_steps, counts
 LOOP_STATUS = (
     integers("command_stamp", "i4", 2),

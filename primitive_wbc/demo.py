@@ -310,8 +310,8 @@ def write_markdown(results: dict, path: Path) -> Path:
         f"{results['window']['settle_s']} s after first contact to the end). The paper: as",
         "printed (kN; world-x components, so its pushes are negative).",
         "",
-        "| target | controller | F̄n | F̄t1 | F̄t2 | σn | σt1 | σt2 | err % | σ % | peak |",
-        "|---|---|---|---|---|---|---|---|---|---|---|",
+        "| target | controller | F̄n | F̄t1 | F̄t2 | σn | σt1 | σt2 | err % | σ % | peak | pre N |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for target in results["runs"]:
         for label in ("PD position", "force (QP)"):
@@ -319,20 +319,27 @@ def write_markdown(results: dict, path: Path) -> Path:
             lines.append(
                 f"| {target} | paper: {label} | "
                 + " | ".join(_fmt(v) for v in mean + std)
-                + " | | | |"
+                + " | | | | |"
             )
         for mode, r in results["runs"][target].items():
             lines.append(
                 f"| {target} | ours: {MODE_LABELS[mode]} | "
                 + " | ".join(_fmt(v) for v in r["mean"] + r["std"])
                 + f" | {_fmt(r['force_mean_error_pct'])} | {_fmt(r['force_std_pct'])}"
-                + f" | {_fmt(r['first_contact_peak_ratio'])} |"
+                + f" | {_fmt(r['first_contact_peak_ratio'])}"
+                + f" | {_fmt(r['pre_touch_max_force_n'])} |"
             )
     lines += [
         "",
+        "Peak: the largest normal force from the first wall contact (bounces before the",
+        "lasting one included) to the end of the transition, over the desired. Pre N: the",
+        "largest force on the hand from anything but the wall (the simulator's force plate",
+        "tells them apart) before the touch onset, the first contact lasting 0.2 s.",
+        "",
         "Goals (consistent controller): mean normal-force error < 1 %, standard deviation",
-        "< 5 % of the desired force, first-contact peak < 2x. The paper: error 7 %,",
-        "standard deviation 141 %, an uncontrolled spike at first contact.",
+        "< 5 % of the desired force, first-contact peak < 2x; pre N <= 1 N for every run.",
+        "The paper: error 7 %, standard deviation 141 %, an uncontrolled spike at first",
+        "contact.",
         "",
     ]
     pc = results.get(PAPER_CONDITIONS)
@@ -478,7 +485,7 @@ def main(args=None) -> int:
             )
             trace = report.read_run(run["bag"])
             stats = report.contact_statistics(
-                trace.t, trace.force_wall, desired, win, trace.hand_wall
+                trace.t, trace.force_wall, desired, win, trace.hand_wall, trace.wall_share
             )
             results["runs"][name][mode] = stats | run | extra
             traces[f"{name} target, {MODE_LABELS[mode]}"] = trace

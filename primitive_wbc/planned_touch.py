@@ -59,7 +59,9 @@ class PlannedTouch:
         """JSON-friendly summary."""
         keys = (
             "pre_touch_max_force_n",
+            "other_contact_max_force_n",
             "first_contact_peak_ratio",
+            "first_contact_s",
             "approach_speed_mps",
             "time_to_hold_s",
             "force_mean_error_pct",
@@ -163,7 +165,7 @@ def run_planned_touch(
         model = ctrl.dyn.model
         data = model.createData()
         fid = model.getFrameId(hand)
-        t_log, f_log, p_log, q_log, r_log, w_log = [], [], [], [], [], []
+        t_log, f_log, s_log, p_log, q_log, r_log, w_log = [], [], [], [], [], [], []
         contacts: dict[str, float] = {}
         fallback_at = [float("nan")]
 
@@ -183,6 +185,7 @@ def run_planned_touch(
             pin.framesForwardKinematics(model, data, q)
             t_log.append(t)
             f_log.append(wrenches[hand].force_world.copy())
+            s_log.append(wrenches[hand].plate_force_world.copy())
             p_log.append(data.oMf[fid].translation.copy())
             q_log.append(q.copy())
             r_log.append(ctrl._q_ref.copy())
@@ -226,6 +229,7 @@ def run_planned_touch(
         desired,
         ContactWindow() if window is None else window,
         hand_position_wall=np.asarray(p_log) @ R.T,
+        wall_share=np.asarray(s_log) @ R.T,
     )
     nt = plan.n_transfer
     return PlannedTouch(

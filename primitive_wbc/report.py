@@ -3,7 +3,8 @@
 A bag is read with the ``mcap`` package's reader and its ROS 2 decoder (independent of
 the writer). The hand wrench is published in the hand contact frame; it is rotated to
 the wall's frame with the hand orientation from forward kinematics of the recorded
-joint and base states.
+joint and base states, and so is the wall's share of it (the simulator's force plate:
+what the hand meets elsewhere, on its way, is the rest).
 
 The wall's frame and the statistics are those of :mod:`primitive_wbc.contact_stats`. The
 paper prints world-x components (its F̄x = -10.7 for a desired 10 is the same push with the
@@ -40,6 +41,9 @@ class RunTrace:
     joint_names: list[str]
     q: np.ndarray  # (K, 36) Pinocchio configuration: base pose (m, quaternion), joints (rad)
     hand_wall: np.ndarray | None = None  # (K, 3) m, the hand contact link's origin, wall axes
+    #: (K, 3) N, the wall's share of the hand force (the simulator's force plate,
+    #: ``contacts.plate_wrenches``), wall frame; None: the bag has none (recorded before)
+    wall_share: np.ndarray | None = None
 
 
 def _stamp_s(header) -> float:
@@ -67,7 +71,7 @@ def read_run(bag_dir: Path | str, hand_link: str = robot.HAND_CONTACT_LINK) -> R
     data = model.createData()
     fid = model.getFrameId(hand_link)
     order = None
-    t, qs, forces, hands = [], [], [], []
+    t, qs, forces, hands, shares = [], [], [], [], []
     for m in read_ros2_messages(str(files[0]), topics=[topics.ROBOT_STATE]):
         msg = m.ros_msg
         if order is None:
@@ -78,13 +82,20 @@ def read_run(bag_dir: Path | str, hand_link: str = robot.HAND_CONTACT_LINK) -> R
             raise ValueError(f"{topics.ROBOT_STATE} has no wrench for {hand_link!r}: {contacts}")
         p, o = msg.base.pose.pose.position, msg.base.pose.pose.orientation
         q = np.r_[p.x, p.y, p.z, o.x, o.y, o.z, o.w, np.asarray(msg.joint_state.position)[order]]
-        f = msg.contacts.wrenches[contacts.index(hand_link)].force
+        i = contacts.index(hand_link)
+        f = msg.contacts.wrenches[i].force
         pin.framesForwardKinematics(model, data, q)
-        f_world = data.oMf[fid].rotation @ np.array([f.x, f.y, f.z])  # link -> world axes
+        R = R_WALL_WORLD @ data.oMf[fid].rotation  # link -> wall axes
         t.append(_stamp_s(msg.header))
         qs.append(q)
-        forces.append(R_WALL_WORLD @ f_world)
+        forces.append(R @ np.array([f.x, f.y, f.z]))
         hands.append(R_WALL_WORLD @ data.oMf[fid].translation)
+        plate = getattr(msg.contacts, "plate_wrenches", None)  # absent in older bags
+        if shares is not None and plate and getattr(msg.contacts, "force_plate", "") == "wall":
+            p = plate[i].force
+            shares.append(R @ np.array([p.x, p.y, p.z]))
+        else:
+            shares = None
     if not t:
         raise ValueError(f"{files[0]}: no {topics.ROBOT_STATE} messages")
     by_time = np.argsort(t, kind="stable")
@@ -94,6 +105,7 @@ def read_run(bag_dir: Path | str, hand_link: str = robot.HAND_CONTACT_LINK) -> R
         joint_names=robot.joint_names(model),
         q=np.asarray(qs)[by_time],
         hand_wall=np.asarray(hands)[by_time],
+        wall_share=None if shares is None else np.asarray(shares)[by_time],
     )
 
 

@@ -233,6 +233,8 @@ class SimBridge(Node):
             m.header.frame_id = frame
             m.names = list(w.contact_links)
             m.wrenches = [Wrench() for _ in range(nc)]
+            m.force_plate = w.force_plate
+            m.plate_wrenches = [Wrench() for _ in range(nc if w.force_plate else 0)]
             return m
 
         def field(path):
@@ -297,6 +299,12 @@ class SimBridge(Node):
             lambda m: wrenches6(m.contacts.wrenches),
             6 * nc,
         )
+        if w.force_plate:  # the wall's share of each, the same layout
+            blocks["plate_wrenches"] = (
+                lambda m, value: setattr(m.contacts.plate_wrenches[0].force, "x", value),
+                lambda m: wrenches6(m.contacts.plate_wrenches),
+                6 * nc,
+            )
         blocks["loop.command_stamp"] = (
             lambda m, value: setattr(m.loop.command_stamp, "sec", value),
             lambda m: [m.loop.command_stamp.sec, m.loop.command_stamp.nanosec],
@@ -325,6 +333,8 @@ class SimBridge(Node):
         self._loop_rejected = views["loop.rejected_commands"]
         self._loop_delay[0] = -1  # the initial state: no command applied
         self._wrench_rows = self._raw_state.views["wrenches"].reshape(nc, 6)
+        plate = self._raw_state.views.get("plate_wrenches")
+        self._plate_rows = None if plate is None else plate.reshape(nc, 6)
 
     def publish_state(self) -> None:
         """Publish the current state: ``/robot_state``; every ``clock_every`` steps
@@ -339,7 +349,7 @@ class SimBridge(Node):
         sec, nanosec = divmod(t_ns, 1_000_000_000)
         q, v = self._q, self._v
         w.read_state(q, v)
-        w.contact_wrenches_into(self._wrench_rows)
+        w.contact_wrenches_into(self._wrench_rows, plate_local=self._plate_rows)
         state = self._raw_state
         state.set_stamp(sec, nanosec)
         views = state.views

@@ -25,6 +25,9 @@ Conventions (the same as :mod:`primitive_wbc.topics`)
   PyBullet flips the normal but not the friction directions when it reports a contact
   pair swapped; :func:`_contact_force` corrects it (tests: all contact forces of the
   seated robot sum to m g with zero horizontal part; a known push reads back).
+- The wall is instrumented like a force plate (:data:`FORCE_PLATE`): of every contact
+  link's wrench, the part the wall exerts is reported apart (``plate_*``), so that the
+  hand's wall contact is told from what the hand meets on its way (the seat, a thigh).
 - Torques are clipped to the URDF effort limits (``clip_torque``); the state's ``tau`` is
   the clipped torque, what the joints actually got.
 
@@ -56,7 +59,7 @@ from __future__ import annotations
 
 import logging
 import math
-from dataclasses import dataclass, fields
+from dataclasses import dataclass, field, fields
 from pathlib import Path
 from typing import Any
 
@@ -73,6 +76,9 @@ log = logging.getLogger(__name__)
 MASSLESS_KG = 1e-9
 #: Their inertia, kg m^2.
 MASSLESS_INERTIA = 1e-12
+#: The scene object instrumented like a force plate: its share of every contact link's
+#: wrench is reported apart (the hand's wall contact told from what it meets on the way).
+FORCE_PLATE = "wall"
 
 
 # --------------------------------------------------------------------------------------
@@ -337,6 +343,10 @@ class ContactWrench:
         At least one contact point this step.
     n_points : int
         Number of contact points.
+    plate_force_world, plate_torque_world : np.ndarray, shape (3,)
+        The part of the wrench that the instrumented object (:attr:`SimWorld.force_plate`,
+        the wall) exerts, N and N m about the link frame origin, world axes; the rest is
+        from the other objects (seat, ground). Zero without such an object.
     """
 
     link: str
@@ -346,6 +356,8 @@ class ContactWrench:
     torque_local: np.ndarray
     in_contact: bool
     n_points: int
+    plate_force_world: np.ndarray = field(default_factory=lambda: np.zeros(3))
+    plate_torque_world: np.ndarray = field(default_factory=lambda: np.zeros(3))
 
 
 def _quat_to_matrix(quat_xyzw) -> np.ndarray:
@@ -566,6 +578,10 @@ class SimWorld:
             raise ValueError(f"unknown contact links: {unknown}")
         self.contact_links: list[str] = list(cfg.contact_links)
         self._contact_row = {self.link_index[n]: i for i, n in enumerate(self.contact_links)}
+        #: The object instrumented like a force plate (its share of every contact link's
+        #: wrench is reported apart, :meth:`contact_wrenches_into`): the wall, "" without.
+        self.force_plate: str = FORCE_PLATE if FORCE_PLATE in self.object_ids else ""
+        self._plate_body = self.object_ids.get(self.force_plate)
         unknown = set(cfg.extra_mass) - set(self.link_index)
         if unknown:
             raise ValueError(f"extra_mass: unknown links {sorted(unknown)}")
@@ -824,7 +840,8 @@ class SimWorld:
         out: dict[str, ContactWrench] = {}
         world = np.zeros((len(self.contact_links), 6))
         local = np.zeros((len(self.contact_links), 6))
-        counts = self.contact_wrenches_into(local, world)
+        plate = np.zeros((len(self.contact_links), 6))
+        counts = self.contact_wrenches_into(local, world, plate_world=plate)
         for i, name in enumerate(self.contact_links):
             out[name] = ContactWrench(
                 name,
@@ -834,11 +851,17 @@ class SimWorld:
                 local[i, 3:].copy(),
                 counts[i] > 0,
                 counts[i],
+                plate[i, :3].copy(),
+                plate[i, 3:].copy(),
             )
         return out
 
     def contact_wrenches_into(
-        self, local: np.ndarray, world: np.ndarray | None = None
+        self,
+        local: np.ndarray,
+        world: np.ndarray | None = None,
+        plate_local: np.ndarray | None = None,
+        plate_world: np.ndarray | None = None,
     ) -> list[int]:
         """Write the contact wrenches into preallocated arrays (for the 1 kHz loop).
 
@@ -849,6 +872,10 @@ class SimWorld:
             :attr:`contact_links` entry.
         world : np.ndarray, shape (n_contact_links, 6), optional
             Out: the same in world axes.
+        plate_local, plate_world : np.ndarray, shape (n_contact_links, 6), optional
+            Out: the part of each that the instrumented object (:attr:`force_plate`, the
+            wall) exerts, link frame / world axes (zero without such an object): a force
+            plate's reading, split by link.
 
         Returns
         -------
@@ -871,25 +898,41 @@ class SimWorld:
         if in_contact and in_contact[0] < 0:
             origins[-1] = self._link_origin(-1)
         acc: dict[int, list[float]] = {}
+        plate_body = self._plate_body
         for cp in points:
             link = cp[3]
             a = acc.get(link)
             if a is None:
                 (ox, oy, oz), orn = origins[link]
-                a = acc[link] = [0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0, ox, oy, oz, orn]
+                a = acc[link] = [0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0, ox, oy, oz, orn, None]
             fx, fy, fz = _contact_force(cp)
             px, py, pz = cp[6]
             rx, ry, rz = px - a[7], py - a[8], pz - a[9]
+            mx, my, mz = ry * fz - rz * fy, rz * fx - rx * fz, rx * fy - ry * fx
             a[0] += fx
             a[1] += fy
             a[2] += fz
-            a[3] += ry * fz - rz * fy
-            a[4] += rz * fx - rx * fz
-            a[5] += rx * fy - ry * fx
+            a[3] += mx
+            a[4] += my
+            a[5] += mz
             a[6] += 1
+            if cp[2] == plate_body:  # the instrumented object's share, apart
+                p = a[11]
+                if p is None:
+                    p = a[11] = [0.0] * 6
+                p[0] += fx
+                p[1] += fy
+                p[2] += fz
+                p[3] += mx
+                p[4] += my
+                p[5] += mz
         local[:] = 0.0
         if world is not None:
             world[:] = 0.0
+        if plate_local is not None:
+            plate_local[:] = 0.0
+        if plate_world is not None:
+            plate_world[:] = 0.0
         counts = [0] * len(self.contact_links)
         for link, a in acc.items():
             i = self._contact_row[link]
@@ -901,6 +944,13 @@ class SimWorld:
             local[i, 3:] = _rotate_inverse(qx, qy, qz, qw, a[3], a[4], a[5])
             if world is not None:
                 world[i] = a[:6]
+            p = a[11]
+            if p is not None:
+                if plate_local is not None:
+                    plate_local[i, :3] = _rotate_inverse(qx, qy, qz, qw, p[0], p[1], p[2])
+                    plate_local[i, 3:] = _rotate_inverse(qx, qy, qz, qw, p[3], p[4], p[5])
+                if plate_world is not None:
+                    plate_world[i] = p
         return counts
 
     def clearance(self, link: str, max_distance: float = 0.1) -> float:

@@ -36,16 +36,26 @@ def _fill_odometry(m: Odometry, rng, frame="world", child="pelvis") -> tuple[np.
     return pose, twist
 
 
-def _fill_wrenches(m: ContactWrenches, rng, names) -> np.ndarray:
-    m.header.frame_id = "world"
-    m.names = names
-    values = rng.normal(size=(len(names), 6))
-    m.wrenches = []
+def _wrench_list(values) -> list[Wrench]:
+    out = []
     for row in values:
         w = Wrench()
         w.force.x, w.force.y, w.force.z, w.torque.x, w.torque.y, w.torque.z = row
-        m.wrenches.append(w)
-    return values
+        out.append(w)
+    return out
+
+
+def _fill_wrenches(m: ContactWrenches, rng, names, plate=""):
+    """Random wrenches (len(names), 6) of ``names`` and, with a ``plate`` name, random
+    plate shares (len(names), 6); both returned."""
+    m.header.frame_id = "world"
+    m.names = names
+    values = rng.normal(size=(len(names), 6))
+    m.wrenches = _wrench_list(values)
+    m.force_plate = plate
+    plate_values = rng.normal(size=(len(names) if plate else 0, 6))
+    m.plate_wrenches = _wrench_list(plate_values)
+    return values, plate_values
 
 
 def _counting(reader: CdrReader) -> list[int]:
@@ -90,11 +100,13 @@ def test_odometry_and_contact_wrenches_readers_match_deserialization():
         np.testing.assert_array_equal(got["pose"], pose)
         np.testing.assert_array_equal(got["twist"], twist)
     for names in (["left_ankle_roll_link", "pelvis", "hand"], ["a"], []):
-        msg = ContactWrenches()
-        values = _fill_wrenches(msg, rng, names)
-        got = wrench_reader.read(serialize_message(msg))
-        assert wrench_reader.strings["names"] == names
-        np.testing.assert_array_equal(got["wrenches"].reshape(-1, 6), values)
+        for plate in ("wall", "", "abc"):  # the plate's name of every length mod 4
+            msg = ContactWrenches()
+            values, plate_values = _fill_wrenches(msg, rng, names, plate)
+            got = wrench_reader.read(serialize_message(msg))
+            assert wrench_reader.strings["names"] == names
+            np.testing.assert_array_equal(got["wrenches"].reshape(-1, 6), values)
+            np.testing.assert_array_equal(got["plate_wrenches"].reshape(-1, 6), plate_values)
 
 
 def test_robot_state_written_raw_reads_back_both_ways():
@@ -105,7 +117,8 @@ def test_robot_state_written_raw_reads_back_both_ways():
     template.header.frame_id = "world"
     _fill_joint_state(template.joint_state, rng, names)
     _fill_odometry(template.base, rng)
-    _fill_wrenches(template.contacts, rng, links)
+    _, plate_values = _fill_wrenches(template.contacts, rng, links, plate="wall")
+    template.loop.delay_steps = 7
 
     def first(path):
         *parents, leaf = path.split(".")
@@ -172,6 +185,9 @@ def test_robot_state_written_raw_reads_back_both_ways():
     np.testing.assert_array_equal(got["joint_state.velocity"], template.joint_state.velocity)
     np.testing.assert_array_equal(got["base.pose"], pose)
     np.testing.assert_array_equal(got["contacts.wrenches"], wrenches.reshape(2, 6))
+    np.testing.assert_array_equal(got["contacts.plate_wrenches"], plate_values)
+    # the loop status after it is read at its place
+    assert got["loop.delay_steps"][0] == 7
     assert read_stamp(data) == (42, 7)
 
 

@@ -85,3 +85,33 @@ def test_touch_figures_pre_touch_force_time_to_hold_and_approach_speed():
     assert np.isnan(contact_statistics(t, f, 10.0)["time_to_hold_s"])
     with pytest.raises(ValueError, match="hand_position_wall"):
         contact_statistics(t, f, 10.0, hand_position_wall=p[:, :2])
+
+
+def test_wall_bounces_count_in_the_first_contact_peak_and_other_contacts_before_the_touch():
+    """With the wall's share of the hand force (the simulator's force plate), the PD's first
+    wall contacts that bounce before the lasting one (38 N on the demo's high target) are
+    the first-contact peak, not a force "before the touch"; what the hand meets elsewhere
+    (here 6 N against the seat on the way) is ``pre_touch_max_force_n``. Without the share
+    the bounces counted as pre-touch force."""
+    t, f = _trace()
+    wall = f.copy()
+    bounce = (t >= 0.6) & (t < 0.62)  # 20 ms wall contacts, 0.4 s before the lasting one
+    wall[bounce, 0] = 38.0
+    f[bounce, 0] = 38.0
+    seat = (t >= 0.2) & (t < 0.25)  # the seat's front pushes the hand up on its way
+    f[seat] = [0.0, 0.0, 6.0]
+    total = contact_statistics(t, f, 10.0)
+    assert total["pre_touch_max_force_n"] == pytest.approx(38.0)  # today's reading
+    assert np.isnan(total["other_contact_max_force_n"])
+    s = contact_statistics(t, f, 10.0, wall_share=wall)
+    assert s["contact_time_s"] == pytest.approx(1.0)  # the lasting contact
+    assert s["first_contact_s"] == pytest.approx(0.6)
+    assert s["first_contact_peak_ratio"] == pytest.approx(3.8)
+    assert s["pre_touch_max_force_n"] == pytest.approx(6.0)
+    assert s["other_contact_max_force_n"] == pytest.approx(6.0)
+    np.testing.assert_allclose(s["mean"], total["mean"], atol=1e-12)  # the hold: the wall's
+    # statistics from the onset (settle_s 0): the bounces are still the peak
+    s0 = contact_statistics(t, f, 10.0, ContactWindow(settle_s=0.0), wall_share=wall)
+    assert s0["first_contact_peak_ratio"] == pytest.approx(3.8)
+    with pytest.raises(ValueError, match="wall_share"):
+        contact_statistics(t, f, 10.0, wall_share=wall[:, :2])

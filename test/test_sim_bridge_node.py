@@ -374,12 +374,47 @@ def test_messages_names_and_units(bridge):
         fz += f @ link_rotation(js, base, link)[2]  # world z row of R
     mass = 33.342
     assert fz == pytest.approx(mass * 9.81, rel=0.02)  # N, as in the core test
+    # the wall's share of each (a force plate's reading by link): nothing touches the wall
+    assert msgs[-1].force_plate == "wall"
+    assert len(msgs[-1].plate_wrenches) == len(msgs[-1].names)
+    for w in msgs[-1].plate_wrenches:
+        assert (w.force.x, w.force.y, w.force.z, w.torque.x, w.torque.y, w.torque.z) == (0,) * 6
+
+
+def test_wall_share_of_the_hand_wrench_is_published(bridge):
+    """Joint PD into the reach posture puts the fingertip on the wall: its wrench in
+    /robot_state is all the wall's (``contacts.plate_wrenches``, the same link frame), and
+    no other link gets a wall share. (The split itself, with another object on the hand:
+    test_sim_core.)"""
+    client, _, _ = bridge
+    client.call(client.reset_cli, Trigger.Request())
+    assert client.spin_until(lambda: client.latest_stamp() == 0)
+    ctl = GravityPDClient(robot.REACH_POSTURE)
+    js = client.joint_states[-1]
+    for _ in range(1500):
+        js = client.step(ctl(client, js))
+    t = client.latest_stamp()
+    msgs = client.wrenches
+    assert client.spin_until(lambda: stamp_ns(msgs[-1].header.stamp) == t)
+    m = msgs[-1]
+
+    def six(w):
+        return np.array([w.force.x, w.force.y, w.force.z, w.torque.x, w.torque.y, w.torque.z])
+
+    hand = list(m.names).index(robot.HAND_CONTACT_LINK)
+    total, wall = six(m.wrenches[hand]), six(m.plate_wrenches[hand])
+    assert np.linalg.norm(wall[:3]) > 5.0  # N: the PD presses the fingertip on the wall
+    np.testing.assert_allclose(wall, total, atol=1e-12)
+    for k, w in enumerate(m.plate_wrenches):
+        if k != hand:
+            assert not np.any(six(w)), m.names[k]
 
 
 class GravityPDClient:
     """Gravity compensation + joint PD from the published state (the core's test baseline)."""
 
-    def __init__(self):
+    def __init__(self, target: dict[str, float] | None = None):
+        """PD to the seated posture, or to ``target`` (joint -> rad) on top of it."""
         from sim_bridge_pkg import simulator as sm
 
         self.model = robot.load_pinocchio_model()
@@ -387,8 +422,11 @@ class GravityPDClient:
         q[:3] = SCENE.base_position
         q[6] = 1.0
         q[7:] = robot.posture_vector(JOINTS, SCENE.posture)
-        kp, kd = sm.inertia_capped_gains(self.model, [q], SCENE.dt)
-        self.pd = sm.GravityPD(self.model, q[7:], kp, kd)
+        q_target = q.copy()
+        for name, value in (target or {}).items():
+            q_target[7 + JOINTS.index(name)] = value
+        kp, kd = sm.inertia_capped_gains(self.model, [q, q_target], SCENE.dt)
+        self.pd = sm.GravityPD(self.model, q_target[7:], kp, kd)
         self.sm = sm
         self.last = np.zeros(29)
 
@@ -627,6 +665,9 @@ def test_params_file_standing_scene(graph, tmp_path):
         expected = ["left_ankle_roll_link", "right_ankle_roll_link", "right_hand_contact"]
         assert client.spin_until(lambda: len(client.wrenches) > 0, timeout=10.0)
         assert list(client.wrenches[-1].names) == expected
+        # no wall: no instrumented object, no shares
+        assert client.wrenches[-1].force_plate == ""
+        assert len(client.wrenches[-1].plate_wrenches) == 0
         assert "seat False, wall False" in log.read_text()
     finally:
         client.destroy_node()

@@ -310,6 +310,68 @@ def test_hand_push_reads_back_as_the_pushed_force(world):
     assert touching == {world.link_index[robot.HAND_CONTACT_LINK]}
 
 
+def test_wall_share_is_told_from_another_contact_of_the_hand():
+    """The wall is instrumented like a force plate: of the fingertip's wrench, the part the
+    wall exerts is reported apart (``plate_*``; /robot_state ``contacts.plate_wrenches``).
+    With the fingertip pressed on the wall and a box pressed against it from below (as the
+    seat's front or a thigh would meet the hand on its way), the wall's share is the sum
+    over PyBullet's hand-wall contact points, the rest the box's, both well above 1 N;
+    the seated supports get no wall share. (Before, the one total wrench of the hand could
+    not tell the wall's first contacts from a collision on the way.)"""
+    w = sm.SimWorld(sm.load_scene_config())
+    try:
+        assert w.force_plate == "wall"
+        cid = {"physicsClientId": w._client}
+        ctl = seated_controller(w, robot.REACH_POSTURE)
+        for _ in range(1500):  # PD into the reach posture: the fingertip lands on the wall
+            w.step(ctl(w.state()))
+        hand = w.link_index[robot.HAND_CONTACT_LINK]
+        centre = np.array(pb.getLinkState(w.body, hand, **cid)[4])
+        r = robot.HAND_CONTACT_RADIUS
+        # a thin box under the fingertip, its top 2 mm into the sphere, clear of the wall
+        half = (0.02, 0.03, 0.005)
+        top = centre[2] - r + 0.002
+        box = pb.createMultiBody(
+            0.0,
+            pb.createCollisionShape(pb.GEOM_BOX, halfExtents=half, **cid),
+            -1,
+            [centre[0] - 0.015, centre[1], top - half[2]],
+            **cid,
+        )
+        for _ in range(200):
+            w.step(ctl(w.state()))
+        wall = w.object_ids["wall"]
+
+        def share(body):  # N, world: the force of ``body`` on the fingertip, point by point
+            points = pb.getContactPoints(bodyA=w.body, bodyB=body, linkIndexA=hand, **cid)
+            return np.sum([sm._contact_force(cp) for cp in points], axis=0), len(points)
+
+        (f_wall, n_wall), (f_box, n_box) = share(wall), share(box)
+        assert n_wall and n_box, "the fingertip must touch the wall and the box"
+        assert np.linalg.norm(f_wall) > 1.0 and np.linalg.norm(f_box) > 1.0
+        wr = w.contact_wrenches()
+        tip = wr[robot.HAND_CONTACT_LINK]
+        np.testing.assert_allclose(tip.plate_force_world, f_wall, atol=1e-9)
+        np.testing.assert_allclose(tip.force_world - tip.plate_force_world, f_box, atol=1e-9)
+        assert f_box[2] > 1.0  # the box pushes the fingertip up, the wall back (-x)
+        assert f_wall[0] < -1.0
+        for name, c in wr.items():
+            if name != robot.HAND_CONTACT_LINK:
+                assert not np.any(c.plate_force_world), name
+        # the link-frame rows (what /robot_state carries) are the same shares, rotated
+        n = len(w.contact_links)
+        local, plate_local, plate_world = np.zeros((n, 6)), np.zeros((n, 6)), np.zeros((n, 6))
+        w.contact_wrenches_into(local, plate_local=plate_local, plate_world=plate_world)
+        i = w.contact_links.index(robot.HAND_CONTACT_LINK)
+        R = np.array(pb.getMatrixFromQuaternion(pb.getLinkState(w.body, hand, **cid)[5]))
+        R = R.reshape(3, 3)
+        np.testing.assert_allclose(R @ plate_local[i, :3], f_wall, atol=1e-9)
+        np.testing.assert_allclose(R @ plate_local[i, 3:], plate_world[i, 3:], atol=1e-9)
+        np.testing.assert_allclose(R @ (local[i, :3] - plate_local[i, :3]), f_box, atol=1e-9)
+    finally:
+        w.close()
+
+
 def test_scene_config_from_params_round_trip():
     cfg = sm.load_scene_config()
     assert cfg.wall.x == pytest.approx(0.63)

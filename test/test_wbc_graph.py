@@ -111,6 +111,11 @@ def test_consistent_holds_10_N_on_the_wall_across_processes(tmp_path, extra_mass
     stats = contact_statistics(trace.t, trace.force_wall, 10.0)
     print(name, {k: stats[k] for k in stats if k.startswith(("force", "first"))})  # pytest -s
     assert stats["contact"], "the hand never touched the wall"
+    # the bag carries the wall's share of the hand force (the force plate): the scripted
+    # reach meets nothing but the wall, so it is all of it
+    assert trace.wall_share is not None
+    assert np.abs(trace.wall_share[:, 0]).max() > 5.0  # N
+    np.testing.assert_allclose(trace.wall_share, trace.force_wall, atol=1e-9)
     assert _diagnostics_fallbacks(graph.bag_path) == 0
     _assert_lockstep(graph.bag_path)
     if extra_mass == 0.0:

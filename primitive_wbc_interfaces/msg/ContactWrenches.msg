@@ -8,3 +8,9 @@
 std_msgs/Header header
 string[] names
 geometry_msgs/Wrench[] wrenches
+# One object of the scene is instrumented like a force plate (sim_bridge: the wall), named
+# force_plate; plate_wrenches[i] is the part of wrenches[i] that this object exerts on
+# link names[i] (same reference point and frame). wrenches[i] - plate_wrenches[i] is what
+# the link meets elsewhere (the seat, the ground). Both empty: no instrumented object.
+string force_plate
+geometry_msgs/Wrench[] plate_wrenches
