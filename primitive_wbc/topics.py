@@ -15,7 +15,9 @@ Conventions
 - Contact wrenches (``primitive_wbc_interfaces/ContactWrenches``, all contact links in one
   message): per link, the total wrench the environment exerts on it, N and N m, about the
   origin of the link's frame and expressed in that frame (the convention of a
-  ``WrenchStamped`` whose ``header.frame_id`` is the link).
+  ``WrenchStamped`` whose ``header.frame_id`` is the link); and the part of it that the
+  wall exerts (``plate_wrenches``: the wall is instrumented like a force plate,
+  ``force_plate``), so the hand's wall contact is told from what it meets on its way.
 - Rates: per 1 ms step sim_bridge publishes ``/clock`` and ``/robot_state`` (everything a
   controller reads: joints, base, contact wrenches, one message), and every
   ``standard_topics_every`` steps (10: 100 Hz) the standard ``/joint_states`` and

@@ -3,8 +3,9 @@
 Publishes (names and conventions from :mod:`primitive_wbc.topics`), in this order per step:
 ``/clock``, ``/base_state`` (nav_msgs/Odometry: pelvis frame pose in ``world``, twist in the
 pelvis frame), ``/contact_wrenches`` (primitive_wbc_interfaces/ContactWrenches: every
-contact link's wrench in its link frame), then ``/joint_states`` LAST (position rad,
-velocity rad/s, effort = the torque applied in the step, N m), so a controller that ticks on
+contact link's wrench in its link frame, and the wall's share of each), then
+``/joint_states`` LAST (position rad, velocity rad/s, effort = the torque applied in the
+step, N m), so a controller that ticks on
 ``/joint_states`` has everything of that step. ``/robot_description`` (std_msgs/String)
 is transient local.
 
