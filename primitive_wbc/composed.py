@@ -52,6 +52,12 @@ subscription in this process would double the events the executor must take per 
 takes one per step). On a stop the recorder closes last: the two nodes are done, what other
 processes sent is drained, the bag is closed.
 
+The loop's thread keeps its CPU to itself: when the process is placed on some CPUs (the
+bring-up puts it on one) and others exist, every other thread of the process (DDS's receive,
+event and discovery threads, rclpy's) is moved to the others as the loop starts
+(:func:`~primitive_wbc.node_utils.isolate_calling_thread`): the lock-step never waits for
+them, and their wake-ups would only preempt a step.
+
 ``step_mode: realtime``: the bridge steps every ``dt`` of wall time, and the controller
 answers each new state at once; the command for state k is applied in the step after it,
 scheduled ``dt`` after the step that produced state k. ``--timing PATH`` writes, per step,
@@ -75,7 +81,7 @@ import numpy as np
 import rclpy
 
 from primitive_wbc import topics
-from primitive_wbc.node_utils import LazyPublisher
+from primitive_wbc.node_utils import LazyPublisher, isolate_calling_thread
 from primitive_wbc.recorder_node import RecorderNode, format_counts
 from sim_bridge_pkg.sim_bridge_node import SimBridge
 from wbc_controller_pkg.torque_controller_node import TorqueControllerNode
@@ -200,6 +206,12 @@ class ComposedLoop:
     def run(self, executor) -> None:
         """Spin until shutdown (lock-step or real time, the bridge's ``step_mode``)."""
         self._executor = getattr(executor, "_executor", executor)  # for the recorder's drain
+        mine, others, moved = isolate_calling_thread()
+        if moved:
+            self.bridge.get_logger().info(
+                f"the loop's thread alone on CPU {sorted(mine)}: {moved} other threads "
+                f"(DDS, rclpy) moved to {sorted(others)}"
+            )
         if self.bridge.step_mode == "lockstep":
             self._run_lockstep(executor)
         else:

@@ -271,7 +271,8 @@ class LazyPublisher:
 def isolate_calling_thread() -> tuple[set[int], set[int], int]:
     """Leave the calling thread's CPUs to it: move every other thread of this process (DDS's
     receive, event and discovery threads, rclpy's, the executor's) to the machine's other
-    CPUs, when the process is placed on some and others exist (Linux).
+    CPUs, when the process is placed on some and others exist (Linux). The composed loop
+    calls it as it starts (:mod:`primitive_wbc.composed`).
 
     What a real-time process does for its control thread: the composed loop's lock-step
     never waits for DDS, so those threads' wake-ups (a message of another process for the

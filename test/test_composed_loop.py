@@ -10,7 +10,9 @@ SIGINT stops it cleanly.
 
 from __future__ import annotations
 
+import os
 import subprocess
+import sys
 import time
 from pathlib import Path
 
@@ -256,3 +258,30 @@ def test_recorder_in_the_loop_process_writes_the_loop_topics_directly(tmp_path):
     summary = read_summary(bag)
     assert summary.counts()[topics.ROBOT_STATE] == len(states)
     assert summary.counts()[topics.CLOCK] > 0 and summary.counts()[topics.JOINT_STATES] > 0
+
+
+ISOLATE = """
+import os, threading, time
+from primitive_wbc.node_utils import isolate_calling_thread
+os.sched_setaffinity(0, {0})
+stop = threading.Event()
+threads = [threading.Thread(target=stop.wait) for _ in range(3)]
+for t in threads:
+    t.start()
+mine, others, moved = isolate_calling_thread()
+after = [sorted(os.sched_getaffinity(t.native_id)) for t in threads]
+stop.set()
+print((sorted(mine), sorted(others), moved, after, sorted(os.sched_getaffinity(0))))
+"""
+
+
+@pytest.mark.skipif(len(os.sched_getaffinity(0)) < 2, reason="needs two CPUs")
+def test_loop_thread_keeps_its_cpu_to_itself():
+    """isolate_calling_thread (the composed loop, as it starts): the caller stays where it is,
+    every other thread of the process goes to the other CPUs."""
+    out = subprocess.run([sys.executable, "-c", ISOLATE], capture_output=True, text=True)
+    assert out.returncode == 0, out.stderr
+    mine, others, moved, after, caller = eval(out.stdout)  # noqa: S307 (our own output)
+    assert mine == [0] and caller == [0] and 0 not in others and others
+    assert moved >= 3
+    assert after == [others] * 3

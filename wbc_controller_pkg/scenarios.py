@@ -202,6 +202,10 @@ def run_closed_loop(
 ) -> ClosedLoopLog:
     """Run ``duration`` s of sim time: per 1 ms step, controller.update then world.step.
 
+    The controller reads the contact wrenches as on the graph: link-frame rows of
+    ``/robot_state``'s contacts (``wrench_frame="local"``), so the in-process tick is the
+    graph's tick (``bench/bench_graph.py`` compares the two).
+
     The trajectory (if any) is handed to the controller at ``trajectory_start`` s.
     """
     n = int(round(duration / world.dt))
@@ -223,6 +227,16 @@ def run_closed_loop(
     log_tick = np.zeros(n)
     q = np.zeros(world.nq)
     v = np.zeros(world.nv)
+    # the measured wrenches as the graph's controller gets them (/robot_state's contacts):
+    # link frame, one row per configured contact, rotated to world axes inside the tick
+    links = list(world.contact_links)
+    local_all = np.zeros((len(links), 6))
+    world_all = np.zeros((len(links), 6))  # for the logs
+    measured = np.zeros((len(cfg.contacts), 6))
+    ours = np.array([i for i, c in enumerate(cfg.contacts) if c.link in links], dtype=int)
+    theirs = np.array([links.index(c.link) for c in cfg.contacts if c.link in links], dtype=int)
+    hand_row = links.index(hand) if hand in links else None
+    support_rows = [(j, links.index(name)) for j, name in enumerate(supports) if name in links]
     hand_slice = controller.hand_slice
     started = trajectory is None
     t_wall = time.perf_counter()
@@ -232,21 +246,23 @@ def run_closed_loop(
         if not started and t >= trajectory_start - 1e-9:
             controller.set_trajectory(trajectory, t)
             started = True
-        wrenches = world.contact_wrenches()
-        tau = controller.update(t, q, v, wrenches)
+        world.contact_wrenches_into(local_all, world_all)
+        measured[ours] = local_all[theirs]
+        tau = controller.update(t, q, v, measured, wrench_frame="local")
         world.step(tau)
         log_t[k] = t
         if record:
             log_q[k] = q
             log_tau[k] = tau
         if hand:
-            log_f[k] = wrenches[hand].force_world
+            if hand_row is None:
+                raise KeyError(f"the hand {hand!r} is not a contact link of the world")
+            log_f[k] = world_all[hand_row, :3]
             if hand_slice is not None:
                 log_fc[k] = controller.F_cmd[hand_slice][:3]
         log_s[k] = controller.stats.hand_blend
-        for j, name in enumerate(supports):
-            w = wrenches.get(name)
-            log_sup[k, j] = w.force_world[2] if w is not None else 0.0
+        for j, row in support_rows:
+            log_sup[k, j] = world_all[row, 2]
         log_sup_cmd[k] = controller.F_qp[sup_z]
         log_tick[k] = controller.stats.tick_us
     wall = time.perf_counter() - t_wall
