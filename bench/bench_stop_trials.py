@@ -1,7 +1,7 @@
 """Issue 10's one-off freeze: bring-ups stopped the way it happened, in a loop.
 
-Each trial starts the graph (recorder + the lock-step pair, ``--layout`` composed or
-separate; no primitive_server), lets the world run ``--run-s`` s of wall time, sends the
+Each trial starts the graph (the recorder as a process of its own + the lock-step pair,
+``--layout`` composed or separate), lets the world run ``--run-s`` s of wall time, sends the
 recorder SIGINT, watches the other processes for ``--watch-s`` s (alive, state, CPU time),
 then stops them one at a time in reverse start order as :meth:`Graph.stop` does (SIGINT,
 ``--grace`` s, SIGTERM, 5 s, SIGKILL), taking a ``py-spy dump --native`` of any process still
@@ -108,7 +108,15 @@ def stop_one(p, grace: float, dump_dir: Path, tag: str) -> dict:
 def trial(k: int, ns, work: Path) -> dict:
     tag = f"t{k:02d}"
     log_dir = work / tag
-    specs = default_specs(work / "bags", tag, pin=ns.cpu in ("pinned", "busy0"), layout=ns.layout)
+    # the recorder a process of its own (the freeze came when it was stopped first); the
+    # composed layout's default keeps it in the loop's process, where there is none to stop
+    specs = default_specs(
+        work / "bags",
+        tag,
+        pin=ns.cpu in ("pinned", "busy0"),
+        layout=ns.layout,
+        recorder="process",
+    )
     if ns.loop_cpu is not None and ns.cpu in ("pinned", "busy0"):  # a placement of one's own
         rest = tuple(c for c in sorted(os.sched_getaffinity(0)) if c != ns.loop_cpu)
         loop = {"loop", "sim_bridge", "torque_controller"}
