@@ -105,15 +105,33 @@ def _compressor(compression: str):
 
 
 class _Chunk:
-    """The chunk being filled: its records and, per channel, (log_time, offset) pairs."""
+    """The chunk being filled: its records (the first ``n`` bytes of ``buf``) and, per
+    channel, (log_time, offset) pairs.
 
-    __slots__ = ("buf", "index", "start", "end")
+    ``buf`` is allocated once at the chunk size and reused (the writer thread hands it back
+    once written): grown record by record, a ``bytearray`` is reallocated at every ~12 % of
+    growth, ~50 times per 1 MB chunk, each time possibly copying what it holds, on the
+    loop's thread. (What the in-loop recorder does cost the composed loop's tick p99 is the
+    writer thread's compressing and writing on the other CPU: 1.01-1.07 x the in-process
+    tick with it stubbed out, 1.18-1.24 x with it, same process, interleaved; this buffer
+    changed neither.)
+    """
 
-    def __init__(self) -> None:
-        self.buf = bytearray()
+    __slots__ = ("buf", "n", "index", "start", "end")
+
+    def __init__(self, buf: bytearray) -> None:
+        self.buf = buf
+        self.n = 0
         self.index: dict[int, array] = {}
         self.start = -1
         self.end = 0
+
+    def append(self, data) -> None:
+        end = self.n + len(data)
+        if end > len(self.buf):  # a record larger than the room left (a trajectory)
+            self.buf.extend(bytes(end - len(self.buf)))
+        self.buf[self.n : end] = data
+        self.n = end
 
 
 class McapWriter:
@@ -138,7 +156,9 @@ class McapWriter:
         self._compression = compression
         self._stream = stream
         self._chunk_size = int(chunk_size)
-        self._chunk = _Chunk()
+        #: chunk buffers written and handed back by the writer thread, for reuse
+        self._free: queue.SimpleQueue = queue.SimpleQueue()
+        self._chunk = _Chunk(self._new_buffer())
         self._schemas: list[bytes] = []  # Schema records, for the summary
         self._channels: list[bytes] = []  # Channel records, for the summary
         self._channel_counts: dict[int, int] = {}
@@ -176,7 +196,7 @@ class McapWriter:
             + bytes(data),
         )
         self._schemas.append(rec)
-        self._chunk.buf += rec
+        self._chunk.append(rec)
         return sid
 
     def register_channel(
@@ -193,7 +213,7 @@ class McapWriter:
         )
         self._channels.append(rec)
         self._channel_counts[cid] = 0
-        self._chunk.buf += rec
+        self._chunk.append(rec)
         return cid
 
     def add_message(
@@ -201,9 +221,14 @@ class McapWriter:
     ) -> None:
         """Append one Message record to the current chunk (closed once full)."""
         chunk = self._chunk
+        offset = chunk.n
+        end = offset + _MESSAGE_HEAD.size + len(data)
         buf = chunk.buf
-        offset = len(buf)
-        buf += _MESSAGE_HEAD.pack(
+        if end > len(buf):  # a message larger than the room left (a trajectory)
+            buf.extend(bytes(end - len(buf)))
+        _MESSAGE_HEAD.pack_into(
+            buf,
+            offset,
             OP_MESSAGE,
             _MESSAGE_FIELDS + len(data),
             channel_id,
@@ -211,7 +236,8 @@ class McapWriter:
             log_time,
             publish_time,
         )
-        buf += data
+        buf[offset + _MESSAGE_HEAD.size : end] = data
+        chunk.n = end
         index = chunk.index.get(channel_id)
         if index is None:
             index = chunk.index[channel_id] = array("Q")
@@ -223,7 +249,7 @@ class McapWriter:
             chunk.end = log_time
         self._channel_counts[channel_id] += 1
         self._n_messages += 1
-        if len(buf) >= self._chunk_size:
+        if end >= self._chunk_size:
             self._close_chunk()
 
     def flush(self) -> None:
@@ -308,7 +334,7 @@ class McapWriter:
 
     def _close_chunk(self) -> None:
         chunk = self._chunk
-        if not chunk.buf:
+        if not chunk.n:
             return
         if chunk.index:  # a chunk of schema / channel records only keeps no times
             if self._start < 0 or chunk.start < self._start:
@@ -316,10 +342,18 @@ class McapWriter:
             self._end = max(self._end, chunk.end)
         else:
             chunk.start = chunk.end = 0
-        self._chunk = _Chunk()
+        self._chunk = _Chunk(self._new_buffer())
         if self._error is not None:  # the writer thread failed: finish() raises it
             return
         self._queue.put(chunk)
+
+    def _new_buffer(self) -> bytearray:
+        """A chunk buffer: one the writer thread is done with, or a new one (the chunk
+        size and room for the record that closes it)."""
+        try:
+            return self._free.get_nowait()
+        except queue.Empty:
+            return bytearray(self._chunk_size + 64 * 1024)
 
     # ---- the writer thread ----------------------------------------------------------
     def _write(self, data: bytes) -> None:
@@ -343,7 +377,7 @@ class McapWriter:
                 self._queue.task_done()
 
     def _write_chunk(self, chunk: _Chunk) -> None:
-        raw = chunk.buf  # no longer written to: compressed and checked in place
+        raw = memoryview(chunk.buf)[: chunk.n]  # no longer written to: used in place
         compressed = self._compress(raw)
         start = self._offset
         head = struct.pack("<QQQI", chunk.start, chunk.end, len(raw), zlib.crc32(raw)) + _string(
@@ -376,3 +410,5 @@ class McapWriter:
             )
         )
         self._n_chunks += 1
+        raw.release()  # (a bytearray with a view on it cannot grow)
+        self._free.put(chunk.buf)  # back to the caller's thread, for a later chunk

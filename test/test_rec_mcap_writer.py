@@ -119,3 +119,25 @@ def test_the_writer_thread_leaves_the_loops_cpu():
         os.sched_setaffinity(0, before)
     assert loop_cpu not in placed and placed <= set(range(os.cpu_count()))
     assert os.sched_getaffinity(0) == before
+
+
+def test_messages_larger_than_a_chunk_and_reused_buffers():
+    """Chunk buffers are allocated once at the chunk size and reused once written: a message
+    larger than the room left grows the buffer, and no byte of an earlier chunk (a larger
+    one, written into the same buffer) leaks into a later one."""
+    out = io.BytesIO()
+    w = McapWriter(out, chunk_size=4096, compression="zstd")
+    w.start("ros2", "test")
+    sid = w.register_schema("std_msgs/msg/String", "ros2msg", b"string data")
+    a = w.register_channel("/a", "cdr", sid, {})
+    sent = []
+    for k in range(400):
+        size = 300_000 if k % 37 == 5 else 40 + (k * 97) % 3000  # 300 kB: > 4 kB + 64 kB
+        data = bytes([(k * 7) % 256]) * size
+        w.add_message(a, 1_000_000 * k, data, 1_000_000 * k)
+        sent.append(data)
+    w.finish()
+    reader = make_reader(io.BytesIO(out.getvalue()), validate_crcs=True)
+    got = [m.data for _, _, m in reader.iter_messages(log_time_order=True)]
+    assert got == sent
+    assert reader.get_summary().statistics.chunk_count > 100
