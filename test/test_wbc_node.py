@@ -377,9 +377,13 @@ def test_restarted_controller_does_not_replay_a_trajectory_that_ended(graph):
     assert spin_until(ex, lambda: restarted() and restarted()[-1].ticks > 300, WALL_LIMIT), (
         f"the restarted controller did not run; logs in {logdir}"
     )
+    # the latched trajectory reaches the new controller when DDS has matched the two (beside
+    # two busy loops once more than 300 ticks after its start): wait for its decision
+    refusal = "refused to replay a trajectory that ended at 0.700 s"
+    log = logdir / "ctrl2.log"
+    assert spin_until(ex, lambda: refusal in log.read_text(), WALL_LIMIT), log.read_text()
+    spin_until(ex, lambda: False, 0.5)  # diagnostics after the decision
     new = restarted()
     assert all(d.trajectory_time_s == -1.0 for d in new)  # holding, no trajectory
     assert new[-1].fallbacks == 0 and new[-1].tracking_error_max_rad < 0.35
-    text = (logdir / "ctrl2.log").read_text()
-    assert "refused to replay a trajectory that ended at 0.700 s" in text
     node.destroy_publisher(pub)
