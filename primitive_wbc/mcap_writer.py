@@ -32,23 +32,6 @@ from typing import BinaryIO
 MAGIC = b"\x89MCAP0\r\n"
 
 
-def _leave_the_callers_cpus() -> None:
-    """Run the calling thread (the writer thread, at its start) on the machine's CPUs that
-    its process is not placed on, if it is placed on some and others exist: the bring-up
-    holds the 1 kHz loop (and its in-process recorder) to one CPU, and the compression of a
-    full chunk there preempted the loop's step. Nothing changes where the process may use
-    every CPU or the system refuses (a cpuset without the others)."""
-    import os
-
-    try:
-        mine = os.sched_getaffinity(0)  # inherited from the creating thread
-        others = set(range(os.cpu_count() or 0)) - mine
-        if others:
-            os.sched_setaffinity(0, others)  # 0: the calling thread only
-    except (AttributeError, OSError):  # not Linux, or not allowed
-        pass
-
-
 # record opcodes (spec: "Records")
 OP_HEADER = 0x01
 OP_FOOTER = 0x02
@@ -362,7 +345,6 @@ class McapWriter:
         self._offset += len(data)
 
     def _run(self) -> None:
-        _leave_the_callers_cpus()
         while True:
             chunk = self._queue.get()
             try:

@@ -272,7 +272,9 @@ def isolate_calling_thread() -> tuple[set[int], set[int], int]:
     """Leave the calling thread's CPUs to it: move every other thread of this process (DDS's
     receive, event and discovery threads, rclpy's, the executor's) to the machine's other
     CPUs, when the process is placed on some and others exist (Linux). The composed loop
-    calls it as it starts (:mod:`primitive_wbc.composed`).
+    calls it as it starts (:mod:`primitive_wbc.composed`); its in-process recorder's MCAP
+    writer thread leaves the loop's CPU this way (a writer that placed itself on "the other
+    CPUs" went, in a recorder process of its own, onto the lock-step pair's CPU).
 
     What a real-time process does for its control thread: the composed loop's lock-step
     never waits for DDS, so those threads' wake-ups (a message of another process for the

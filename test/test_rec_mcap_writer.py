@@ -99,26 +99,42 @@ def test_a_failing_stream_is_raised_by_finish():
         w.finish()
 
 
-@pytest.mark.skipif(len(os.sched_getaffinity(0)) < 2, reason="needs two CPUs")
-def test_the_writer_thread_leaves_the_loops_cpu():
-    """Started by a thread held to one CPU (the bring-up's loop), the writer thread runs on
-    the others: the compression of a full chunk does not preempt the 1 kHz step."""
+def _writer_thread_cpus(placed_on: set[int], isolate: bool) -> set[int]:
+    """The CPUs of a writer thread started by this thread held to ``placed_on``, after the
+    composed loop's :func:`isolate_calling_thread` if ``isolate``."""
+    from primitive_wbc.node_utils import isolate_calling_thread
+
     before = os.sched_getaffinity(0)
-    loop_cpu = min(before)
     try:
-        os.sched_setaffinity(0, {loop_cpu})
+        os.sched_setaffinity(0, placed_on)
         w = McapWriter(io.BytesIO(), chunk_size=1024, compression="zstd")
         w.start("ros2", "test")
+        if isolate:
+            isolate_calling_thread()
         c = w.register_channel("/a", "cdr", 0, {})
-        for k in range(20):  # chunks for the thread: it placed itself before the first
+        for k in range(20):  # chunks for the thread
             w.add_message(c, k, bytes(200), k)
         w.flush()
         placed = os.sched_getaffinity(w._thread.native_id)
         w.finish()
     finally:
         os.sched_setaffinity(0, before)
-    assert loop_cpu not in placed and placed <= set(range(os.cpu_count()))
     assert os.sched_getaffinity(0) == before
+    return placed
+
+
+@pytest.mark.skipif(len(os.sched_getaffinity(0)) < 2, reason="needs two CPUs")
+def test_the_writer_thread_leaves_the_loops_cpu():
+    """Started in the composed loop's process (held to one CPU by the bring-up), the writer
+    thread runs on the others once the loop has isolated its thread: the compression of a
+    full chunk does not preempt the 1 kHz step. In a recorder process of its own (placed on
+    the CPUs the loop is not on) it stays where its process is."""
+    cpus = sorted(os.sched_getaffinity(0))
+    loop_cpu = cpus[0]
+    placed = _writer_thread_cpus({loop_cpu}, isolate=True)
+    assert loop_cpu not in placed and placed <= set(range(os.cpu_count()))
+    recorder_cpus = set(cpus[1:])
+    assert _writer_thread_cpus(recorder_cpus, isolate=False) == recorder_cpus
 
 
 def test_messages_larger_than_a_chunk_and_reused_buffers():
