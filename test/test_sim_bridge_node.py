@@ -61,6 +61,16 @@ def stop_bridge(proc: subprocess.Popen) -> int:
     return stop_process(proc)
 
 
+def _decoded_view(name: str) -> property:
+    """A Client's view of the states taken, each deserialized at its first read."""
+
+    def get(self):
+        self._decoded()
+        return getattr(self, name)
+
+    return property(get)
+
+
 class Client(Node):
     """Test-side node: records every message of the bridge, sends commands, calls services."""
 
@@ -106,30 +116,11 @@ class Client(Node):
             self._base_by_stamp[stamp_ns(m.header.stamp)] = m.base
             self._wrenches.append(m.contacts)
 
-    @property
-    def joint_states(self) -> list[JointState]:
-        self._decoded()
-        return self._joint_states
-
-    @property
-    def loop(self) -> list:
-        self._decoded()
-        return self._loop
-
-    @property
-    def base(self) -> list[Odometry]:
-        self._decoded()
-        return self._base
-
-    @property
-    def base_by_stamp(self) -> dict[int, Odometry]:
-        self._decoded()
-        return self._base_by_stamp
-
-    @property
-    def wrenches(self) -> list[ContactWrenches]:
-        self._decoded()
-        return self._wrenches
+    joint_states = _decoded_view("_joint_states")
+    loop = _decoded_view("_loop")
+    base = _decoded_view("_base")
+    base_by_stamp = _decoded_view("_base_by_stamp")
+    wrenches = _decoded_view("_wrenches")
 
     def clock_callback(self, m):
         self.clock.append(stamp_ns(m.clock))

@@ -64,7 +64,7 @@ from __future__ import annotations
 import logging
 import math
 import time
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field, replace
 from typing import Any
 
@@ -105,6 +105,22 @@ def wrench_vector(w: Any) -> np.ndarray:
     if arr.shape != (6,):
         raise ValueError(f"wrench must have 3 or 6 components, got {arr.shape}")
     return arr
+
+
+def contact_rows(ours: Sequence[str], links: Sequence[str]) -> tuple[np.ndarray, np.ndarray]:
+    """Where a source's per-link wrench rows (``links``: ``/robot_state``'s contacts, the
+    simulator's contact links) go among ours (``ours``: the configured contacts, in order).
+
+    Returns
+    -------
+    (rows of ours, rows of the source): ``measured[ours_rows] = source[source_rows]``; a
+    configured contact the source does not name keeps its row untouched.
+    """
+    index = {name: i for i, name in enumerate(links)}
+    return (
+        np.array([i for i, k in enumerate(ours) if k in index], dtype=int),
+        np.array([index[k] for k in ours if k in index], dtype=int),
+    )
 
 
 @dataclass

@@ -26,7 +26,7 @@ import numpy as np
 from primitive_wbc import robot
 from primitive_wbc.contact_stats import ContactWindow, contact_statistics, wall_frame
 from wbc_controller_pkg.config import ControllerConfig, load_controller_config
-from wbc_controller_pkg.controller import WholeBodyController
+from wbc_controller_pkg.controller import WholeBodyController, contact_rows
 from wbc_controller_pkg.reference import QuinticTrajectory
 
 log = logging.getLogger(__name__)
@@ -233,8 +233,7 @@ def run_closed_loop(
     local_all = np.zeros((len(links), 6))
     world_all = np.zeros((len(links), 6))  # for the logs
     measured = np.zeros((len(cfg.contacts), 6))
-    ours = np.array([i for i, c in enumerate(cfg.contacts) if c.link in links], dtype=int)
-    theirs = np.array([links.index(c.link) for c in cfg.contacts if c.link in links], dtype=int)
+    ours, theirs = contact_rows([c.link for c in cfg.contacts], links)
     hand_row = links.index(hand) if hand in links else None
     support_rows = [(j, links.index(name)) for j, name in enumerate(supports) if name in links]
     hand_slice = controller.hand_slice

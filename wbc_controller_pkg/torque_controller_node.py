@@ -52,7 +52,7 @@ from primitive_wbc.cdr import CdrReader, RawMessage, read_stamp
 from primitive_wbc.node_utils import LATCHED_QOS, STREAM_QOS, declare_schema, spin_node
 from primitive_wbc_interfaces.msg import ContactDiagnostics, ControllerDiagnostics, RobotState
 from wbc_controller_pkg.config import SCHEMA, ControllerConfig
-from wbc_controller_pkg.controller import WholeBodyController
+from wbc_controller_pkg.controller import WholeBodyController, contact_rows
 from wbc_controller_pkg.reference import QuinticTrajectory
 
 #: Seconds (wall) after which a re-published state is answered again.
@@ -558,12 +558,10 @@ class TorqueControllerNode(Node):
         if len(set(perm.tolist())) != len(self.joint_names) or len(perm) != len(joints):
             return "joint_state must name every joint once"
         self._perm = perm
-        index = {name: i for i, name in enumerate(links)}
         ours = [c.link for c in self.cfg.contacts]
-        self._rows_ours = np.array([i for i, k in enumerate(ours) if k in index], dtype=int)
-        self._rows_msg = np.array([index[k] for k in ours if k in index], dtype=int)
+        self._rows_ours, self._rows_msg = contact_rows(ours, links)
         self._wrench[:] = 0.0
-        missing = [k for k in ours if k not in index]
+        missing = [k for k in ours if k not in links]
         if missing:
             self.get_logger().warning(f"/robot_state has no contact wrench for {missing}")
         return None
