@@ -63,6 +63,7 @@ class CommandCounter(Node):
     def __init__(self) -> None:
         super().__init__("shutdown_test")
         self.commands = 0
+        self.last_command = time.monotonic()
         self.create_subscription(
             JointState, topics.JOINT_COMMAND, self.command_callback, STREAM_QOS
         )
@@ -71,6 +72,14 @@ class CommandCounter(Node):
 
     def command_callback(self, msg: JointState) -> None:
         self.commands += 1
+        self.last_command = time.monotonic()
+
+    def drain(self, quiet: float = 0.5, timeout: float = 30.0) -> None:
+        """Take what a stopped controller left in the reader's queue: until no command came
+        for ``quiet`` s. Counted after the next start, those made it look busy already (the
+        SIGINT then reached the new process while it was still importing site: exit 1)."""
+        self.last_command = time.monotonic()
+        self.spin_until(lambda: time.monotonic() - self.last_command > quiet, timeout)
 
     def spin_until(self, pred, timeout: float) -> bool:
         deadline = time.monotonic() + timeout
@@ -96,6 +105,7 @@ def flood(tmp_path_factory):
 
 def test_busy_controller_stops_on_sigint_without_fatal(flood, tmp_path):
     for i in range(STOPS):
+        flood.drain()
         log = tmp_path / f"controller_{i}.log"
         with open(log, "w") as out:
             proc = subprocess.Popen(
@@ -106,8 +116,12 @@ def test_busy_controller_stops_on_sigint_without_fatal(flood, tmp_path):
             )
         try:
             before = flood.commands
+            # its own commands only: the log says the node is up (the model is built), and
+            # the count starts after the last process's queued commands were taken
             ticking = flood.spin_until(
-                lambda b=before: flood.commands - b >= TICKS_BEFORE_STOP, START_TIMEOUT
+                lambda b=before: flood.commands - b >= TICKS_BEFORE_STOP
+                and "torque_controller: mode" in log.read_text(),
+                START_TIMEOUT,
             )
             assert ticking, f"stop {i}: controller never answered\n{log.read_text()[-3000:]}"
             status = stop_process(proc, timeout=20.0)
