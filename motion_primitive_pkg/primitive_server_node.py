@@ -36,7 +36,7 @@ from builtin_interfaces.msg import Duration
 from nav_msgs.msg import Odometry
 from rcl_interfaces.msg import SetParametersResult
 from rclpy.node import Node
-from rclpy.qos import QoSProfile
+from rclpy.qos import DurabilityPolicy, QoSProfile
 from rclpy.serialization import deserialize_message
 from rclpy.service_introspection import ServiceIntrospectionState
 from rosgraph_msgs.msg import Clock
@@ -168,9 +168,14 @@ class PrimitiveServer(Node):
             ),
         ]
         if bool(p.get("introspection", True)):
+            # transient local: a recorder that matches the event writer after a call (DDS's
+            # discovery is asynchronous; beside two busy loops a request made right after the
+            # bring-up came before the match and only its response was in the bag) still
+            # receives the call's request and response, from the last 100 events kept
+            events = QoSProfile(depth=100, durability=DurabilityPolicy.TRANSIENT_LOCAL)
             for srv in self._primitive_services:
                 srv.configure_introspection(
-                    self.get_clock(), QoSProfile(depth=100), ServiceIntrospectionState.CONTENTS
+                    self.get_clock(), events, ServiceIntrospectionState.CONTENTS
                 )
 
     # ------------------------------------------------------------------ parameters

@@ -89,12 +89,12 @@ GRAPH_PRESET = ",".join(
         f"{topics.JOINT_COMMAND}=sensor_msgs/msg/JointState",
         f"{topics.REFERENCE_TRAJECTORY}=trajectory_msgs/msg/JointTrajectory@transient_local",
         f"{topics.CONTROLLER_DIAGNOSTICS}=primitive_wbc_interfaces/msg/ControllerDiagnostics",
-        # primitive_server's service events (introspection): a request that came right after
-        # the bring-up, before the recorder's polled discovery had found the event topic,
-        # was missing from the bag (its response, seconds of planning later, was there:
-        # test_graph_e2e beside two busy loops)
+        # primitive_server's service events (introspection), kept by their writer (transient
+        # local): a request that came right after the bring-up, before the recorder had
+        # matched the event writer, was missing from the bag (its response, seconds of
+        # planning later, was there: test_graph_e2e beside two busy loops)
         *(
-            f"{service}/_service_event=primitive_wbc_interfaces/srv/{kind}_Event"
+            f"{service}/_service_event=primitive_wbc_interfaces/srv/{kind}_Event@transient_local"
             for service, kind in (
                 (topics.SYNTHESIZE, "Synthesize"),
                 (topics.RECOGNIZE, "Recognize"),

@@ -115,6 +115,34 @@ def test_list_primitives_and_introspection(graph):
         assert node.count_publishers(srv + "/_service_event") >= 1
 
 
+def test_a_reader_that_matches_after_a_call_still_gets_its_events(graph):
+    """A recorder's reader may match the event writer only after a call (discovery is
+    asynchronous): the server keeps its events (transient local), so the late reader gets the
+    call's request and response. Fails with volatile events: the reader gets nothing."""
+    from service_msgs.msg import ServiceEventInfo
+
+    from primitive_wbc_interfaces.srv import ListPrimitives_Event
+
+    node, clients, _ = graph
+    call(node, clients["list"], ListPrimitives.Request())
+    events: list = []
+    qos = QoSProfile(depth=100, durability=DurabilityPolicy.TRANSIENT_LOCAL)
+    sub = node.create_subscription(
+        ListPrimitives_Event, topics.LIST_PRIMITIVES + "/_service_event", events.append, qos
+    )
+    try:
+        kinds = lambda: {e.info.event_type for e in events}  # noqa: E731
+        wanted = {ServiceEventInfo.REQUEST_RECEIVED, ServiceEventInfo.RESPONSE_SENT}
+        deadline = time.monotonic() + TIMEOUT
+        while time.monotonic() < deadline and not wanted <= kinds():
+            rclpy.spin_once(node, timeout_sec=0.05)
+        assert wanted <= kinds(), [e.info.event_type for e in events]
+        answered = [e for e in events if e.info.event_type == ServiceEventInfo.RESPONSE_SENT]
+        assert "touch_right_hand" in answered[-1].response[0].names  # CONTENTS, not metadata
+    finally:
+        node.destroy_subscription(sub)
+
+
 def test_synthesize_joint_goal(graph):
     node, clients, received = graph
     # no /joint_states here yet: planned from the primitive's own start, not executed

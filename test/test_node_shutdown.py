@@ -119,8 +119,10 @@ def test_busy_controller_stops_on_sigint_without_fatal(flood, tmp_path):
             # its own commands only: the log says the node is up (the model is built), and
             # the count starts after the last process's queued commands were taken
             ticking = flood.spin_until(
-                lambda b=before: flood.commands - b >= TICKS_BEFORE_STOP
-                and "torque_controller: mode" in log.read_text(),
+                lambda b=before, log=log: (
+                    flood.commands - b >= TICKS_BEFORE_STOP
+                    and "torque_controller: mode" in log.read_text()
+                ),
                 START_TIMEOUT,
             )
             assert ticking, f"stop {i}: controller never answered\n{log.read_text()[-3000:]}"
