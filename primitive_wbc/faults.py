@@ -505,12 +505,19 @@ def _wild_stamp_state(inj: Injector, graph) -> dict:
     made the recorder claim a 117 901 063 s bag)."""
     from primitive_wbc.graph_runs import seated_robot_state
 
+    path = _controller_log(graph)
+    words = ("went back in time", "held until it comes again")
+    before = [path.read_text().count(w) for w in words]
     inj.state_pub.publish(seated_robot_state(117_901_063))
-    inj.spin_for(0.3)
-    log = _controller_log(graph).read_text()
-    if "went back in time" in log:
+    # the controller's word on this state: a loaded machine takes more than a fixed 0.3 s
+    # (no new line within 10 s: the log's throttle may have taken it; the log decides)
+    inj.spin_until(lambda: [path.read_text().count(w) for w in words] != before, 10.0)
+    log = path.read_text()
+    new = [log.count(w) > b for w, b in zip(words, before, strict=True)]
+    back, held = new if any(new) else (w in log for w in words)
+    if back:
         happened = "controller took it as a later state, then held after the reset"
-    elif "held until it comes again" in log:  # FORWARD_JUMP_S: a peer's is seen once
+    elif held:  # FORWARD_JUMP_S: a peer's is seen once
         happened = "controller held the far-ahead state (seen once) and went on"
     else:
         happened = "no visible effect on the controller"

@@ -114,14 +114,26 @@ def trajectory_duration_s(trajectory) -> float:
     return d.sec + 1e-9 * d.nanosec
 
 
+def trajectory_start_s(trajectory) -> float | None:
+    """The stamped start of a JointTrajectory, s (None: unstamped, "from now")."""
+    s = trajectory.header.stamp
+    return s.sec + 1e-9 * s.nanosec if (s.sec or s.nanosec) else None
+
+
 def follow_execution(
     node,
     until_s: float,
     timeout: float,
     progress=print,
     hand_link: str = "right_hand_contact",
+    start_s: float | None = None,
 ) -> bool:
     """Follow the controller's diagnostics until its trajectory time reaches ``until_s``.
+
+    ``start_s``: the trajectory's stamped start (s of sim time, its ``header.stamp``). A
+    report then counts as this trajectory's when its time into the trajectory is its stamp
+    minus ``start_s``, so a subscription matched late (the motion already past ``until_s``
+    at the first report) still sees it done. Without it, the motion must be seen under way.
 
     Reports progress (every 0.25 s of trajectory time) through ``progress``. Returns False
     when no diagnostics arrive for ``timeout`` s of wall time, when the motion has not
@@ -170,7 +182,11 @@ def follow_execution(
                 )
                 return False
             t = msg.trajectory_time_s
-            started = started or 0.0 <= t < until_s
+            if start_s is None:
+                started = started or 0.0 <= t < until_s
+            else:
+                stamp = msg.header.stamp.sec + 1e-9 * msg.header.stamp.nanosec
+                started = started or (t >= 0.0 and abs(stamp - start_s - t) < 1e-3)
             if t - shown >= 0.25 or (started and t >= until_s):
                 shown = t
                 hand = next((c for c in msg.contacts if c.name == hand_link), None)
@@ -262,7 +278,13 @@ def main(args=None) -> int:
         if not request.execute or not response.trajectory.points:
             return 0
         duration_s = trajectory_duration_s(response.trajectory)
-        done = follow_execution(node, duration_s, ns.timeout, lambda s: print(s, flush=True))
+        done = follow_execution(
+            node,
+            duration_s,
+            ns.timeout,
+            lambda s: print(s, flush=True),
+            start_s=trajectory_start_s(response.trajectory),
+        )
         return 0 if done else 1
     except TimeoutError as exc:
         print(f"primitive_wbc_goal: {exc}", file=sys.stderr)

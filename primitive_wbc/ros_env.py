@@ -167,7 +167,7 @@ def network_mode(env: dict[str, str] | None = None) -> str:
 _claimed: dict[int, object] = {}
 
 
-def claim_domain(first: int | None = None) -> int:
+def claim_domain(first: int | None = None, new: bool = False) -> int:
     """A ``ROS_DOMAIN_ID`` (1..101) no other process on this machine has claimed.
 
     Tries the domains from ``first`` (default: one from the pid) upwards, taking an exclusive
@@ -175,6 +175,9 @@ def claim_domain(first: int | None = None) -> int:
     is held until this process exits (the kernel drops it, even on kill -9). Two test runs
     or graphs started at once on one machine therefore never share a domain, where a domain
     from the pid alone collided (pids 100 apart).
+
+    ``new``: one this process has not claimed before (a test's graph of its own); else the
+    first this process holds, if any.
 
     Raises
     ------
@@ -187,6 +190,8 @@ def claim_domain(first: int | None = None) -> int:
     for k in range(101):
         domain = (start + k) % 101 + 1
         if domain in _claimed:
+            if new:
+                continue
             return domain
         f = open(Path(tempfile.gettempdir()) / f"primitive_wbc-domain-{domain}.lock", "a")
         try:

@@ -48,7 +48,12 @@ SUBSCRIBER = textwrap.dedent(
 def run(tmp_path_factory):
     """One goal executed on the whole graph; returns the bag and the server's answer."""
     from motion_primitive_pkg.library import default_library
-    from primitive_wbc.goal_cli import call_service, follow_execution, trajectory_duration_s
+    from primitive_wbc.goal_cli import (
+        call_service,
+        follow_execution,
+        trajectory_duration_s,
+        trajectory_start_s,
+    )
     from primitive_wbc_interfaces.msg import Goal
     from primitive_wbc_interfaces.srv import Synthesize
 
@@ -71,7 +76,9 @@ def run(tmp_path_factory):
             response = call_service(node, Synthesize, topics.SYNTHESIZE, req, 60.0)
             assert response.success, response.message
             duration = trajectory_duration_s(response.trajectory)
-            assert follow_execution(node, duration, 60.0, progress=lambda s: None)
+            start = trajectory_start_s(response.trajectory)
+            assert start is not None  # primitive_server stamps its start (trajectory_lead)
+            assert follow_execution(node, duration, 60.0, progress=lambda s: None, start_s=start)
         finally:
             node.destroy_node()
             rclpy.try_shutdown()

@@ -96,6 +96,15 @@ def call(node, client, request, timeout=30.0):
     return future.result()
 
 
+def wait_matched(node, pub, timeout=TIMEOUT):
+    """Spin until the server's reader matched ``pub`` (volatile, depth 1: what is published
+    before the match is lost; on a loaded machine the match takes more than a second)."""
+    deadline = time.monotonic() + timeout
+    while pub.get_subscription_count() < 1:
+        assert time.monotonic() < deadline, f"nothing subscribes to {pub.topic_name}"
+        rclpy.spin_once(node, timeout_sec=0.02)
+
+
 def spin_for(node, seconds):
     end = time.monotonic() + seconds
     while time.monotonic() < end:
@@ -274,6 +283,7 @@ def test_motion_starts_at_rest_at_the_current_posture(graph):
     current = {n: SEATED_POSTURE.get(n, 0.0) for n in names}
     current["right_shoulder_pitch_joint"] = 0.2  # the demonstrations begin far from this
     pub = node.create_publisher(JointState, topics.JOINT_STATES, 10)
+    wait_matched(node, pub)
     try:
         msg = JointState(name=names, position=[current[n] for n in names])
         for _ in range(20):
@@ -531,6 +541,7 @@ def test_touch_goals_use_the_measured_pelvis_pose(graph):
     p.x, p.y, p.z = base[:3]
     o.x, o.y, o.z, o.w = base[3:]
     pub = node.create_publisher(Odometry, topics.BASE_STATE, 10)
+    wait_matched(node, pub)
     try:
         for _ in range(20):
             pub.publish(odom)

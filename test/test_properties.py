@@ -540,7 +540,9 @@ def commands(draw, stamp):
 
 def test_every_command_is_counted_or_applied_within_limits(loop):
     bridge, ctrl, client, watch, reset, _, cmd_pub = loop
-    assert client.spin_until(lambda: cmd_pub.get_subscription_count() > 0, 20.0)
+    # the bridge's reader matched (the watch's own /joint_commands reader, in this node, is
+    # the other one: > 0 held at once)
+    assert client.spin_until(lambda: cmd_pub.get_subscription_count() >= 2, 20.0)
     invalid = []
 
     @settings(PROPS, max_examples=12)

@@ -61,6 +61,8 @@ class Probe:
         from rclpy.executors import SingleThreadedExecutor
         from rosgraph_msgs.msg import Clock
 
+        from primitive_wbc_interfaces.msg import ControllerDiagnostics
+
         self.ctx = Context()
         rclpy.init(context=self.ctx, domain_id=domain_id)
         self.node = rclpy.create_node("restart_probe", context=self.ctx)
@@ -72,6 +74,16 @@ class Probe:
             self.t = msg.clock.sec + 1e-9 * msg.clock.nanosec
 
         self.node.create_subscription(Clock, topics.CLOCK, clock_callback, 10)
+        #: (ticks, sim stamp s) of each controller diagnostics report, in arrival order
+        self.reports: list[tuple[int, float]] = []
+
+        def diagnostics_callback(msg) -> None:
+            s = msg.header.stamp
+            self.reports.append((msg.ticks, s.sec + 1e-9 * s.nanosec))
+
+        self.node.create_subscription(
+            ControllerDiagnostics, topics.CONTROLLER_DIAGNOSTICS, diagnostics_callback, 100
+        )
 
     def wait_sim(self, t_s: float, graph: Graph | None = None) -> float:
         """Spin until sim time reaches ``t_s``; the sim time then."""
@@ -82,6 +94,25 @@ class Probe:
             if graph is not None:
                 graph.check_alive()
         return self.t
+
+    def wait_answering(self, graph: Graph, since: int) -> float:
+        """Spin until a restarted controller answers: its first report after the report
+        ``since`` (``len(reports)`` before the kill) whose tick count went down (the new
+        process counts from 0), and return its stamp, s of sim time. The restart's
+        readiness is only the node's publisher; on a loaded machine the new process answers
+        seconds later, while the bridge's hold runs on in real time."""
+        deadline = time.monotonic() + WALL
+        last = self.reports[since - 1][0] if since else 2**63
+        k = since
+        while True:
+            for ticks, stamp in self.reports[k:]:
+                if ticks < last:
+                    return stamp
+                last = ticks
+            k = len(self.reports)
+            assert time.monotonic() < deadline, "the restarted controller never answered"
+            self.exe.spin_once(timeout_sec=0.05)
+            graph.check_alive()
 
     def now(self) -> float:
         """The sim time now: spin until a /clock newer than the last one taken arrives (the
@@ -186,13 +217,16 @@ def test_controller_killed_and_restarted_robot_stays_seated(graph, tmp_path):
         t_call, start, end = probe.synthesize(3.0)
         assert t_call - 0.05 <= start - LEAD <= probe.t + 0.05, (t_call, start, probe.t)
         probe.wait_sim(end + 0.5, graph)
+        since = len(probe.reports)
         graph.kill("torque_controller")
         graph.restart("torque_controller")  # .1: receives the latched, ended reach
+        probe.wait_answering(graph, since)  # (a quick one logs no hold to wait the end of)
         t_restart = probe.now()
         t_back = probe.wait_sim(t_restart + 2.0, graph)
         phases["restart after the reach"] = (t_restart, t_back)
         # 2. seated: the controller is killed; 5 s of sim time under the bridge's hold
         t_kill = probe.t
+        since = len(probe.reports)
         graph.kill("torque_controller")
         phases["seated hold"] = (t_kill, probe.wait_sim(t_kill + HOLD_S))
         resumed = (logs / "sim_bridge.log").read_text().count("lock-step resumed")
@@ -201,21 +235,27 @@ def test_controller_killed_and_restarted_robot_stays_seated(graph, tmp_path):
         # bridge's real-time hold and is well under way when the controller sees it (CI, under
         # load: 0.137 rad into it, so it was rightly refused)
         _wait_resumed(logs, resumed + 1)
+        probe.wait_answering(graph, since)
         # 3. a slower touch: killed mid-reach (2 s of hold), restarted while it is under way;
         # the hold runs in real time until the new process answers, so the touch is slow
         # enough for a restart that takes seconds on a loaded machine (with 6 s it ended
         # 0.3 s before the restarted controller's first 2 s, twice in three loaded runs)
         _, start, end = probe.synthesize(9.0)
         t_kill = probe.wait_sim(start + 1.5, graph)
+        since = len(probe.reports)
         graph.kill("torque_controller")
         phases["mid-reach hold"] = (t_kill, probe.wait_sim(t_kill + MID_REACH_HOLD_S))
         resumed = (logs / "sim_bridge.log").read_text().count("lock-step resumed")
         graph.restart("torque_controller")  # .3
         _wait_resumed(logs, resumed + 1)  # the hold runs: it ends when the controller answers
+        probe.wait_answering(graph, since)
         t_restart = probe.now()
         t_back = probe.wait_sim(t_restart + 2.0, graph)
         assert t_back < end, "the slow reach ended before the restart: no join decision"
         phases["restart mid-reach"] = (t_restart, t_back)
+        # before the stop: stopped first, the controller leaves the bridge waiting, and a slow
+        # stop of the others may log one more hold, never resumed
+        bridge_log = (logs / "sim_bridge.log").read_text()
     finally:
         probe.close()
     graph.stop()
@@ -232,7 +272,6 @@ def test_controller_killed_and_restarted_robot_stays_seated(graph, tmp_path):
             assert w["tilt"].max() < 15.0, name  # still seated (upright within 15 deg)
         else:  # restarted: lock-step with the new controller again (delay 0)
             assert (w["delay"][w["t"] > t0 + 1.0] == 0).mean() > 0.9, name
-    bridge_log = (logs / "sim_bridge.log").read_text()
     holds = bridge_log.count("safe hold of the posture")  # a quick restart may not need one
     assert holds >= 2 and bridge_log.count("lock-step resumed") == holds
     after_reach = (logs / "torque_controller.1.log").read_text()

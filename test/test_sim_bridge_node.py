@@ -10,11 +10,10 @@ other test runs on the machine may start bridges too.
 from __future__ import annotations
 
 import math
-import os
-import random
 import subprocess
 import sys
 import time
+from collections import Counter
 from pathlib import Path
 
 import numpy as np
@@ -33,7 +32,7 @@ from std_srvs.srv import SetBool, Trigger
 from primitive_wbc import robot, topics
 from primitive_wbc.params import load_params
 from primitive_wbc.recording import clock_stamp_ns
-from primitive_wbc.ros_env import isolated_ros_env, stop_process
+from primitive_wbc.ros_env import claim_domain, isolated_ros_env, stop_process
 from primitive_wbc_interfaces.msg import ContactWrenches, RobotState
 from sim_bridge_pkg.simulator import load_scene_config
 
@@ -166,16 +165,13 @@ class Client(Node):
         return future.result()
 
 
-_USED_DOMAINS: set[int] = set()
-
-
 def free_domain() -> int:
-    """A DDS domain (1..101) on which no participant is seen for 0.5 s, not used before."""
-    base = int(os.environ.get("ROS_DOMAIN_ID", "1"))
-    candidates = [base] + random.Random(os.getpid()).sample(range(1, 102), 101)
-    for domain in candidates:
-        if domain in _USED_DOMAINS:
-            continue
+    """A DDS domain of this test's own: claimed (:func:`claim_domain`'s lock: no graph of
+    another test or benchmark on this machine takes it, where "nothing seen for 0.5 s" was
+    not proof on a loaded machine) and on which no participant is seen for 0.5 s (a stray
+    process of a killed run holds no lock)."""
+    for _ in range(101):
+        domain = claim_domain(new=True)
         context = rclpy.Context()
         rclpy.init(context=context, domain_id=domain)
         try:
@@ -189,7 +185,6 @@ def free_domain() -> int:
         finally:
             rclpy.try_shutdown(context=context)
         if not busy:
-            _USED_DOMAINS.add(domain)
             return domain
     raise RuntimeError("no free DDS domain")
 
@@ -355,8 +350,12 @@ def test_lockstep_n_commands_give_n_steps(bridge):
     assert np.all(np.diff(clock) >= 0)
     assert load_params("sim_bridge")["clock_every"] == 10
     assert set(np.unique(clock)) >= {t for t in new if (t // 1_000_000) % 10 == 0}
-    # ... and only those, but for the steps the world idled at (re-published with /clock)
-    assert sum(c % 10_000_000 != 0 for c in np.unique(clock)) <= 5
+    # ... and only those, but for the steps the world idled at (re-published with /clock):
+    # a stamp the client got more than once (any round trip slower than the idle period
+    # adds one, so no fixed count: on a loaded machine more than 5 of 200)
+    seen = Counter(stamps)
+    idled = {t for t, n in seen.items() if n > 1} | {start}
+    assert {int(c) for c in np.unique(clock) if c % 10_000_000 != 0} <= idled
     # wrenches: one message per step, a wrench per contact link
     msgs = client.wrenches[n_w:]
     assert {stamp_ns(m.header.stamp) for m in msgs} >= set(new)
@@ -372,7 +371,7 @@ def test_lockstep_n_commands_give_n_steps(bridge):
     }
     tenth = {t for t in new if (t // 1_000_000) % every == 0}
     assert set(std) >= tenth  # and only those, but for steps the world idled at
-    assert len(set(std) - tenth) <= 5
+    assert set(std) - tenth <= idled
     for t, m in std.items():
         assert list(m.position) == list(by_stamp[t].position)
         assert list(m.effort) == list(by_stamp[t].effort)

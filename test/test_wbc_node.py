@@ -238,19 +238,23 @@ def test_malformed_robot_state_is_dropped_control_goes_on(graph):
     stranger.joint_state.name = ["no_such_joint"]
     stranger.joint_state.position = stranger.joint_state.velocity = [0.0]
     valid = serialize_message(stranger)
-    for data in (b"\x00\x01\x00", b"\x00\x00" + valid[2:], valid):
+    log = logdir / "ctrl.log"
+    for data, words in (
+        (b"\x00\x01\x00", "/robot_state: truncated message"),
+        (b"\x00\x00" + valid[2:], "/robot_state: not little-endian"),
+        (valid, "/robot_state: unknown joints"),
+    ):
         pub.publish(data)
-        spin_until(ex, lambda: False, 1.2)  # the node logs an error at most once a second
+        # its line, then more than the node's 1 s log throttle before the next (a fixed
+        # 1.2 s between publications is less between receipts when one is delivered late)
+        assert spin_until(ex, lambda w=words: w in log.read_text(), WALL_LIMIT), words
+        spin_until(ex, lambda: False, 1.2)
     assert spin_until(ex, lambda: node.diags, WALL_LIMIT)
     ticks = node.diags[-1].ticks
     assert spin_until(ex, lambda: node.diags[-1].ticks > ticks + 200, 30.0)
     d = node.diags[-1]
     assert d.fallbacks == 0 and d.qp_status == 0
     node.destroy_publisher(pub)
-    text = (logdir / "ctrl.log").read_text()
-    assert "/robot_state: truncated message" in text
-    assert "/robot_state: not little-endian" in text
-    assert "/robot_state: unknown joints" in text
 
 
 # ----------------------------------------------------------------------------- trajectories
