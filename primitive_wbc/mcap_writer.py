@@ -94,10 +94,11 @@ class _Chunk:
     ``buf`` is allocated once at the chunk size and reused (the writer thread hands it back
     once written): grown record by record, a ``bytearray`` is reallocated at every ~12 % of
     growth, ~50 times per 1 MB chunk, each time possibly copying what it holds, on the
-    loop's thread. (What the in-loop recorder does cost the composed loop's tick p99 is the
-    writer thread's compressing and writing on the other CPU: 1.01-1.07 x the in-process
-    tick with it stubbed out, 1.18-1.24 x with it, same process, interleaved; this buffer
-    changed neither.)
+    loop's thread. (This buffer did not move the composed loop's tick p99. With the writer
+    thread stubbed out that p99 was 1.01-1.07 x the in-process tick against 1.18-1.24 x
+    with it, same process, interleaved; a later session measured 1.08-1.24 x stubbed out
+    against 1.24-1.37 x, and neither 4 MB chunks nor a writer in a child process moved it
+    beyond the machine's noise: the writer is not the whole difference.)
     """
 
     __slots__ = ("buf", "n", "index", "start", "end")
