@@ -106,18 +106,22 @@ def call_service(node, srv_type, name: str, request, timeout: float):
         node.destroy_client(client)
 
 
+def _seconds(t) -> float:
+    """A builtin_interfaces Time or Duration, s."""
+    return t.sec + 1e-9 * t.nanosec
+
+
 def trajectory_duration_s(trajectory) -> float:
     """Duration of a JointTrajectory, s (time_from_start of its last point)."""
     if not trajectory.points:
         return 0.0
-    d = trajectory.points[-1].time_from_start
-    return d.sec + 1e-9 * d.nanosec
+    return _seconds(trajectory.points[-1].time_from_start)
 
 
 def trajectory_start_s(trajectory) -> float | None:
     """The stamped start of a JointTrajectory, s (None: unstamped, "from now")."""
     s = trajectory.header.stamp
-    return s.sec + 1e-9 * s.nanosec if (s.sec or s.nanosec) else None
+    return _seconds(s) if (s.sec or s.nanosec) else None
 
 
 def follow_execution(
@@ -185,7 +189,7 @@ def follow_execution(
             if start_s is None:
                 started = started or 0.0 <= t < until_s
             else:
-                stamp = msg.header.stamp.sec + 1e-9 * msg.header.stamp.nanosec
+                stamp = _seconds(msg.header.stamp)
                 started = started or (t >= 0.0 and abs(stamp - start_s - t) < 1e-3)
             if t - shown >= 0.25 or (started and t >= until_s):
                 shown = t
@@ -213,7 +217,7 @@ def wait_for_sim_time(node, t_s: float, timeout: float) -> bool:
     now = {"t": -1.0}
 
     def clock_callback(msg) -> None:
-        now["t"] = msg.clock.sec + 1e-9 * msg.clock.nanosec
+        now["t"] = _seconds(msg.clock)
 
     sub = node.create_subscription(Clock, topics.CLOCK, clock_callback, 10)
     try:

@@ -229,12 +229,10 @@ def test_controller_killed_and_restarted_robot_stays_seated(graph, tmp_path):
         since = len(probe.reports)
         graph.kill("torque_controller")
         phases["seated hold"] = (t_kill, probe.wait_sim(t_kill + HOLD_S))
-        resumed = (logs / "sim_bridge.log").read_text().count("lock-step resumed")
         graph.restart("torque_controller")  # .2
         # a goal for a live controller: asked before it answers, the reach starts under the
         # bridge's real-time hold and is well under way when the controller sees it (CI, under
         # load: 0.137 rad into it, so it was rightly refused)
-        _wait_resumed(logs, resumed + 1)
         probe.wait_answering(graph, since)
         # 3. a slower touch: killed mid-reach (2 s of hold), restarted while it is under way;
         # the hold runs in real time until the new process answers, so the touch is slow
